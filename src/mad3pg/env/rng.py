@@ -1,0 +1,87 @@
+"""Counter-based random numbers with one independent stream per environment copy.
+
+Why not ``torch.Generator``: a batched env must give copy ``e`` seeded with ``s`` exactly the
+trajectory a single-copy env seeded with ``s`` gives, without a Python loop over copies, and
+the same numbers on CPU and GPU. A generator shared by the batch interleaves the copies'
+draws, and CPU and CUDA generators produce different streams. A stateless hash of
+``(copy key, draw counter, element index)`` has none of these problems (the idea of JAX's
+``fold_in`` and of Philox, with a cheaper 32-bit integer hash).
+
+Values are kept below 2**32 inside int64 tensors, so every product stays below 2**63 and no
+operation overflows on any device.
+"""
+
+from __future__ import annotations
+
+import torch
+
+MASK32 = 0xFFFFFFFF
+_MUL1 = 0x21F0AAAD  # the "lowbias32" constants of C. Wellons' hash-prospector
+_MUL2 = 0x735A2D97
+_GOLDEN = 0x9E3779B9
+
+
+def mix32(x: torch.Tensor) -> torch.Tensor:
+    """Bijective 32-bit integer hash, element-wise, on an int64 tensor of values < 2**32."""
+    x = x ^ (x >> 16)
+    x = (x * _MUL1) & MASK32
+    x = x ^ (x >> 15)
+    x = (x * _MUL2) & MASK32
+    return x ^ (x >> 15)
+
+
+def mix32_int(x: int) -> int:
+    """The same hash on a non-negative Python int (larger ints are folded to 32 bits first)."""
+    if x < 0:
+        raise ValueError(f"expected a non-negative integer, got {x}")
+    folded = 0
+    while True:
+        folded ^= x & MASK32
+        x >>= 32
+        if x == 0:
+            break
+    x = folded
+    x ^= x >> 16
+    x = (x * _MUL1) & MASK32
+    x ^= x >> 15
+    x = (x * _MUL2) & MASK32
+    return x ^ (x >> 15)
+
+
+def seed_keys(seeds: list[int], device: torch.device | str = "cpu") -> torch.Tensor:
+    """One 32-bit key per copy from non-negative integer seeds.  # [E] int64"""
+    for seed in seeds:
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"seeds must be non-negative integers, got {seed!r}")
+    return torch.tensor([mix32_int(mix32_int(s) ^ _GOLDEN) for s in seeds], device=device)
+
+
+def fold_in(keys: torch.Tensor, data: int | torch.Tensor) -> torch.Tensor:
+    """New keys that depend on ``keys`` and ``data`` (an episode index, or a copy index per
+    key).  # [E] int64"""
+    mixed = mix32_int(data) if isinstance(data, int) else mix32(data & MASK32)
+    return mix32(keys ^ mixed)
+
+
+class StreamRNG:
+    """Uniform draws from per-copy keys and a draw counter shared by all copies.
+
+    All copies draw in lock-step (the env steps them together), so the counter is a Python
+    int: a draw costs a handful of tensor ops whatever the number of copies.
+    """
+
+    def __init__(self, keys: torch.Tensor) -> None:
+        self.keys = keys  # [E] int64
+        self.counter = 0
+
+    def uniform(self, *shape: int, low: float = 0.0, high: float = 1.0) -> torch.Tensor:
+        """Uniform floats in ``[low, high)``.  # [E, *shape] float32"""
+        numel = 1
+        for size in shape:
+            numel *= size
+        draw_key = mix32(self.keys ^ mix32_int(self.counter))  # [E]
+        self.counter += 1
+        element = torch.arange(numel, device=self.keys.device) * _GOLDEN & MASK32
+        bits = mix32(mix32(draw_key[:, None] ^ element))  # [E, numel]
+        unit = (bits >> 8).to(torch.float32) * (1.0 / (1 << 24))  # 24 random bits, float32-exact
+        return (low + (high - low) * unit).reshape(len(self.keys), *shape)

@@ -1,0 +1,398 @@
+"""The batched tracking environment: N trackers chase one scripted target (SPEC §1-4).
+
+One ``TrackingEnv`` steps E independent copies at once as tensors. Shapes: E copies,
+N trackers, entity N is the target, K observation slots per agent, D = 4 + 4K, L terms in
+the sum of eq. (9) over all agents.
+
+Inside, the state is stored copies-last, ``state  # [N+1, 4, E]``: every slice the physics
+touches (tracker velocities, target position, ...) is then contiguous over E, and
+element-wise ops on it run at full speed. On [E, N+1, 4] the same slices have inner sizes of
+2 to 6 and each op is 10-30× slower on the CPU. Everything returned is copies-first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import secrets
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from mad3pg.env import physics
+from mad3pg.env.rng import StreamRNG, fold_in, seed_keys
+from mad3pg.env.target import TARGET_MOTIONS, TargetParams
+from mad3pg.topology import Topology, resolve_topology
+
+REWARD_SCHEMES = ("private", "shared")
+ACTION_MODES = ("continuous", "discrete")
+# Discrete action k moves along DISCRETE_MOVES[k]: stay, +x, −x, +y, −y (MPE's order).
+DISCRETE_MOVES = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Every option of the tracking task. Defaults are the paper's and MPE's (SPEC §1-4)."""
+
+    reward: str = "private"
+    """``private``: agent i is trained on r_i (POSG); ``shared``: on mean_i r_i (Dec-POMDP)."""
+    actions: str = "continuous"
+    """``continuous``: u ∈ [-1, 1]² per agent; ``discrete``: one of 5 moves (stay, ±x, ±y)."""
+    target: str = "maneuvering"
+    """Target motion: one of ``maneuvering``, ``static``, ``linear``, ``circle``, ``sine``."""
+    episode_length: int = 100
+    """Steps per episode (paper §4.2); the limit truncates, it does not terminate."""
+    reward_k: float = 0.1
+    """k in eq. (9): weight of the distances to the neighbours."""
+    reward_m: float = 0.1
+    """m in eq. (9): weight of the distance to the target."""
+    dt: float = 0.1
+    """Physics time step (MPE)."""
+    damping: float = 0.25
+    """Velocity damping per step (MPE)."""
+    sensitivity: float = 5.0
+    """Force per unit action, F = sensitivity·u (MPE's default accel)."""
+    mass: float = 1.0
+    """Tracker mass (MPE)."""
+    max_speed: float | None = None
+    """Cap on a tracker's speed; none by default, as in MPE."""
+    contacts: bool = True
+    """Soft contact forces between trackers (ours: on)."""
+    contact_force: float = 100.0
+    """Contact stiffness (MPE)."""
+    contact_margin: float = 1e-3
+    """Contact softness (MPE)."""
+    tracker_size: float = 0.05
+    """Tracker radius for contacts (ours)."""
+    target_speed: float = 0.5
+    """Target speed in units/s; trackers reach about 2 units/s at full force."""
+    target_max_turn_rate: float = 1.0
+    """``maneuvering``: bound of the random turn rate, and of the turn home, in rad/s."""
+    target_turn_interval: int = 10
+    """``maneuvering``: steps between draws of a new turn rate."""
+    arena: float = 1.0
+    """``maneuvering``: half-width of the square the target is steered back into."""
+    target_radius: float = 0.5
+    """``circle``: radius of the circle."""
+    target_amplitude: float = 0.3
+    """``sine``: sideways amplitude."""
+    target_period: float = 4.0
+    """``sine``: sway period in seconds."""
+
+    def __post_init__(self) -> None:
+        _require_choice("reward", self.reward, REWARD_SCHEMES)
+        _require_choice("actions", self.actions, ACTION_MODES)
+        _require_choice("target", self.target, tuple(TARGET_MOTIONS))
+        for name in ("episode_length", "target_turn_interval"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"option {name} must be a positive integer, got {value!r}")
+        for name in ("dt", "mass", "sensitivity", "contact_margin", "target_radius",
+                     "target_period", "arena"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"option {name} must be positive, got {getattr(self, name)!r}")
+        for name in ("reward_k", "reward_m", "contact_force", "tracker_size", "target_speed",
+                     "target_max_turn_rate", "target_amplitude"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"option {name} must be non-negative, got {getattr(self, name)!r}")
+        if not 0 <= self.damping < 1:
+            raise ValueError(f"option damping must be in [0, 1), got {self.damping!r}")
+        if self.max_speed is not None and not self.max_speed > 0:
+            raise ValueError(f"option max_speed must be positive or None, got {self.max_speed!r}")
+
+    @classmethod
+    def from_options(cls, base: TrackingConfig | None = None, **options) -> TrackingConfig:
+        """``base`` (or the defaults) with ``options`` replaced; unknown names are refused."""
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown option {unknown[0]!r}; the options are: {', '.join(sorted(known))}"
+            )
+        return dataclasses.replace(base or cls(), **options)
+
+    @property
+    def target_params(self) -> TargetParams:
+        return TargetParams(
+            dt=self.dt,
+            speed=self.target_speed,
+            max_turn_rate=self.target_max_turn_rate,
+            turn_interval=self.target_turn_interval,
+            arena=self.arena,
+            radius=self.target_radius,
+            amplitude=self.target_amplitude,
+            period=self.target_period,
+        )
+
+
+def _require_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"option {name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def observation_slots(topology: Topology) -> list[list[tuple[int, float]]]:
+    """Eq. (8)'s slots of each agent as (entity, weight): its neighbours j ∈ N_i with α_ij in
+    increasing order, then the target (entity N) with β_i if β_i > 0."""
+    n = topology.num_agents
+    slots = []
+    for i in range(n):
+        row = [(j, topology.A[i][j]) for j in topology.neighbours(i)]
+        if topology.sees_target(i):
+            row.append((n, topology.B[i]))
+        slots.append(row)
+    return slots
+
+
+@dataclass(frozen=True)
+class Readouts:
+    """Eq. (8) and eq. (9) as matrices on the flattened state.
+
+    Observations and the relative positions in the rewards are linear in the state, so each is
+    one matrix product with the flat state ``state.view(4(N+1), E).T  # [E, 4(N+1)]``, where
+    entity k's component c (x, y, vx, vy) sits in column 4k + c. On small tensors one product
+    is several times faster than gathering the slots.
+    """
+
+    observation: torch.Tensor  # [4(N+1), N·D]: o_i = [X_i, α_ij·X̃_j, β_i·X̃_T, 0-padding]
+    relative_position: torch.Tensor  # [4(N+1), 2(L+N)]: p_j − p_i per rewarded link, p_T − p_i
+    reward_sum: torch.Tensor  # [2(L+N), N]: squared differences -> r_i
+    distance_sum: torch.Tensor  # [2(L+N), N]: squared differences -> ‖p_i − p_T‖²
+    sizes: tuple[int, ...]  # true observation size of each agent, 4 + 4·(|N_i| + [β_i > 0])
+    obs_dim: int  # D = 4 + 4·max_i(|N_i| + [β_i > 0]); shorter observations are zero-padded
+
+    @classmethod
+    def build(cls, topology: Topology, k: float, m: float, device: torch.device) -> Readouts:
+        n = topology.num_agents
+        slots = observation_slots(topology)
+        obs_dim = 4 + 4 * max(len(row) for row in slots)
+        observation = torch.zeros(4 * (n + 1), n * obs_dim)
+        links = []  # (i, j, −k·α_ij or −m·β_i) for every term of eq. (9)
+        for i, row in enumerate(slots):
+            base = i * obs_dim
+            for c in range(4):
+                observation[4 * i + c, base + c] = 1.0
+            for s, (j, weight) in enumerate(row):
+                for c in range(4):
+                    observation[4 * j + c, base + 4 + 4 * s + c] += weight
+                    observation[4 * i + c, base + 4 + 4 * s + c] -= weight
+                links.append((i, j, -(m if j == n else k) * weight))
+        pairs = [(i, j) for i, j, _ in links] + [(i, n) for i in range(n)]
+        relative_position = torch.zeros(4 * (n + 1), 2 * len(pairs))
+        for p, (i, j) in enumerate(pairs):
+            for c in range(2):
+                relative_position[4 * j + c, 2 * p + c] = 1.0
+                relative_position[4 * i + c, 2 * p + c] = -1.0
+        reward_sum = torch.zeros(2 * len(pairs), n)
+        for p, (i, _, weight) in enumerate(links):
+            reward_sum[2 * p : 2 * p + 2, i] = weight
+        distance_sum = torch.zeros(2 * len(pairs), n)
+        for i in range(n):
+            p = len(links) + i
+            distance_sum[2 * p : 2 * p + 2, i] = 1.0
+        return cls(
+            observation=observation.to(device),
+            relative_position=relative_position.to(device),
+            reward_sum=reward_sum.to(device),
+            distance_sum=distance_sum.to(device),
+            sizes=tuple(4 + 4 * len(row) for row in slots),
+            obs_dim=obs_dim,
+        )
+
+
+def _flat(state: torch.Tensor) -> torch.Tensor:
+    """state  # [N+1, 4, E]  ->  [E, 4(N+1)], a transposed view (no copy)"""
+    return state.view(-1, state.shape[-1]).T
+
+
+def observations(state: torch.Tensor, readouts: Readouts) -> torch.Tensor:
+    """Eq. (8): o_i = [X_i, α_ij·X̃_j (j ∈ N_i), β_i·X̃_T], zero-padded to D.
+
+    state  # [N+1, 4, E]  ->  obs  # [E, N, D]
+    """
+    n, num_envs = state.shape[0] - 1, state.shape[-1]
+    return (_flat(state) @ readouts.observation).view(num_envs, n, readouts.obs_dim)
+
+
+def rewards_and_distances(state: torch.Tensor, readouts: Readouts):
+    """Eq. (9), r_i = −k Σ_j α_ij ‖p_i − p_j‖² − m β_i ‖p_i − p_T‖², and ‖p_i − p_T‖.
+
+    state  # [N+1, 4, E]  ->  (private rewards, distances)  # [E, N] each
+    """
+    squared = (_flat(state) @ readouts.relative_position).square_()  # [E, 2(L+N)]
+    return squared @ readouts.reward_sum, (squared @ readouts.distance_sum).sqrt_()
+
+
+class TrackingEnv:
+    """E copies of the tracking task, stepped together as tensors on one device.
+
+    All copies start and end their episodes together: ``reset`` starts a new episode in every
+    copy, and after ``episode_length`` steps ``truncated`` is true everywhere and ``step``
+    refuses to go on until the next ``reset``.
+
+    State: ``state  # [N+1, 4, E]`` holds (x, y, vx, vy) of the N trackers, then the target,
+    copies last (see the module docstring); ``pos`` and ``vel`` are copies-first views of it.
+    """
+
+    def __init__(
+        self,
+        topology: str | Path | Topology = "paper-n3",
+        num_envs: int = 1,
+        device: str | torch.device = "cpu",
+        config: TrackingConfig | None = None,
+        **options,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.config = TrackingConfig.from_options(config, **options)
+        self.topology = resolve_topology(topology)
+        self.device = torch.device(device)
+        self.num_envs = num_envs
+        self.num_agents = self.topology.num_agents
+        self.readouts = Readouts.build(
+            self.topology, self.config.reward_k, self.config.reward_m, self.device
+        )
+        self.obs_sizes = self.readouts.sizes
+        self.obs_dim = self.readouts.obs_dim
+        self._pairs = physics.ContactPairs.build(self.num_agents, self.device)
+        self._contacts = self.config.contacts and self.num_agents > 1
+        self.episode_length = self.config.episode_length
+        self.discrete = self.config.actions == "discrete"
+        self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]
+        self._target = TARGET_MOTIONS[self.config.target](self.config.target_params)
+        self.state = torch.zeros(self.num_agents + 1, 4, num_envs, device=self.device)
+        self._not_done = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._done = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        self._base_keys: torch.Tensor | None = None
+        self._episode = 0
+        self.t = 0
+        self._needs_reset = True
+
+    # -- views -------------------------------------------------------------------------
+    @property
+    def pos(self) -> torch.Tensor:
+        """Positions of the trackers, then the target.  # [E, N+1, 2] (a view of ``state``)"""
+        return self.state[:, :2].permute(2, 0, 1)
+
+    @property
+    def vel(self) -> torch.Tensor:
+        """Velocities of the trackers, then the target.  # [E, N+1, 2] (a view of ``state``)"""
+        return self.state[:, 2:].permute(2, 0, 1)
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        """Expected shape of ``step``'s actions: ``(E, N, 2)`` floats or ``(E, N)`` ints."""
+        if self.discrete:
+            return (self.num_envs, self.num_agents)
+        return (self.num_envs, self.num_agents, 2)
+
+    @property
+    def num_actions(self) -> int:
+        return len(DISCRETE_MOVES)
+
+    # -- API ---------------------------------------------------------------------------
+    def reset(self, seed: int | Sequence[int] | None = None) -> torch.Tensor:
+        """Start a new episode in every copy and return the observations.  # [E, N, D]
+
+        ``seed`` an int: copy e is seeded from (seed, e), so copy 0 of any batch seeded with
+        s replays a single-copy env seeded with s. ``seed`` a sequence of E ints: copy e is
+        seeded with ``seed[e]`` alone, so the batch replays E single-copy envs. ``None``:
+        continue the copies' streams with their next episode (a fresh random seed on the
+        first reset).
+        """
+        if seed is not None:
+            self._base_keys = self._keys_for(seed)
+            self._episode = 0
+        elif self._base_keys is None:
+            self._base_keys = self._keys_for(secrets.randbits(32))
+            self._episode = 0
+        else:
+            self._episode += 1
+        self._rng = StreamRNG(fold_in(self._base_keys, self._episode))
+        n = self.num_agents
+        self.state.zero_()
+        self.pos[:, :n] = self._rng.uniform(n, 2, low=-1.0, high=1.0)
+        self._target.reset(self._rng, self.state[n, :2], self.state[n, 2:])
+        self.t = 0
+        self._needs_reset = False
+        return self.observe()
+
+    def step(self, actions: torch.Tensor):
+        """Advance every copy by one step.
+
+        actions: ``[E, N, 2]`` floats in [-1, 1] (out-of-range values are clipped) or, in the
+        discrete mode, ``[E, N]`` integers in 0..4.
+
+        Returns ``(obs [E, N, D], rewards [E, N], terminated [E], truncated [E], info)``;
+        ``info["private_reward"]`` is eq. (9)'s r_i whatever the scheme, and
+        ``info["distance"]`` each tracker's distance to the target.  # [E, N]
+        """
+        if self._needs_reset:
+            raise RuntimeError("the episode is over (or never began): call reset() first")
+        control = self._control(actions)  # [E, N, 2]
+        n, cfg = self.num_agents, self.config
+        tracker_pos, tracker_vel = self.state[:n, :2], self.state[:n, 2:]  # [N, 2, E]
+        force = cfg.sensitivity * control.permute(1, 2, 0)  # [N, 2, E]
+        if self._contacts:
+            force = force + physics.contact_force(
+                self.state, self._pairs, cfg.tracker_size, cfg.contact_force, cfg.contact_margin
+            )
+        physics.integrate(
+            tracker_pos, tracker_vel, force,
+            dt=cfg.dt, damping=cfg.damping, mass=cfg.mass, max_speed=cfg.max_speed,
+        )
+        self._target.step(self._rng, self.state[n, :2], self.state[n, 2:], self.t)
+        self.t += 1
+
+        obs = observations(self.state, self.readouts)
+        private, distance = rewards_and_distances(self.state, self.readouts)
+        if cfg.reward == "shared":
+            rewards = private.mean(dim=1, keepdim=True).expand(-1, n)
+        else:
+            rewards = private
+        truncated = self.t >= self.episode_length
+        self._needs_reset = truncated
+        info = {"private_reward": private, "distance": distance}
+        return obs, rewards, self._not_done, self._done if truncated else self._not_done, info
+
+    def observe(self) -> torch.Tensor:
+        """Eq. (8) observations of the current state.  # [E, N, D]"""
+        return observations(self.state, self.readouts)
+
+    # -- helpers -----------------------------------------------------------------------
+    def _keys_for(self, seed: int | Sequence[int]) -> torch.Tensor:
+        """Per-copy keys: (seed, e) for an int seed, (seed[e], 0) for a sequence."""
+        if isinstance(seed, int) and not isinstance(seed, bool):
+            seeds, copies = [seed] * self.num_envs, range(self.num_envs)
+        else:
+            seeds, copies = list(seed), [0] * self.num_envs
+            if len(seeds) != self.num_envs:
+                raise ValueError(
+                    f"reset needs one seed per copy: got {len(seeds)} for {self.num_envs}"
+                )
+        copy_index = torch.tensor(list(copies), device=self.device)
+        return fold_in(seed_keys(seeds, self.device), copy_index)
+
+    def _control(self, actions: torch.Tensor) -> torch.Tensor:
+        """Validated actions as forces per unit sensitivity.  -> [E, N, 2]"""
+        if self.discrete:
+            actions = torch.as_tensor(actions, device=self.device)
+            if tuple(actions.shape) != self.action_shape:
+                raise ValueError(
+                    f"discrete actions must have shape {self.action_shape}, "
+                    f"got {tuple(actions.shape)}"
+                )
+            if actions.is_floating_point() or actions.dtype == torch.bool:
+                raise ValueError(f"discrete actions must be integers, got {actions.dtype}")
+            if bool(((actions < 0) | (actions >= len(DISCRETE_MOVES))).any()):
+                raise ValueError("discrete actions must lie in 0..4 (stay, +x, −x, +y, −y)")
+            return self._moves[actions]
+        actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        if tuple(actions.shape) != self.action_shape:
+            raise ValueError(
+                f"continuous actions must have shape {self.action_shape}, got {tuple(actions.shape)}"
+            )
+        # A NaN makes the sum NaN; summing first is 5× cheaper than isnan().any() per step.
+        if bool(actions.sum().isnan()) and bool(actions.isnan().any()):
+            raise ValueError("actions contain NaN")
+        return actions.clamp(-1.0, 1.0)
