@@ -70,7 +70,9 @@ class Topology:
         except json.JSONDecodeError as error:
             raise TopologyError(f"topology file {str(path)!r} is not valid JSON: {error}") from None
         if not isinstance(data, dict) or "A" not in data or "B" not in data:
-            raise TopologyError(f"topology file {str(path)!r} must hold an object with keys A and B")
+            raise TopologyError(
+                f"topology file {str(path)!r} must hold an object with keys A and B"
+            )
         return cls(data["A"], data["B"], name=str(data.get("name", path.stem)))
 
 

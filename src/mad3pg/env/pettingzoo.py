@@ -45,12 +45,12 @@ class TrackingParallelEnv(ParallelEnv):
         state_size = 4 * (self.env.num_agents + 1)
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(state_size,), dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - PettingZoo requires the same object
+    @functools.cache  # noqa: B019 - PettingZoo requires the same object
     def observation_space(self, agent: str) -> spaces.Box:
         size = self.env.obs_sizes[self._index[agent]]
         return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         self._index[agent]  # refuse unknown agents
         if self.env.discrete:
@@ -73,8 +73,9 @@ class TrackingParallelEnv(ParallelEnv):
         missing = [agent for agent in self.agents if agent not in actions]
         unknown = [agent for agent in actions if agent not in self._index]
         if missing or unknown:
-            raise ValueError(f"actions must name every live agent: missing {missing}, "
-                             f"unknown {unknown}")
+            raise ValueError(
+                f"actions must name every live agent: missing {missing}, unknown {unknown}"
+            )
         batch = np.stack([np.asarray(actions[agent]) for agent in self.possible_agents])[None]
         if not self.env.discrete:
             batch = batch.astype(np.float32)
@@ -85,8 +86,10 @@ class TrackingParallelEnv(ParallelEnv):
         private = info["private_reward"][0].tolist()
         done_term, done_trunc = bool(terminated[0]), bool(truncated[0])
         agents = self.agents
-        infos = {a: {"distance": distance[self._index[a]],
-                     "private_reward": private[self._index[a]]} for a in agents}
+        infos = {
+            a: {"distance": distance[self._index[a]], "private_reward": private[self._index[a]]}
+            for a in agents
+        }
         result = (
             self._split(obs),
             {a: reward[self._index[a]] for a in agents},
@@ -117,5 +120,7 @@ class TrackingParallelEnv(ParallelEnv):
 
     def _split(self, obs: torch.Tensor) -> dict[str, np.ndarray]:
         rows = obs[0].cpu().numpy()
-        return {agent: rows[self._index[agent], : self.env.obs_sizes[self._index[agent]]].copy()
-                for agent in self.agents}
+        return {
+            agent: rows[self._index[agent], : self.env.obs_sizes[self._index[agent]]].copy()
+            for agent in self.agents
+        }

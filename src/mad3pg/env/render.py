@@ -14,8 +14,17 @@ from matplotlib.figure import Figure
 
 from mad3pg.topology import Topology
 
-TRACKER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown",
-                   "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+TRACKER_COLOURS = (
+    "tab:blue",
+    "tab:green",
+    "tab:purple",
+    "tab:orange",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:gray",
+)
 TARGET_COLOUR = "red"
 
 
@@ -41,8 +50,9 @@ def draw_world(ax, trail: np.ndarray, topology: Topology, title: str | None = No
 
 
 def _arrow(ax, source: np.ndarray, receiver: np.ndarray) -> None:
-    ax.annotate("", xy=receiver, xytext=source,
-                arrowprops={"arrowstyle": "->", "color": "0.6", "lw": 0.8})
+    ax.annotate(
+        "", xy=receiver, xytext=source, arrowprops={"arrowstyle": "->", "color": "0.6", "lw": 0.8}
+    )
 
 
 class FrameRenderer:
@@ -65,8 +75,9 @@ class FrameRenderer:
         self.figure.clear()
 
 
-def save_trajectory_plot(trail: np.ndarray, topology: Topology, path: str | Path,
-                         title: str | None = None) -> Path:
+def save_trajectory_plot(
+    trail: np.ndarray, topology: Topology, path: str | Path, title: str | None = None
+) -> Path:
     """One episode's trajectories as a PNG.  trail  # [T, N+1, 2]"""
     figure = Figure(figsize=(6, 6), dpi=100)
     FigureCanvasAgg(figure)

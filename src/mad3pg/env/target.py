@@ -112,8 +112,9 @@ class Sine(TargetMotion):
         p = self.params
         time = t * p.dt
         omega = 2 * math.pi / p.period
-        sway, sway_rate = p.amplitude * math.sin(omega * time), p.amplitude * omega * math.cos(
-            omega * time
+        sway, sway_rate = (
+            p.amplitude * math.sin(omega * time),
+            p.amplitude * omega * math.cos(omega * time),
         )
         pos.copy_(self.start + (p.speed * time) * self.forward + sway * self.side)
         vel.copy_(p.speed * self.forward + sway_rate * self.side)

@@ -88,12 +88,26 @@ class TrackingConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"option {name} must be a positive integer, got {value!r}")
-        for name in ("dt", "mass", "sensitivity", "contact_margin", "target_radius",
-                     "target_period", "arena"):
+        for name in (
+            "dt",
+            "mass",
+            "sensitivity",
+            "contact_margin",
+            "target_radius",
+            "target_period",
+            "arena",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"option {name} must be positive, got {getattr(self, name)!r}")
-        for name in ("reward_k", "reward_m", "contact_force", "tracker_size", "target_speed",
-                     "target_max_turn_rate", "target_amplitude"):
+        for name in (
+            "reward_k",
+            "reward_m",
+            "contact_force",
+            "tracker_size",
+            "target_speed",
+            "target_max_turn_rate",
+            "target_amplitude",
+        ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"option {name} must be non-negative, got {getattr(self, name)!r}")
         if not 0 <= self.damping < 1:
@@ -338,8 +352,13 @@ class TrackingEnv:
                 self.state, self._pairs, cfg.tracker_size, cfg.contact_force, cfg.contact_margin
             )
         physics.integrate(
-            tracker_pos, tracker_vel, force,
-            dt=cfg.dt, damping=cfg.damping, mass=cfg.mass, max_speed=cfg.max_speed,
+            tracker_pos,
+            tracker_vel,
+            force,
+            dt=cfg.dt,
+            damping=cfg.damping,
+            mass=cfg.mass,
+            max_speed=cfg.max_speed,
         )
         self._target.step(self._rng, self.state[n, :2], self.state[n, 2:], self.t)
         self.t += 1
@@ -390,7 +409,8 @@ class TrackingEnv:
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         if tuple(actions.shape) != self.action_shape:
             raise ValueError(
-                f"continuous actions must have shape {self.action_shape}, got {tuple(actions.shape)}"
+                f"continuous actions must have shape {self.action_shape}, "
+                f"got {tuple(actions.shape)}"
             )
         # A NaN makes the sum NaN; summing first is 5× cheaper than isnan().any() per step.
         if bool(actions.sum().isnan()) and bool(actions.isnan().any()):

@@ -1,0 +1,232 @@
+"""The batched env: eq. (8) and (9) on worked examples, seeding, batching, validation."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mad3pg import Topology, TrackingEnv
+from mad3pg.env.target import TARGET_MOTIONS
+from mad3pg.env.tracking import DISCRETE_MOVES
+
+# A hand-worked paper-n3 state: 0 ← T, 1 ← 0, 2 ← 1.
+POS = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 2.0]]
+VEL = [[0.2, 0.0], [0.0, -0.4], [0.0, 0.0], [0.0, 0.0]]
+
+
+def worked_env(**options) -> TrackingEnv:
+    env = TrackingEnv("paper-n3", contacts=False, target="static", **options)
+    env.reset(seed=0)
+    env.pos[0] = torch.tensor(POS)
+    env.vel[0] = torch.tensor(VEL)
+    return env
+
+
+def test_eq8_observations_on_a_worked_paper_n3_state():
+    obs = worked_env().observe()[0]
+    # o_0 = [p_0, v_0, p_T − p_0, v_T − v_0]
+    assert obs[0].tolist() == pytest.approx([0, 0, 0.2, 0, 0, 2, -0.2, 0])
+    # o_1 = [p_1, v_1, p_0 − p_1, v_0 − v_1]
+    assert obs[1].tolist() == pytest.approx([1, 0, 0, -0.4, -1, 0, 0.2, 0.4])
+    # o_2 = [p_2, v_2, p_1 − p_2, v_1 − v_2]
+    assert obs[2].tolist() == pytest.approx([1, 1, 0, 0, 0, -1, 0, -0.4])
+
+
+@pytest.mark.parametrize("scheme", ["private", "shared"])
+def test_eq9_rewards_after_a_step_of_the_worked_state(scheme):
+    env = worked_env(reward=scheme)
+    _, rewards, _, _, info = env.step(torch.zeros(1, 3, 2))
+    # zero action, no contacts: p' = p + 0.75·v·0.1
+    p0, p1, p2, pt = (0.015, 0.0), (1.0, -0.03), (1.0, 1.0), (0.0, 2.0)
+
+    def sq(a, b):
+        return (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2
+
+    private = [-0.1 * sq(p0, pt), -0.1 * sq(p1, p0), -0.1 * sq(p2, p1)]
+    assert info["private_reward"][0].tolist() == pytest.approx(private, rel=1e-5)
+    expected = private if scheme == "private" else [sum(private) / 3] * 3
+    assert rewards[0].tolist() == pytest.approx(expected, rel=1e-5)
+    distances = [math.sqrt(sq(p, pt)) for p in (p0, p1, p2)]
+    assert info["distance"][0].tolist() == pytest.approx(distances, rel=1e-5)
+
+
+def test_weights_scale_observation_slots_and_reward_terms():
+    # 0 listens to 1 with α = 0.5 and sees the target with β = 2; 1 sees the target with β = 1
+    topology = Topology([[0, 0.5], [0, 0]], [2.0, 1.0])
+    env = TrackingEnv(topology, contacts=False, target="static", reward_k=0.3, reward_m=0.2)
+    env.reset(seed=0)
+    env.pos[0] = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 3.0]])
+    env.vel[0] = 0.0
+    assert env.obs_sizes == (12, 8) and env.obs_dim == 12
+    obs = env.observe()[0]
+    assert obs[0].tolist() == pytest.approx([0, 0, 0, 0, 0.5, 0, 0, 0, 0, 6, 0, 0])
+    assert obs[1].tolist() == pytest.approx([1, 0, 0, 0, -1, 3, 0, 0, 0, 0, 0, 0])  # padded
+    _, rewards, _, _, _ = env.step(torch.zeros(1, 2, 2))
+    assert rewards[0].tolist() == pytest.approx([-0.3 * 0.5 * 1 - 0.2 * 2 * 9, -0.2 * 1 * 10])
+
+
+def test_observation_sizes_follow_the_graph():
+    assert TrackingEnv("paper-n5-a1").obs_sizes == (8, 8, 8, 8, 8)
+    assert TrackingEnv("star-4").obs_sizes == (8, 8, 8, 8)
+    env = TrackingEnv("complete-3")
+    assert env.obs_sizes == (16, 12, 12) and env.obs_dim == 16
+
+
+def rollout(env: TrackingEnv, seed, action_seed: int, steps: int):
+    generator = torch.Generator().manual_seed(action_seed)
+    frames = [env.reset(seed=seed)]
+    for _ in range(steps):
+        actions = torch.rand(env.action_shape, generator=generator) * 2 - 1
+        obs, rewards, _, _, info = env.step(actions)
+        frames += [obs, rewards, info["distance"]]
+    return frames
+
+
+@pytest.mark.parametrize("target", list(TARGET_MOTIONS))
+def test_batch_of_copies_matches_single_copy_runs(target):
+    seeds = [3, 11, 12, 40]
+    batch = TrackingEnv("paper-n5-a2", num_envs=4, target=target)
+    generator = torch.Generator().manual_seed(0)
+    actions = torch.rand(100, 4, 5, 2, generator=generator) * 2 - 1
+    batch_obs = [batch.reset(seed=seeds)]
+    for t in range(100):
+        batch_obs.append(batch.step(actions[t])[0])
+    for e, seed in enumerate(seeds):
+        single = TrackingEnv("paper-n5-a2", num_envs=1, target=target)
+        obs = [single.reset(seed=[seed])]
+        for t in range(100):
+            obs.append(single.step(actions[t, e : e + 1])[0])
+        for t in (0, 1, 50, 100):
+            torch.testing.assert_close(obs[t][0], batch_obs[t][e], rtol=1e-5, atol=1e-5)
+
+
+def test_int_seed_copy_zero_replays_a_single_env():
+    batch = TrackingEnv("paper-n3", num_envs=3).reset(seed=9)
+    single = TrackingEnv("paper-n3", num_envs=1).reset(seed=9)
+    assert torch.equal(batch[0], single[0])
+    assert not torch.equal(batch[0], batch[1])  # copies differ
+
+
+def test_same_seed_same_trajectory_and_different_seed_different():
+    a = rollout(TrackingEnv("paper-n3", num_envs=8), 5, 1, 100)
+    b = rollout(TrackingEnv("paper-n3", num_envs=8), 5, 1, 100)
+    c = rollout(TrackingEnv("paper-n3", num_envs=8), 6, 1, 100)
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert not torch.equal(a[0], c[0]) and not torch.equal(a[-1], c[-1])
+
+
+def test_unseeded_resets_continue_with_new_episodes_reproducibly():
+    first, second = TrackingEnv("paper-n3"), TrackingEnv("paper-n3")
+    episodes_a = [first.reset(seed=2), first.reset(), first.reset()]
+    episodes_b = [second.reset(seed=2), second.reset(), second.reset()]
+    assert all(torch.equal(x, y) for x, y in zip(episodes_a, episodes_b))
+    assert not torch.equal(episodes_a[0], episodes_a[1])
+
+
+def test_episodes_truncate_after_100_steps_and_never_terminate():
+    env = TrackingEnv("paper-n3", num_envs=2)
+    env.reset(seed=0)
+    for t in range(1, 101):
+        _, _, terminated, truncated, _ = env.step(torch.zeros(2, 3, 2))
+        assert not terminated.any()
+        assert truncated.all() == (t == 100) and truncated.shape == (2,)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(torch.zeros(2, 3, 2))
+    env.reset()
+    env.step(torch.zeros(2, 3, 2))
+
+
+def test_step_before_reset_is_refused():
+    with pytest.raises(RuntimeError, match="reset"):
+        TrackingEnv("paper-n3").step(torch.zeros(1, 3, 2))
+
+
+def test_out_of_range_actions_are_clipped():
+    big, unit = worked_env(), worked_env()
+    big.step(torch.full((1, 3, 2), 7.0))
+    unit.step(torch.ones(1, 3, 2))
+    assert torch.equal(big.state, unit.state)
+
+
+def test_bad_actions_are_refused_and_change_nothing():
+    env = worked_env()
+    before = env.state.clone()
+    with pytest.raises(ValueError, match=r"shape \(1, 3, 2\)"):
+        env.step(torch.zeros(1, 3))
+    nan_actions = torch.zeros(1, 3, 2)
+    nan_actions[0, 1, 0] = math.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(nan_actions)
+    assert torch.equal(env.state, before) and env.t == 0
+
+
+def test_discrete_actions_move_as_spec_says():
+    env = TrackingEnv("paper-n5-a1", contacts=False, target="static", actions="discrete")
+    env.reset(seed=0)
+    env.vel[:] = 0.0
+    env.step(torch.tensor([[0, 1, 2, 3, 4]]))
+    # from rest: v = 5·move·0.1
+    expected = [[0.5 * x for x in move] for move in DISCRETE_MOVES]
+    np.testing.assert_allclose(env.vel[0, :5].numpy(), expected, atol=1e-7)
+    with pytest.raises(ValueError, match="0..4"):
+        env.step(torch.tensor([[0, 1, 2, 3, 5]]))
+    with pytest.raises(ValueError, match="integers"):
+        env.step(torch.zeros(1, 5))
+
+
+def test_unknown_or_invalid_options_are_refused():
+    with pytest.raises(ValueError, match="unknown option 'rewards'"):
+        TrackingEnv("paper-n3", rewards="shared")
+    with pytest.raises(ValueError, match="option reward must be one of private, shared"):
+        TrackingEnv("paper-n3", reward="team")
+    with pytest.raises(ValueError, match="option target must be one of"):
+        TrackingEnv("paper-n3", target="zigzag")
+    with pytest.raises(ValueError, match="num_envs"):
+        TrackingEnv("paper-n3", num_envs=0)
+    with pytest.raises(ValueError, match="one seed per copy"):
+        TrackingEnv("paper-n3", num_envs=2).reset(seed=[1, 2, 3])
+
+
+@pytest.mark.parametrize("target", ["maneuvering", "linear", "circle", "sine"])
+def test_moving_targets_keep_their_speed(target):
+    env = TrackingEnv("paper-n3", num_envs=16, target=target, target_speed=0.5)
+    env.reset(seed=1)
+    for _ in range(30):
+        env.step(torch.zeros(16, 3, 2))
+    speed = torch.linalg.vector_norm(env.vel[:, 3], dim=-1)
+    if target == "sine":  # forward speed 0.5 plus the sway
+        assert (speed >= 0.5 - 1e-5).all()
+    else:
+        torch.testing.assert_close(speed, torch.full((16,), 0.5))
+
+
+def test_maneuvering_target_turns_and_stays_near_the_arena():
+    env = TrackingEnv("paper-n3", num_envs=64, episode_length=2000)
+    env.reset(seed=3)
+    headings, farthest = [], 0.0
+    for _ in range(2000):
+        env.step(torch.zeros(64, 3, 2))
+        headings.append(torch.atan2(env.vel[:, 3, 1], env.vel[:, 3, 0]))
+        farthest = max(farthest, env.pos[:, 3].abs().max().item())
+    # steered home: at most a U-turn's diameter 2·v/ω = 2·0.5/1.0 beyond the arena
+    assert 1.0 < farthest < 1.0 + 1.0
+    turning = torch.stack(headings).diff(dim=0).abs()
+    assert turning.max() > 0.05 and turning.mean() > 0.01
+
+
+def test_reset_positions_are_uniform_in_the_unit_square():
+    env = TrackingEnv("paper-n3", num_envs=4096)
+    env.reset(seed=0)
+    pos = env.pos
+    assert pos.abs().max() <= 1.0
+    assert pos.mean().abs() < 0.02 and abs(pos.var().item() - 1 / 3) < 0.01
+    assert env.vel[:, :3].abs().max() == 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")
+def test_cuda_matches_cpu():
+    cpu = rollout(TrackingEnv("paper-n3", num_envs=8), 4, 0, 50)
+    gpu = rollout(TrackingEnv("paper-n3", num_envs=8, device="cuda"), 4, 0, 50)
+    for x, y in zip(cpu, gpu):
+        torch.testing.assert_close(x, y.cpu(), rtol=1e-4, atol=1e-4)
