@@ -138,7 +138,7 @@ class Maneuvering(TargetMotion):
         p = self.params
         if t % p.turn_interval == 0:
             self.turn_rate = rng.uniform(low=-p.max_turn_rate, high=p.max_turn_rate)
-        outside = (pos.abs() > p.arena).any(dim=0)  # [E]
+        outside = torch.maximum(pos[0].abs(), pos[1].abs()) > p.arena  # [E]; any() is slower
         home = torch.atan2(-pos[1], -pos[0])  # [E] heading towards the origin
         error = torch.remainder(home - self.heading + math.pi, 2 * math.pi) - math.pi
         steer = (error / p.dt).clamp_(-p.max_turn_rate, p.max_turn_rate)

@@ -169,9 +169,10 @@ class Readouts:
     """
 
     observation: torch.Tensor  # [4(N+1), N·D]: o_i = [X_i, α_ij·X̃_j, β_i·X̃_T, 0-padding]
-    relative_position: torch.Tensor  # [4(N+1), 2(L+N)]: p_j − p_i per rewarded link, p_T − p_i
     reward_sum: torch.Tensor  # [2(L+N), N]: squared differences -> r_i
     distance_sum: torch.Tensor  # [2(L+N), N]: squared differences -> ‖p_i − p_T‖²
+    step_map: torch.Tensor  # [4(N+1), N·D + 2(L+N)]: ``observation`` and, beside it, p_j − p_i
+    # per term of eq. (9) then p_T − p_i per agent, so that a step needs one product for both
     sizes: tuple[int, ...]  # true observation size of each agent, 4 + 4·(|N_i| + [β_i > 0])
     obs_dim: int  # D = 4 + 4·max_i(|N_i| + [β_i > 0]); shorter observations are zero-padded
 
@@ -206,9 +207,9 @@ class Readouts:
             distance_sum[2 * p : 2 * p + 2, i] = 1.0
         return cls(
             observation=observation.to(device),
-            relative_position=relative_position.to(device),
             reward_sum=reward_sum.to(device),
             distance_sum=distance_sum.to(device),
+            step_map=torch.cat((observation, relative_position), dim=1).to(device),
             sizes=tuple(4 + 4 * len(row) for row in slots),
             obs_dim=obs_dim,
         )
@@ -228,13 +229,18 @@ def observations(state: torch.Tensor, readouts: Readouts) -> torch.Tensor:
     return (_flat(state) @ readouts.observation).view(num_envs, n, readouts.obs_dim)
 
 
-def rewards_and_distances(state: torch.Tensor, readouts: Readouts):
-    """Eq. (9), r_i = −k Σ_j α_ij ‖p_i − p_j‖² − m β_i ‖p_i − p_T‖², and ‖p_i − p_T‖.
+def observations_rewards_distances(state: torch.Tensor, readouts: Readouts):
+    """Eq. (8) observations, eq. (9) private rewards
+    r_i = −k Σ_j α_ij ‖p_i − p_j‖² − m β_i ‖p_i − p_T‖², and the distances ‖p_i − p_T‖.
 
-    state  # [N+1, 4, E]  ->  (private rewards, distances)  # [E, N] each
+    state  # [N+1, 4, E]  ->  obs  # [E, N, D] (a strided view), rewards, distances  # [E, N]
     """
-    squared = (_flat(state) @ readouts.relative_position).square_()  # [E, 2(L+N)]
-    return squared @ readouts.reward_sum, (squared @ readouts.distance_sum).sqrt_()
+    n, num_envs = state.shape[0] - 1, state.shape[-1]
+    width = n * readouts.obs_dim
+    both = _flat(state) @ readouts.step_map  # [E, N·D + 2(L+N)]
+    obs = both[:, :width].view(num_envs, n, readouts.obs_dim)
+    squared = both[:, width:].square()  # [E, 2(L+N)]
+    return obs, squared @ readouts.reward_sum, (squared @ readouts.distance_sum).sqrt_()
 
 
 class TrackingEnv:
@@ -346,9 +352,9 @@ class TrackingEnv:
         control = self._control(actions)  # [E, N, 2]
         n, cfg = self.num_agents, self.config
         tracker_pos, tracker_vel = self.state[:n, :2], self.state[:n, 2:]  # [N, 2, E]
-        force = cfg.sensitivity * control.permute(1, 2, 0)  # [N, 2, E]
+        force = control.permute(1, 2, 0).mul(cfg.sensitivity)  # [N, 2, E]
         if self._contacts:
-            force = force + physics.contact_force(
+            force += physics.contact_force(
                 self.state, self._pairs, cfg.tracker_size, cfg.contact_force, cfg.contact_margin
             )
         physics.integrate(
@@ -363,8 +369,7 @@ class TrackingEnv:
         self._target.step(self._rng, self.state[n, :2], self.state[n, 2:], self.t)
         self.t += 1
 
-        obs = observations(self.state, self.readouts)
-        private, distance = rewards_and_distances(self.state, self.readouts)
+        obs, private, distance = observations_rewards_distances(self.state, self.readouts)
         if cfg.reward == "shared":
             rewards = private.mean(dim=1, keepdim=True).expand(-1, n)
         else:
