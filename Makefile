@@ -18,7 +18,7 @@ test: $(STAMP)
 
 # The main job on its built-in defaults.
 run: $(STAMP)
-	$(BIN)/mad3pg render --out results/random_episode.png
+	$(BIN)/mad3pg render --out results/random_episode.png --overwrite
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,bench]'
