@@ -13,6 +13,7 @@ extra (``pip install -e '.[bench]'``): the maintained MPE package (``mpe2``,
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import subprocess
 import sys
@@ -84,6 +85,17 @@ def vmas(num_envs: int, seconds: float) -> float:
     return num_envs * steps / elapsed
 
 
+def isolated(kind: str, *args) -> float:
+    """One measurement in a fresh process, so no simulator's leftovers (threads, caches,
+    global torch settings) slow down the next one."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import json\n"
+        f"import env_throughput as bench; print(json.dumps(bench.{kind}(*{args!r})))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def peak_rss_mb(topology: str, num_envs: int) -> float:
     """Peak resident memory of a fresh process that runs one episode."""
     code = (
@@ -120,12 +132,12 @@ def main() -> None:
     args = parser.parse_args()
     seconds = 0.05 if args.quick else args.seconds
 
-    mpe_rate = None if args.quick else mpe(seconds)
+    mpe_rate = None if args.quick else isolated("mpe", seconds)
     rows = []
     for num_envs in args.sizes:
-        vmas_rate = None if args.quick else vmas(num_envs, seconds)
+        vmas_rate = None if args.quick else isolated("vmas", num_envs, seconds)
         for n, topology in ((3, "paper-n3"), (5, "paper-n5-a1")):
-            rate = ours(topology, num_envs, seconds)
+            rate = isolated("ours", topology, num_envs, seconds)
             rows.append((n, num_envs, rate, vmas_rate, mpe_rate))
             print(f"N={n} E={num_envs}: {rate:,.0f}/s", flush=True)
 
@@ -141,7 +153,8 @@ def main() -> None:
         f"Machine: {machine()}.",
         "",
         "A transition is one step of one env copy with all its agents; each cell includes the",
-        "random action draw and a reset every 100 steps, contacts on. VMAS runs `simple_tag`",
+        "random action draw and a reset every 100 steps, contacts on, and runs in a fresh",
+        f"process for {seconds} s after a warm-up episode. VMAS runs `simple_tag`",
         "(4 agents, 2 obstacles) with the same number of copies on the CPU; MPE (`mpe2`",
         "`simple_tag_v3`, continuous) is one env stepped at a time, so its rate is the same in",
         "every row. Produced by `python benchmarks/env_throughput.py`.",

@@ -377,7 +377,9 @@ class TrackingEnv:
         truncated = self.t >= self.episode_length
         self._needs_reset = truncated
         info = {"private_reward": private, "distance": distance}
-        return obs, rewards, self._not_done, self._done if truncated else self._not_done, info
+        # copies, so that a caller's in-place edit cannot leak into later steps
+        ended = self._done if truncated else self._not_done
+        return obs, rewards, self._not_done.clone(), ended.clone(), info
 
     def observe(self) -> torch.Tensor:
         """Eq. (8) observations of the current state.  # [E, N, D]"""
