@@ -1,0 +1,77 @@
+import pytest
+import torch
+
+from mad3pg.buffers import ReplayBuffer, Transitions
+
+
+def batch(start: int, count: int, n: int = 2, d: int = 3) -> Transitions:
+    """Transitions whose every field encodes its own number, start..start+count-1."""
+    ids = torch.arange(start, start + count, dtype=torch.float32)
+    return Transitions(
+        obs=ids[:, None, None].expand(count, n, d).clone(),
+        actions=ids[:, None, None].expand(count, n, 2).clone(),
+        rewards=-ids[:, None].expand(count, n).clone(),
+        next_obs=(ids + 0.5)[:, None, None].expand(count, n, d).clone(),
+        terminated=(ids % 2 == 0),
+        truncated=(ids % 3 == 0),
+    )
+
+
+def test_fifo_wrap_around_overwrites_the_oldest_first():
+    buffer = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    buffer.add(batch(0, 3))
+    assert len(buffer) == 3 and buffer.position == 3
+    buffer.add(batch(3, 4))  # 3, 4 fill the end; 5, 6 overwrite 0, 1
+    assert len(buffer) == 5 and buffer.position == 2
+    assert buffer.storage.obs[:, 0, 0].tolist() == [5, 6, 2, 3, 4]
+    assert buffer.storage.terminated.tolist() == [False, True, True, False, True]
+    assert buffer.storage.truncated.tolist() == [False, True, False, True, False]
+
+
+def test_samples_share_indices_across_fields_and_agents():
+    buffer = ReplayBuffer(100, num_agents=2, obs_dim=3)
+    buffer.add(batch(0, 40))
+    sample = buffer.sample(256, torch.Generator().manual_seed(0))
+    assert sample.obs.shape == (256, 2, 3) and sample.actions.shape == (256, 2, 2)
+    assert sample.rewards.shape == (256, 2) and sample.terminated.shape == (256,)
+    ids = sample.obs[:, 0, 0]
+    assert (ids < 40).all() and len(ids.unique()) > 30  # only filled slots, spread out
+    torch.testing.assert_close(sample.obs[:, 1, 2], ids)
+    torch.testing.assert_close(sample.rewards[:, 1], -ids)
+    torch.testing.assert_close(sample.next_obs[:, 0, 0], ids + 0.5)
+    assert torch.equal(sample.terminated, ids % 2 == 0)
+    assert torch.equal(sample.truncated, ids % 3 == 0)
+
+
+def test_sampling_is_reproducible_from_the_generator_seed():
+    buffer = ReplayBuffer(50, num_agents=2, obs_dim=3)
+    buffer.add(batch(0, 50))
+    a = buffer.sample(32, torch.Generator().manual_seed(7)).obs
+    b = buffer.sample(32, torch.Generator().manual_seed(7)).obs
+    c = buffer.sample(32, torch.Generator().manual_seed(8)).obs
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_state_dict_round_trip_resumes_the_write_position():
+    buffer = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    buffer.add(batch(0, 3))
+    buffer.add(batch(3, 4))
+    restored = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    restored.load_state_dict(buffer.state_dict())
+    restored.add(batch(7, 1))
+    buffer.add(batch(7, 1))
+    assert torch.equal(restored.storage.obs, buffer.storage.obs)
+    assert restored.position == buffer.position == 3
+
+
+def test_bad_input_is_refused():
+    buffer = ReplayBuffer(4, num_agents=2, obs_dim=3)
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(1, torch.Generator())
+    with pytest.raises(ValueError, match="obs must have shape"):
+        buffer.add(batch(0, 2, d=4))
+    with pytest.raises(ValueError, match="cannot add 5"):
+        buffer.add(batch(0, 5))
+    assert len(buffer) == 0
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(0, num_agents=2, obs_dim=3)
