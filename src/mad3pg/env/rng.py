@@ -21,8 +21,9 @@ _MUL2 = 0x735A2D97
 _GOLDEN = 0x9E3779B9
 
 
-def mix32(x: torch.Tensor) -> torch.Tensor:
-    """Bijective 32-bit integer hash, element-wise, on an int64 tensor of values < 2**32."""
+def mix32(x):
+    """Bijective 32-bit integer hash, element-wise; on an int64 tensor of values < 2**32 or on
+    a Python int below 2**32 (the operators are the same for both)."""
     x = x ^ (x >> 16)
     x = (x * _MUL1) & MASK32
     x = x ^ (x >> 15)
@@ -31,7 +32,7 @@ def mix32(x: torch.Tensor) -> torch.Tensor:
 
 
 def mix32_int(x: int) -> int:
-    """The same hash on a non-negative Python int (larger ints are folded to 32 bits first)."""
+    """``mix32`` of a non-negative Python int of any size, folded to 32 bits first."""
     if x < 0:
         raise ValueError(f"expected a non-negative integer, got {x}")
     folded = 0
@@ -39,13 +40,7 @@ def mix32_int(x: int) -> int:
         folded ^= x & MASK32
         x >>= 32
         if x == 0:
-            break
-    x = folded
-    x ^= x >> 16
-    x = (x * _MUL1) & MASK32
-    x ^= x >> 15
-    x = (x * _MUL2) & MASK32
-    return x ^ (x >> 15)
+            return mix32(folded)
 
 
 def seed_keys(seeds: list[int], device: torch.device | str = "cpu") -> torch.Tensor:
