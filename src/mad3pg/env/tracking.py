@@ -162,17 +162,17 @@ def observation_slots(topology: Topology) -> list[list[tuple[int, float]]]:
 class Readouts:
     """Eq. (8) and eq. (9) as matrices on the flattened state.
 
-    Observations and the relative positions in the rewards are linear in the state, so each is
-    one matrix product with the flat state ``state.view(4(N+1), E).T  # [E, 4(N+1)]``, where
-    entity k's component c (x, y, vx, vy) sits in column 4k + c. On small tensors one product
-    is several times faster than gathering the slots.
+    Observations and the relative positions in the rewards are linear in the state, so both
+    come from one matrix product with the flat state ``state.view(4(N+1), E).T``
+    (``[E, 4(N+1)]``), where entity k's component c (x, y, vx, vy) sits in column 4k + c.
+    On small tensors one product is several times faster than gathering the slots.
     """
 
-    observation: torch.Tensor  # [4(N+1), N·D]: o_i = [X_i, α_ij·X̃_j, β_i·X̃_T, 0-padding]
     reward_sum: torch.Tensor  # [2(L+N), N]: squared differences -> r_i
     distance_sum: torch.Tensor  # [2(L+N), N]: squared differences -> ‖p_i − p_T‖²
-    step_map: torch.Tensor  # [4(N+1), N·D + 2(L+N)]: ``observation`` and, beside it, p_j − p_i
-    # per term of eq. (9) then p_T − p_i per agent, so that a step needs one product for both
+    step_map: torch.Tensor  # [4(N+1), N·D + 2(L+N)]: first o_i = [X_i, α_ij·X̃_j, β_i·X̃_T,
+    # 0-padding] per agent, then p_j − p_i per term of eq. (9) and p_T − p_i per agent, so that
+    # one product gives observations and rewards
     sizes: tuple[int, ...]  # true observation size of each agent, 4 + 4·(|N_i| + [β_i > 0])
     obs_dim: int  # D = 4 + 4·max_i(|N_i| + [β_i > 0]); shorter observations are zero-padded
 
@@ -206,7 +206,6 @@ class Readouts:
             p = len(links) + i
             distance_sum[2 * p : 2 * p + 2, i] = 1.0
         return cls(
-            observation=observation.to(device),
             reward_sum=reward_sum.to(device),
             distance_sum=distance_sum.to(device),
             step_map=torch.cat((observation, relative_position), dim=1).to(device),
@@ -218,15 +217,6 @@ class Readouts:
 def _flat(state: torch.Tensor) -> torch.Tensor:
     """state  # [N+1, 4, E]  ->  [E, 4(N+1)], a transposed view (no copy)"""
     return state.view(-1, state.shape[-1]).T
-
-
-def observations(state: torch.Tensor, readouts: Readouts) -> torch.Tensor:
-    """Eq. (8): o_i = [X_i, α_ij·X̃_j (j ∈ N_i), β_i·X̃_T], zero-padded to D.
-
-    state  # [N+1, 4, E]  ->  obs  # [E, N, D]
-    """
-    n, num_envs = state.shape[0] - 1, state.shape[-1]
-    return (_flat(state) @ readouts.observation).view(num_envs, n, readouts.obs_dim)
 
 
 def observations_rewards_distances(state: torch.Tensor, readouts: Readouts):
@@ -281,8 +271,6 @@ class TrackingEnv:
         self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]
         self._target = TARGET_MOTIONS[self.config.target](self.config.target_params)
         self.state = torch.zeros(self.num_agents + 1, 4, num_envs, device=self.device)
-        self._not_done = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
-        self._done = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self._base_keys: torch.Tensor | None = None
         self._episode = 0
         self.t = 0
@@ -377,13 +365,12 @@ class TrackingEnv:
         truncated = self.t >= self.episode_length
         self._needs_reset = truncated
         info = {"private_reward": private, "distance": distance}
-        # copies, so that a caller's in-place edit cannot leak into later steps
-        ended = self._done if truncated else self._not_done
-        return obs, rewards, self._not_done.clone(), ended.clone(), info
+        terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        return obs, rewards, terminated, torch.full_like(terminated, truncated), info
 
     def observe(self) -> torch.Tensor:
         """Eq. (8) observations of the current state.  # [E, N, D]"""
-        return observations(self.state, self.readouts)
+        return observations_rewards_distances(self.state, self.readouts)[0]
 
     # -- helpers -----------------------------------------------------------------------
     def _keys_for(self, seed: int | Sequence[int]) -> torch.Tensor:
