@@ -5,60 +5,78 @@ import math
 import pytest
 import torch
 
-from mad3pg.networks import StackedLinear, StackedMLP
+from mad3pg.networks import StackedMLP, prefix_mask
 
 
 def generator(seed: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def test_stacked_linear_equals_one_affine_map_per_agent():
-    layer = StackedLinear(3, 5, 4, generator=generator())
+def test_each_agent_is_its_own_mlp():
+    net = StackedMLP(prefix_mask([5, 5, 5], 5), 4, hidden=8, generator=generator())
     x = torch.randn(3, 7, 5, generator=generator(1))
-    y = layer(x)
+    y = net(x)
     for i in range(3):
-        expected = x[i] @ layer.weight[i] + layer.bias[i]
-        torch.testing.assert_close(y[i], expected)
+        h = x[i]
+        for index, (w, b) in enumerate(net.layers()):
+            h = h @ w[i] + b[i]
+            if index < 2:
+                h = torch.relu(h)
+        torch.testing.assert_close(y[i], h)
 
 
-def test_initialisation_uses_each_agents_true_fan_in_and_zero_padding_rows():
-    layer = StackedLinear(3, 16, 400, true_in_features=[4, 9, 16], generator=generator())
+def test_initialisation_uses_each_agents_true_fan_in_and_zero_unused_rows():
+    net = StackedMLP(prefix_mask([4, 9, 16], 16), 1, hidden=400, generator=generator())
+    weight, bias = net.layers()[0]
     for i, fan_in in enumerate([4, 9, 16]):
         bound = 1 / math.sqrt(fan_in)
-        used = layer.weight[i, :fan_in]
+        used = weight[i, :fan_in]
         assert used.abs().max() <= bound and used.abs().max() > 0.95 * bound
-        assert layer.bias[i].abs().max() <= bound
-        assert (layer.weight[i, fan_in:] == 0).all()
+        assert bias[i].abs().max() <= bound
+        assert (weight[i, fan_in:] == 0).all()
+    hidden_weight, _ = net.layers()[1]
+    assert hidden_weight.abs().max() <= 1 / math.sqrt(400)
 
 
-def test_padding_never_reaches_the_output_and_its_weights_stay_zero():
-    net = StackedMLP(2, 6, 2, true_in_features=[4, 6], tanh_output=True, generator=generator())
-    x = torch.randn(2, 8, 6, generator=generator(2))
-    x[0, :, 4:] = 0.0  # agent 0's padding
-    loss = net(x).square().sum()
-    loss.backward()
-    assert (net.layers[0].weight.grad[0, 4:] == 0).all()
-    noisy = x.clone()
-    noisy[1] += 1.0  # another agent's input must not move agent 0
-    torch.testing.assert_close(net(noisy)[0], net(x)[0])
+def test_unused_inputs_never_reach_the_output_and_their_weights_stay_zero():
+    mask = torch.tensor([[1, 1, 0, 1], [0, 1, 1, 1]], dtype=torch.bool)  # not just a prefix
+    net = StackedMLP(mask, 2, tanh_output=True, generator=generator())
+    x = torch.randn(2, 8, 4, generator=generator(2))
+    optimizer = torch.optim.Adam(net.parameters(), lr=0.1)
+    for _ in range(3):
+        optimizer.zero_grad()
+        net(x).square().sum().backward()
+        optimizer.step()
+    weight = net.layers()[0][0]
+    assert (weight[0, 2] == 0).all() and (weight[1, 0] == 0).all()
+    assert (weight[0, 0] != 0).any()
+    moved = x.clone()
+    moved[0, :, 2] += 5.0  # an input agent 0 does not use
+    moved[1] += 1.0  # another agent's input
+    torch.testing.assert_close(net(moved)[0], net(x)[0])
 
 
-def test_mlp_shapes_tanh_and_preactivation():
-    net = StackedMLP(3, 8, 2, tanh_output=True, generator=generator())
-    out, pre = net.forward_with_preactivation(torch.randn(3, 5, 8, generator=generator(3)))
+def test_shapes_tanh_preactivation_and_external_params():
+    net = StackedMLP(prefix_mask([8, 8, 8], 8), 2, tanh_output=True, generator=generator())
+    x = torch.randn(3, 5, 8, generator=generator(3))
+    out, pre = net.forward_with_preactivation(x)
     assert out.shape == pre.shape == (3, 5, 2)
     torch.testing.assert_close(out, torch.tanh(pre))
-    assert len(net.layers) == 3 and net.layers[1].weight.shape == (3, 64, 64)
+    assert net.layers()[1][0].shape == (3, 64, 64)
+    target = net.params.detach().clone() * 0.5  # a target network is just another [N, P]
+    assert not torch.allclose(net(x, target), out)
 
 
 def test_same_generator_seed_same_weights():
-    a = StackedMLP(2, 4, 1, generator=generator(5))
-    b = StackedMLP(2, 4, 1, generator=generator(5))
-    c = StackedMLP(2, 4, 1, generator=generator(6))
-    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
-    assert not torch.equal(a.layers[0].weight, c.layers[0].weight)
+    mask = prefix_mask([4, 4], 4)
+    a = StackedMLP(mask, 1, generator=generator(5))
+    b = StackedMLP(mask, 1, generator=generator(5))
+    c = StackedMLP(mask, 1, generator=generator(6))
+    assert torch.equal(a.params, b.params) and not torch.equal(a.params, c.params)
 
 
-def test_bad_true_sizes_are_refused():
-    with pytest.raises(ValueError, match="true_in_features"):
-        StackedLinear(2, 4, 3, true_in_features=[4, 5])
+def test_bad_masks_are_refused():
+    with pytest.raises(ValueError, match="input sizes"):
+        prefix_mask([4, 5], 4)
+    with pytest.raises(ValueError, match="at least one used input"):
+        StackedMLP(torch.tensor([[1, 0], [0, 0]], dtype=torch.bool), 1)

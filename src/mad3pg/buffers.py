@@ -80,12 +80,15 @@ class ReplayBuffer:
         return Transitions(*(stored[index] for stored in self.storage))
 
     def state_dict(self) -> dict:
-        """Everything needed to resume: the filled part of the storage and the write position."""
+        """Everything needed to resume: the filled part of the storage and the write position.
+        A full buffer hands out its storage itself (no copy of what may be hundreds of MB)."""
+        full = self.size == self.capacity
         return {
             "position": self.position,
             "size": self.size,
             **{
-                name: stored[: self.size].clone() for name, stored in self.storage._asdict().items()
+                name: stored if full else stored[: self.size].clone()
+                for name, stored in self.storage._asdict().items()
             },
         }
 

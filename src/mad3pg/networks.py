@@ -1,93 +1,116 @@
 """Per-agent networks stacked along a leading agent dimension (SPEC §5).
 
 Every agent has its own weights, but the N agents' layers are one tensor ``[N, in, out]``, so a
-single batched matmul (``baddbmm``) serves all of them. Agents whose inputs are shorter than the
-widest one get zero-padded inputs; their weight rows for the padding are zero and are
-initialised as if the layer had the agent's true fan-in.
+single batched matmul (``baddbmm``) serves all of them. All of a network's weights and biases
+live in one parameter ``[N, P]`` (each layer is a view of it): the optimiser, the per-agent
+gradient clipping and the Polyak average then each touch one tensor instead of six.
+
+Which inputs an agent uses is data: ``input_mask  # [N, in]``. Unused inputs (an actor's
+padding, the agents outside a critic's view) have zero weights whose gradient is masked out
+(so they stay zero), and each agent is initialised as if its first layer had its true fan-in,
+the number of inputs it uses.
 """
 
 from __future__ import annotations
-
-import math
-from collections.abc import Sequence
 
 import torch
 from torch import nn
 
 
-class StackedLinear(nn.Module):
-    """N independent affine maps: ``y_i = x_i W_i + b_i``.  x [N, B, in] -> y [N, B, out]"""
-
-    def __init__(
-        self,
-        num_agents: int,
-        in_features: int,
-        out_features: int,
-        *,
-        true_in_features: Sequence[int] | None = None,
-        generator: torch.Generator | None = None,
-    ) -> None:
-        super().__init__()
-        fan_in = list(true_in_features or [in_features] * num_agents)
-        if len(fan_in) != num_agents or not all(0 < f <= in_features for f in fan_in):
-            raise ValueError(
-                f"true_in_features must list {num_agents} sizes in 1..{in_features}, got {fan_in}"
-            )
-        self.true_in_features = tuple(fan_in)
-        # nn.Linear's default init, U(−1/√fan_in, 1/√fan_in) for weights and biases, per agent
-        bound = torch.tensor([1.0 / math.sqrt(f) for f in fan_in])[:, None, None]  # [N, 1, 1]
-        unit = torch.rand(num_agents, in_features + 1, out_features, generator=generator)
-        values = (2 * unit - 1) * bound
-        rows = torch.arange(in_features)[None, :, None]  # [1, in, 1]
-        mask = (rows < torch.tensor(fan_in)[:, None, None]).float()  # [N, in, 1]
-        self.weight = nn.Parameter(values[:, :in_features] * mask)  # [N, in, out]
-        self.bias = nn.Parameter(values[:, in_features:])  # [N, 1, out]
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
 class StackedMLP(nn.Module):
-    """N two-hidden-layer ReLU MLPs (64 units each by default, the paper's Table 2).
+    """N ReLU MLPs with two hidden layers (64 units each by default, the paper's Table 2).
 
-    ``forward`` returns the output; ``forward_with_preactivation`` also the last layer's input
-    to ``tanh`` (for the actor's ``1e-3·mean(pre-activation²)`` regulariser).
+    ``forward`` maps ``x  # [N, B, in]`` to ``[N, B, out]``; ``forward_with_preactivation``
+    also returns the last layer's input to ``tanh`` (for the actor's ``1e-3·mean(pre²)``
+    regulariser). Both take optional ``params  # [N, P]`` in place of the module's own, which
+    is how target networks (plain tensors of the same layout) are evaluated.
     """
 
     def __init__(
         self,
-        num_agents: int,
-        in_features: int,
+        input_mask: torch.Tensor,
         out_features: int,
         *,
         hidden: int = 64,
-        true_in_features: Sequence[int] | None = None,
         tanh_output: bool = False,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(
-            [
-                StackedLinear(
-                    num_agents,
-                    in_features,
-                    hidden,
-                    true_in_features=true_in_features,
-                    generator=generator,
-                ),
-                StackedLinear(num_agents, hidden, hidden, generator=generator),
-                StackedLinear(num_agents, hidden, out_features, generator=generator),
-            ]
+        input_mask = torch.as_tensor(input_mask, dtype=torch.bool).cpu()
+        if input_mask.ndim != 2 or not input_mask.any(dim=1).all():
+            raise ValueError(
+                "input_mask must be [N, in] booleans with at least one used input per agent, "
+                f"got shape {tuple(input_mask.shape)}"
+            )
+        num_agents, in_features = input_mask.shape
+        dims = [in_features, hidden, hidden, out_features]
+        self.shapes = list(zip(dims[:-1], dims[1:]))  # (in, out) per layer
+        self.num_agents, self.tanh_output = num_agents, tanh_output
+        blocks = []
+        for index, (fan_in_max, fan_out) in enumerate(self.shapes):
+            fan_in = input_mask.sum(dim=1) if index == 0 else torch.full((num_agents,), fan_in_max)
+            # nn.Linear's default init, U(−1/√fan_in, 1/√fan_in) for weights and biases
+            bound = fan_in.float().rsqrt()[:, None, None]  # [N, 1, 1]
+            unit = torch.rand(num_agents, fan_in_max + 1, fan_out, generator=generator)
+            values = (2 * unit - 1) * bound
+            if index == 0:
+                values[:, :-1] *= input_mask[:, :, None]
+            blocks.append(values.reshape(num_agents, -1))
+        self.params = nn.Parameter(torch.cat(blocks, dim=1))  # [N, P]
+        self.register_buffer("input_mask", input_mask[:, :, None].float())  # [N, in, 1]
+        # 1 where a parameter is in use: the first layer's rows of unused inputs are 0 here
+        params_mask = torch.ones_like(self.params, dtype=torch.bool)
+        params_mask[:, : in_features * hidden] = (
+            input_mask[:, :, None].expand(-1, -1, hidden).reshape(num_agents, -1)
         )
-        self.tanh_output = tanh_output
+        self.register_buffer("params_mask", params_mask.float())  # [N, P]
+        self.params.register_hook(self._mask_gradient)
 
-    def forward_with_preactivation(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _mask_gradient(self, grad: torch.Tensor) -> torch.Tensor:
+        """Unused weights get no gradient, so they stay exactly zero under any optimiser."""
+        return grad * self.params_mask
+
+    @property
+    def in_features(self) -> int:
+        return self.shapes[0][0]
+
+    def layers(self, params: torch.Tensor | None = None) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(weight [N, in, out], bias [N, 1, out])`` views of ``params`` for each layer."""
+        params = self.params if params is None else params
+        layers, offset = [], 0
+        for fan_in, fan_out in self.shapes:
+            size = (fan_in + 1) * fan_out
+            block = params[:, offset : offset + size].view(self.num_agents, fan_in + 1, fan_out)
+            layers.append((block[:, :fan_in], block[:, fan_in:]))
+            offset += size
+        return layers
+
+    def forward_with_preactivation(
+        self, x: torch.Tensor, params: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """x [N, B, in] -> (output, pre-activation) [N, B, out] each"""
+        *hidden_layers, (weight, bias) = self.layers(params)
         hidden = x
-        for layer in self.layers[:-1]:
-            hidden = torch.relu(layer(hidden))
-        pre = self.layers[-1](hidden)
+        for w, b in hidden_layers:
+            # in place on the product: one fresh [N, B, hidden] tensor per layer, not three
+            hidden = torch.bmm(hidden, w).add_(b).relu_()
+        pre = torch.baddbmm(bias, hidden, weight)
         return (torch.tanh(pre) if self.tanh_output else pre), pre
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.forward_with_preactivation(x)[0]
+    def forward(self, x: torch.Tensor, params: torch.Tensor | None = None) -> torch.Tensor:
+        return self.forward_with_preactivation(x, params)[0]
+
+
+def prefix_mask(sizes: list[int], width: int) -> torch.Tensor:
+    """``[N, width]`` mask using the first ``sizes[i]`` inputs of agent i (zero padding after)."""
+    if not all(0 < size <= width for size in sizes):
+        raise ValueError(f"input sizes must be in 1..{width}, got {sizes}")
+    return torch.arange(width)[None, :] < torch.tensor(sizes)[:, None]
+
+
+def per_agent_clip_(grad: torch.Tensor, max_norm: float) -> torch.Tensor:
+    """Scale each agent's row of ``grad  # [N, P]`` to norm ≤ max_norm, in place, as
+    ``torch.nn.utils.clip_grad_norm_`` does for one network; returns the norms before.  # [N]"""
+    norms = grad.norm(dim=1)
+    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0)[:, None])
+    return norms

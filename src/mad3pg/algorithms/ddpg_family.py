@@ -1,0 +1,252 @@
+"""MAD3PG, MADDPG and DDPG: one learner, three critic views (SPEC §5, the paper's Algorithm 1).
+
+The three methods differ only in which agents critic i sees:
+
+- ``neighbours`` (MAD3PG): agent i and its graph neighbours N_i, ``Q_i(o_{i∪N_i}, a_{i∪N_i})``;
+- ``all`` (MADDPG): every agent, the centralised critic;
+- ``self`` (DDPG): agent i alone, the independent learner.
+
+That choice is data: a boolean ``view  # [N, N]`` (``view[i, j]``: critic i sees agent j)
+turned into the critic's input mask over the joint input ``[o_1..o_N, a_1..a_N]``. Every
+critic reads the same joint vector and its zero weights drop what it must not see, so one
+batched network and one update serve all three methods.
+
+Shapes: B transitions in a batch, N agents, D padded observation size, A = 2 action size,
+K = N·(D + A) joint input size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from mad3pg.buffers import Transitions
+from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
+from mad3pg.topology import Topology
+
+CRITIC_VIEWS = ("neighbours", "all", "self")
+OTHER_ACTIONS = ("buffer", "current")
+ACTION_SIZE = 2
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """Hyperparameters of the DDPG family. Defaults are the paper's Table 2 and the MADDPG
+    reference code's schedule that the paper follows (SPEC §5)."""
+
+    lr_actor: float = 0.01
+    """Adam learning rate of the actors."""
+    lr_critic: float = 0.01
+    """Adam learning rate of the critics."""
+    gamma: float = 0.95
+    """Discount factor."""
+    tau: float = 0.01
+    """Polyak rate of the target networks, applied after every update."""
+    batch_size: int = 1024
+    """Transitions per update."""
+    buffer_size: int = 1_000_000
+    """Replay capacity (FIFO)."""
+    hidden: int = 64
+    """Units in each of the two hidden ReLU layers of actors and critics."""
+    update_every: int = 100
+    """One update of every agent per this many environment transitions (all copies counted)."""
+    learning_starts: int | None = None
+    """Transitions collected before the first update; None: batch_size × episode_length."""
+    grad_clip: float = 0.5
+    """Gradient norm limit, per agent and per network (actor, critic)."""
+    actor_reg: float = 1e-3
+    """Weight of mean(pre-activation²) of the actor's tanh in its loss (MADDPG code)."""
+    noise_std: float = 0.1
+    """σ of the Gaussian exploration noise added to actions in [-1, 1] (then clipped)."""
+    noise_std_final: float | None = None
+    """If set, σ decays linearly from noise_std to this over the training episodes."""
+    other_actions: str = "buffer"
+    """Actor step: the other viewed agents' actions from the ``buffer`` (the paper), or from
+    their ``current`` policies (detached, so no gradient reaches the other actors)."""
+
+    def __post_init__(self) -> None:
+        if self.other_actions not in OTHER_ACTIONS:
+            raise ValueError(
+                f"option other_actions must be one of {', '.join(OTHER_ACTIONS)}, "
+                f"got {self.other_actions!r}"
+            )
+        for name in ("batch_size", "buffer_size", "hidden", "update_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"option {name} must be a positive integer, got {value!r}")
+        for name in ("lr_actor", "lr_critic", "grad_clip"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"option {name} must be positive, got {getattr(self, name)!r}")
+        if not 0 <= self.gamma <= 1:
+            raise ValueError(f"option gamma must be in [0, 1], got {self.gamma!r}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"option tau must be in (0, 1], got {self.tau!r}")
+        for name in ("actor_reg", "noise_std"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"option {name} must be non-negative, got {getattr(self, name)!r}")
+        if self.noise_std_final is not None and not self.noise_std_final >= 0:
+            raise ValueError("option noise_std_final must be non-negative or None")
+        if self.learning_starts is not None and self.learning_starts < 1:
+            raise ValueError("option learning_starts must be positive or None")
+
+
+def critic_view(topology: Topology, view: str) -> torch.Tensor:
+    """``view[i, j]``: critic i sees agent j's observation and action.  # [N, N] bool"""
+    n = topology.num_agents
+    if view == "neighbours":  # MAD3PG: {i} ∪ N_i, N_i = {j : α_ij > 0}
+        return (topology.adjacency() > 0) | torch.eye(n, dtype=torch.bool)
+    if view == "all":  # MADDPG
+        return torch.ones(n, n, dtype=torch.bool)
+    if view == "self":  # DDPG
+        return torch.eye(n, dtype=torch.bool)
+    raise ValueError(f"critic view must be one of {', '.join(CRITIC_VIEWS)}, got {view!r}")
+
+
+def critic_input_mask(view: torch.Tensor, obs_sizes: list[int], obs_dim: int) -> torch.Tensor:
+    """Which entries of the joint input ``[o_1..o_N, a_1..a_N]`` critic i uses.  # [N, K]"""
+    used_obs = prefix_mask(obs_sizes, obs_dim)  # [N, D]: agent j's real (unpadded) entries
+    obs_part = view[:, :, None] & used_obs[None]  # [N, N, D]
+    action_part = view[:, :, None].expand(-1, -1, ACTION_SIZE)  # [N, N, A]
+    n = view.shape[0]
+    return torch.cat([obs_part.reshape(n, -1), action_part.reshape(n, -1)], dim=1)
+
+
+def joint_input(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """obs [B, N, D], actions [B, N, A] -> the joint critic input ``[o_1..o_N, a_1..a_N]``
+    shared by every critic.  # [N, B, K] (an expanded view)"""
+    batch, n = obs.shape[:2]
+    joint = torch.cat([obs.reshape(batch, -1), actions.reshape(batch, -1)], dim=1)
+    return joint.expand(n, -1, -1)
+
+
+def own_action_slots(n: int, obs_dim: int, device: torch.device) -> torch.Tensor:
+    """``slots[i] @ x`` writes agent i's action into its place in the joint input.  # [N, A, K]"""
+    slots = torch.zeros(n, ACTION_SIZE, n * (obs_dim + ACTION_SIZE), device=device)
+    for i in range(n):
+        start = n * obs_dim + i * ACTION_SIZE
+        slots[i, :, start : start + ACTION_SIZE] = torch.eye(ACTION_SIZE)
+    return slots
+
+
+class DDPGFamily:
+    """N actors ``μ_i(o_i)`` and N critics under one critic view, stacked (see networks.py)."""
+
+    def __init__(
+        self,
+        topology: Topology,
+        obs_sizes: list[int],
+        obs_dim: int,
+        view: str,
+        config: DDPGConfig | None = None,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self.config = config or DDPGConfig()
+        self.device = torch.device(device)
+        self.view_name = view
+        self.view = critic_view(topology, view)  # [N, N]
+        n, hidden = topology.num_agents, self.config.hidden
+        # weights drawn on the CPU so a seed gives the same networks on every device
+        self.actor = StackedMLP(
+            prefix_mask(obs_sizes, obs_dim),
+            ACTION_SIZE,
+            hidden=hidden,
+            tanh_output=True,
+            generator=generator,
+        ).to(self.device)
+        self.critic = StackedMLP(
+            critic_input_mask(self.view, obs_sizes, obs_dim), 1, hidden=hidden, generator=generator
+        ).to(self.device)
+        self.actor_target = self.actor.params.detach().clone()  # [N, P_actor]
+        self.critic_target = self.critic.params.detach().clone()  # [N, P_critic]
+        self.actor_optimizer = torch.optim.Adam([self.actor.params], lr=self.config.lr_actor)
+        self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=self.config.lr_critic)
+        self.own_action_slots = own_action_slots(n, obs_dim, self.device)
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: torch.Tensor,
+        noise_std: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Decentralised actions ``a_i = μ_i(o_i)`` (+ Gaussian noise, clipped).  obs [E, N, D]
+        -> [E, N, A]"""
+        actions = self.actor(obs.transpose(0, 1)).transpose(0, 1)
+        if noise_std > 0:
+            noise = torch.randn(
+                actions.shape, generator=generator, device=actions.device, dtype=actions.dtype
+            )
+            actions = (actions + noise_std * noise).clamp_(-1.0, 1.0)
+        return actions
+
+    def update(self, batch: Transitions) -> dict[str, torch.Tensor]:
+        """One update of every agent's critic, then actor, then targets (Algorithm 1)."""
+        cfg = self.config
+        obs = batch.obs.transpose(0, 1)  # [N, B, D]: actor i reads o_i and nothing else
+        with torch.no_grad():
+            # eq. (14): y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'_{i∪N_i}(o'_{i∪N_i}))
+            # next actions from the *target* actors; a time-limit truncation still bootstraps
+            next_actions = self.actor(batch.next_obs.transpose(0, 1), self.actor_target)
+            next_input = joint_input(batch.next_obs, next_actions.transpose(0, 1))
+            q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
+            target = batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
+
+        # eq. (15): L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
+        q = self.critic(joint_input(batch.obs, batch.actions)).squeeze(-1)  # [N, B]
+        critic_loss = (target - q).square().mean(dim=1)  # [N]
+        self._descend(self.critic.params, self.critic_optimizer, critic_loss.sum())
+
+        # eq. (16): actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
+        # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
+        # out of saturation (MADDPG code)
+        actions, pre = self.actor.forward_with_preactivation(obs)  # [N, B, A]
+        if cfg.other_actions == "buffer":
+            others = batch.actions.transpose(0, 1)  # [N, B, A]
+        else:
+            others = actions.detach()
+        critic_input = joint_input(batch.obs, others.transpose(0, 1)) + torch.bmm(
+            actions - others, self.own_action_slots
+        )  # [N, B, K]: critic i's input with a_i replaced by μ_i(o_i)
+        q_policy = self.critic(critic_input).squeeze(-1)  # [N, B]
+        actor_loss = -q_policy.mean(dim=1) + cfg.actor_reg * pre.square().mean(dim=(1, 2))
+        # gradients of the actor loss go to the actors only, never into the critics
+        self._descend(self.actor.params, self.actor_optimizer, actor_loss.sum())
+
+        # θ' ← (1 − τ)·θ' + τ·θ, every agent at once
+        self.actor_target.lerp_(self.actor.params.detach(), cfg.tau)
+        self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "q": q.detach().mean(dim=1),
+        }
+
+    def _descend(self, params: torch.Tensor, optimizer: torch.optim.Optimizer, loss) -> None:
+        """One clipped Adam step of ``params`` alone: the sum of the agents' losses has agent
+        i's gradient in row i, clipped to grad_clip per agent as one network's would be."""
+        (grad,) = torch.autograd.grad(loss, params)
+        per_agent_clip_(grad, self.config.grad_clip)
+        params.grad = grad
+        optimizer.step()
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.params.detach().clone(),
+            "critic": self.critic.params.detach().clone(),
+            "actor_target": self.actor_target.clone(),
+            "critic_target": self.critic_target.clone(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            self.actor.params.copy_(state["actor"])
+            self.critic.params.copy_(state["critic"])
+            self.actor_target.copy_(state["actor_target"])
+            self.critic_target.copy_(state["critic_target"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])

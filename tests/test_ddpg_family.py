@@ -1,0 +1,223 @@
+"""The DDPG-family learner: critic views against the graph, and the update math of Algorithm 1
+against values computed independently here."""
+
+import copy
+
+import pytest
+import torch
+
+from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily, critic_view, joint_input
+from mad3pg.buffers import Transitions
+from mad3pg.env.tracking import TrackingEnv
+from mad3pg.topology import resolve_topology
+
+N5 = resolve_topology("paper-n5-a2")  # 1 ← 3, 2 ← 3 ← 4 ← 5 ← T (0-based: 0←2, 1←2, 2←3, 3←4)
+
+
+def make_learner(view: str, topology=N5, **options) -> DDPGFamily:
+    env = TrackingEnv(topology)
+    return DDPGFamily(
+        topology,
+        env.obs_sizes,
+        env.obs_dim,
+        view,
+        DDPGConfig(**options),
+        generator=torch.Generator().manual_seed(0),
+    )
+
+
+def random_batch(learner: DDPGFamily, batch: int = 16, seed: int = 1) -> Transitions:
+    g = torch.Generator().manual_seed(seed)
+    n = learner.view.shape[0]
+    d = learner.actor.in_features
+    sizes = learner.actor.input_mask[:, :, 0].sum(dim=1).long()
+    obs = torch.randn(batch, n, d, generator=g)
+    next_obs = torch.randn(batch, n, d, generator=g)
+    for i, size in enumerate(sizes.tolist()):  # padding is zero, as the env returns it
+        obs[:, i, size:] = 0
+        next_obs[:, i, size:] = 0
+    return Transitions(
+        obs=obs,
+        actions=torch.rand(batch, n, 2, generator=g) * 2 - 1,
+        rewards=torch.randn(batch, n, generator=g),
+        next_obs=next_obs,
+        terminated=torch.zeros(batch, dtype=torch.bool),
+        truncated=torch.zeros(batch, dtype=torch.bool),
+    )
+
+
+def q_values(learner: DDPGFamily, obs, actions) -> torch.Tensor:
+    return learner.critic(joint_input(obs, actions)).squeeze(-1)  # [N, B]
+
+
+@pytest.mark.parametrize("view", ["neighbours", "all", "self"])
+def test_each_critic_reacts_exactly_to_the_agents_it_views(view):
+    learner = make_learner(view)
+    batch = random_batch(learner)
+    base = q_values(learner, batch.obs, batch.actions)
+    n = N5.num_agents
+    for j in range(n):
+        obs, actions = batch.obs.clone(), batch.actions.clone()
+        size = int(learner.actor.input_mask[j].sum())
+        obs[:, j, :size] += 1.0
+        moved_by_obs = (q_values(learner, obs, batch.actions) - base).abs().amax(dim=1) > 1e-6
+        actions[:, j] = -actions[:, j]
+        moved_by_action = (q_values(learner, batch.obs, actions) - base).abs().amax(dim=1) > 1e-6
+        for i in range(n):
+            if view == "all":
+                sees = True
+            elif view == "self":
+                sees = i == j
+            else:  # MAD3PG: i itself and N_i, read off the graph here, not off the learner
+                sees = i == j or j in N5.neighbours(i)
+            assert bool(moved_by_obs[i]) == sees, (view, i, j)
+            assert bool(moved_by_action[i]) == sees, (view, i, j)
+
+
+def test_views_on_the_paper_graph():
+    top = resolve_topology("paper-n3")  # 2 ← 1 ← T: agent 1 hears 0, agent 2 hears 1
+    expected = torch.tensor([[1, 0, 0], [1, 1, 0], [0, 1, 1]], dtype=torch.bool)
+    assert torch.equal(critic_view(top, "neighbours"), expected)
+    assert critic_view(top, "all").all() and torch.equal(
+        critic_view(top, "self"), torch.eye(3, dtype=torch.bool)
+    )
+    with pytest.raises(ValueError, match="critic view"):
+        critic_view(top, "everyone")
+
+
+def agent_mlp(params_row, net, x, agent, with_preactivation=False):
+    """One agent's network evaluated by hand from its row of the stacked parameters."""
+    layers = net.layers(params_row[None].expand(net.num_agents, -1))
+    (w0, b0), (w1, b1), (w2, b2) = [(w[agent], b[agent]) for w, b in layers]
+    w0 = w0 * net.input_mask[agent]
+    h = torch.relu(x @ w0 + b0)
+    h = torch.relu(h @ w1 + b1)
+    pre = h @ w2 + b2
+    out = torch.tanh(pre) if net.tanh_output else pre
+    return (out, pre) if with_preactivation else out
+
+
+def adam_first_step(grad: torch.Tensor, lr: float = 0.01, eps: float = 1e-8) -> torch.Tensor:
+    """Adam's first step from zero moments: m̂ = g, v̂ = g², so θ moves by lr·g/(|g| + ε)."""
+    return lr * grad / (grad.abs() + eps)
+
+
+def test_critic_target_terminal_and_truncation_by_hand():
+    top = resolve_topology("paper-n3")
+    learner = make_learner("neighbours", top, gamma=0.9)
+    batch = random_batch(learner, batch=6)
+    terminated = torch.tensor([0, 1, 0, 0, 1, 0], dtype=torch.bool)
+    truncated = torch.tensor([0, 0, 1, 0, 0, 1], dtype=torch.bool)
+    batch = batch._replace(terminated=terminated, truncated=truncated)
+    before = copy.deepcopy(learner)
+    learner.update(batch)
+
+    # independent target: target actors of every agent on o', then critic i's target net on
+    # the joint (o', μ'(o')) with the agents outside its view having no weight
+    for i in range(3):
+        next_actions = torch.stack(
+            [
+                agent_mlp(before.actor_target[j], before.actor, batch.next_obs[:, j], j)
+                for j in range(3)
+            ],
+            dim=1,
+        )
+        x = torch.cat([batch.next_obs.reshape(6, -1), next_actions.reshape(6, -1)], dim=1)
+        q_next = agent_mlp(before.critic_target[i], before.critic, x, i).squeeze(-1)
+        y = batch.rewards[:, i] + 0.9 * (~terminated).float() * q_next
+        # truncated rows bootstrap (they equal the formula with q_next), terminated ones do not
+        assert torch.allclose(y[terminated], batch.rewards[terminated, i])
+        assert torch.allclose(y[truncated], batch.rewards[truncated, i] + 0.9 * q_next[truncated])
+
+        # the critic's gradient at the old weights is that of mean_b (Q_i − y_i)², one agent
+        critic_row = before.critic.params[i].detach().clone().requires_grad_()
+        xa = torch.cat([batch.obs.reshape(6, -1), batch.actions.reshape(6, -1)], dim=1)
+        q = agent_mlp(critic_row, before.critic, xa, i).squeeze(-1)
+        (grad,) = torch.autograd.grad((q - y).square().mean(), critic_row)
+        expected = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
+        step = before.critic.params[i].detach() - learner.critic.params[i].detach()
+        assert (expected.abs() > 1e-4).sum() > 100
+        torch.testing.assert_close(step, adam_first_step(expected), atol=1e-5, rtol=0)
+
+
+def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
+    top = resolve_topology("paper-n3")
+    learner = make_learner("all", top)
+    batch = random_batch(learner, batch=8)
+    before = copy.deepcopy(learner)
+    learner.update(batch)
+    critic_after_update = learner.critic.params.detach()
+    for i in range(3):
+        row = before.actor.params[i].detach().clone().requires_grad_()
+        own, pre = agent_mlp(row, before.actor, batch.obs[:, i], i, with_preactivation=True)
+        actions = batch.actions.clone()
+        actions[:, i] = own  # every other action from the buffer
+        x = torch.cat([batch.obs.reshape(8, -1), actions.reshape(8, -1)], dim=1)
+        # the actor steps through the critic as updated in this same update (MADDPG code)
+        q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
+        loss = -q.mean() + 1e-3 * pre.square().mean()
+        (grad,) = torch.autograd.grad(loss, row)
+        grad = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
+        step = before.actor.params[i].detach() - learner.actor.params[i].detach()
+        assert (grad.abs() > 1e-4).sum() > 100
+        torch.testing.assert_close(step, adam_first_step(grad), atol=1e-5, rtol=0)
+
+
+def test_actor_step_leaves_the_critics_alone():
+    learner = make_learner("neighbours")
+    batch = random_batch(learner)
+    learner.critic_optimizer.step = lambda: None  # freeze the critic step only
+    critic_before = learner.critic.params.detach().clone()
+    learner.update(batch)
+    assert torch.equal(learner.critic.params.detach(), critic_before)
+    assert learner.critic.params.grad is not None
+
+
+def test_targets_move_by_polyak_tau():
+    learner = make_learner("self", tau=0.25)
+    before_target = learner.actor_target.clone()
+    learner.update(random_batch(learner))
+    expected = 0.75 * before_target + 0.25 * learner.actor.params.detach()
+    torch.testing.assert_close(learner.actor_target, expected)
+
+
+def test_current_policy_option_uses_the_other_actors_without_their_gradients():
+    learner = make_learner("all", other_actions="current")
+    batch = random_batch(learner)
+    learner.update(batch)  # runs; the gradient isolation is checked below by hand
+    obs = batch.obs.transpose(0, 1)
+    actions, _ = learner.actor.forward_with_preactivation(obs)
+    others = actions.detach()
+    x = joint_input(batch.obs, others.transpose(0, 1)) + torch.bmm(
+        actions - others, learner.own_action_slots
+    )
+    q = learner.critic(x).squeeze(-1)
+    (grad,) = torch.autograd.grad(q[0].sum(), learner.actor.params)
+    assert grad[0].abs().sum() > 0 and (grad[1:] == 0).all()
+
+
+def test_gradient_clip_is_per_agent():
+    from mad3pg.networks import per_agent_clip_
+
+    grad = torch.tensor([[3.0, 4.0], [0.3, 0.4]])
+    norms = per_agent_clip_(grad, 0.5)
+    torch.testing.assert_close(norms, torch.tensor([5.0, 0.5]))
+    torch.testing.assert_close(grad[0], torch.tensor([0.3, 0.4]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(grad[1], torch.tensor([0.3, 0.4]), atol=1e-5, rtol=0)
+
+
+def test_actions_are_bounded_and_noise_is_seeded():
+    learner = make_learner("neighbours")
+    obs = random_batch(learner).obs
+    clean = learner.act(obs)
+    assert clean.shape == (16, 5, 2) and clean.abs().max() <= 1
+    a = learner.act(obs, 0.5, torch.Generator().manual_seed(3))
+    b = learner.act(obs, 0.5, torch.Generator().manual_seed(3))
+    assert torch.equal(a, b) and not torch.equal(a, clean) and a.abs().max() <= 1
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match="other_actions"):
+        DDPGConfig(other_actions="mine")
+    with pytest.raises(ValueError, match="tau"):
+        DDPGConfig(tau=0.0)
