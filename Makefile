@@ -18,11 +18,12 @@ test: $(STAMP)
 
 # The main job on its built-in defaults.
 run: $(STAMP)
-	$(BIN)/mad3pg render --out results/random_episode.png --overwrite
+	$(BIN)/mad3pg train --out runs/main --overwrite --progress
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,bench]'
 	$(BIN)/python benchmarks/env_throughput.py
+	$(BIN)/python benchmarks/train_throughput.py
 
 clean:
 	rm -rf $(VENV)

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import inspect
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -13,6 +17,9 @@ import torch
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import ACTION_MODES, TrackingEnv
 from mad3pg.topology import TopologyError
+
+# options of the config dataclasses that the train command does not expose as flags
+_HIDDEN_OPTIONS = {"actions"}  # the DDPG family acts in the continuous mode only
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -45,6 +52,110 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (the convention of our configs)."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr):
+            if isinstance(following.value, ast.Constant) and isinstance(node.target, ast.Name):
+                docs[node.target.id] = " ".join(str(following.value.value).split())
+    return docs
+
+
+def _optional(kind):
+    def parse(text: str):
+        return None if text.lower() == "none" else kind(text)
+
+    parse.__name__ = kind.__name__  # argparse names the type in its errors
+    return parse
+
+
+_TYPES = {
+    "int": int,
+    "float": float,
+    "str": str,
+    "int | None": _optional(int),
+    "float | None": _optional(float),
+    "str | Topology": str,
+}
+
+
+def _add_config_options(parser: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
+    """One ``--flag`` per dataclass field, its docstring as help, absent unless given."""
+    group = parser.add_argument_group(title)
+    docs = _field_docs(cls)
+    for field in dataclasses.fields(cls):
+        if field.name in skip or field.name in _HIDDEN_OPTIONS:
+            continue
+        flag = "--" + field.name.replace("_", "-")
+        default = field.default if field.default is not dataclasses.MISSING else None
+        help_text = f"{docs.get(field.name, '')} (default: {default})".replace("%", "%%").replace(
+            "``", ""
+        )
+        if field.type == "bool":
+            group.add_argument(
+                flag,
+                action=argparse.BooleanOptionalAction,
+                default=argparse.SUPPRESS,
+                help=help_text,
+            )
+        else:
+            group.add_argument(
+                flag,
+                type=_TYPES[field.type],
+                default=argparse.SUPPRESS,
+                help=help_text,
+                metavar=field.name.upper(),
+            )
+
+
+def _config_options(args: argparse.Namespace) -> dict:
+    own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
+    return {k: v for k, v in vars(args).items() if k not in own}
+
+
+def _train(args: argparse.Namespace) -> int:
+    from mad3pg.training import train
+    from mad3pg.training.config import config_from_options
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    options = _config_options(args)
+    if args.resume:
+        if args.out is None:
+            raise ValueError("--resume needs --out DIR, the run folder to continue")
+        if options:
+            given = ", ".join("--" + name.replace("_", "-") for name in sorted(options))
+            raise ValueError(f"--resume takes every option from DIR/config.json; drop {given}")
+        config = None
+    else:
+        config = config_from_options(options)
+    run_dir = train(
+        config, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress
+    )
+    result = json.loads((run_dir / "eval.json").read_text())
+    print(
+        f"wrote {run_dir}: tracking reward {result['tracking_reward']:.4f} over "
+        f"{result['episodes']} evaluation episodes, {result['wall_seconds']:.0f} s"
+    )
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from mad3pg.training import evaluate_run
+
+    result, path = evaluate_run(
+        args.run_dir, args.episodes, args.seed, out=args.out, overwrite=args.overwrite
+    )
+    print(
+        f"wrote {path}: tracking reward {result['tracking_reward']:.4f}, "
+        f"E(r) {result['episode_reward_mean']:.4g}, D(r) {result['episode_reward_var']:.3g}, "
+        f"final distance {result['final_distance_mean']:.3f} ({result['episodes']} episodes)"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mad3pg",
@@ -71,6 +182,55 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--actions", default="continuous", choices=ACTION_MODES)
     render.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     render.set_defaults(handler=_render)
+
+    from mad3pg.algorithms.ddpg_family import DDPGConfig
+    from mad3pg.env.tracking import TrackingConfig
+    from mad3pg.training.config import TrainConfig
+
+    train = commands.add_parser(
+        "train",
+        help="train one run (MAD3PG, MADDPG or DDPG) into a run folder",
+        description="Train one run. Writes DIR/config.json, DIR/metrics.csv (one row per "
+        "episode), DIR/evaluations.csv, checkpoints and, at the end, DIR/eval.json. Defaults "
+        "are the paper's Table 2 on its N = 3 graph.",
+    )
+    train.add_argument(
+        "--out", default=None, help="run folder (default: runs/TOPOLOGY__REWARD__ALGO__seedS)"
+    )
+    train.add_argument("--resume", action="store_true", help="continue the unfinished run in --out")
+    train.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    train.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    train.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar (default: on a terminal only)",
+    )
+    _add_config_options(train, TrainConfig, "run", skip=("env", "learner"))
+    _add_config_options(train, TrackingConfig, "task (SPEC §1-4)")
+    _add_config_options(train, DDPGConfig, "algorithm (SPEC §5, paper Table 2)")
+    train.set_defaults(handler=_train)
+
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="evaluate a run's final policy, writing eval.json",
+        description="Run the policy of a finished run deterministically on a fixed set of "
+        "episode starts and write tracking_reward (Table 3), episode_reward_mean and "
+        "episode_reward_var (Table 4's E(r), D(r)), final_distance_mean and per-agent figures.",
+    )
+    evaluate.add_argument("run_dir", help="the run folder")
+    evaluate.add_argument(
+        "--episodes", type=int, default=None, help="evaluation episodes (default: the run's, 1000)"
+    )
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="episode e starts from (seed, e) (default: the run's)",
+    )
+    evaluate.add_argument("--out", default=None, help="JSON file (default: RUN_DIR/eval.json)")
+    evaluate.add_argument("--overwrite", action="store_true", help="replace a different eval.json")
+    evaluate.set_defaults(handler=_evaluate)
     return parser
 
 
@@ -79,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
-    except (ValueError, TopologyError) as error:
+    except (ValueError, TopologyError, FileNotFoundError) as error:
         print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,71 @@
+"""Deterministic evaluation of a policy on a fixed set of episode starts (SPEC §6).
+
+All evaluation episodes run at once, one env copy each. The figures are those of the paper:
+the *tracking reward* (Table 3) is the mean of the private reward r_i of eq. (9) over agents
+and steps, whatever reward the policy was trained on; Table 4's E(r) and D(r) are the mean and
+the variance over episodes of each episode's tracking reward.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.topology import Topology
+
+Policy = Callable[[torch.Tensor], torch.Tensor]  # obs [E, N, D] -> actions [E, N, A]
+
+
+@torch.no_grad()
+def evaluate_policy(
+    policy: Policy,
+    topology: Topology,
+    env_config: TrackingConfig,
+    episodes: int,
+    seed: int,
+    device: str | torch.device = "cpu",
+) -> dict:
+    """Run ``episodes`` episodes, episode e from the env seeded with (seed, e), and summarise.
+
+    Returns the ``eval.json`` layout: ``tracking_reward``, ``episode_reward_mean``,
+    ``episode_reward_var`` (unbiased, over episodes), ``final_distance_mean`` (each tracker's
+    distance to the target after the last step, averaged), ``per_agent`` and the settings.
+    """
+    env = TrackingEnv(topology, num_envs=episodes, device=device, config=env_config)
+    obs = env.reset(seed=seed)
+    reward_sum = torch.zeros(episodes, env.num_agents, device=env.device)  # [E, N]
+    for _ in range(env.episode_length):
+        obs, _, _, _, info = env.step(policy(obs))
+        reward_sum += info["private_reward"]
+    per_step = reward_sum / env.episode_length  # [E, N]: each agent's tracking reward
+    episode_reward = per_step.mean(dim=1)  # [E]
+    final_distance = info["distance"]  # [E, N]
+    variance = episode_reward.var().item() if episodes > 1 else 0.0
+    return {
+        "tracking_reward": episode_reward.mean().item(),
+        "episode_reward_mean": episode_reward.mean().item(),
+        "episode_reward_var": variance,
+        "final_distance_mean": final_distance.mean().item(),
+        "per_agent": [
+            {
+                "agent": i,
+                "tracking_reward": per_step[:, i].mean().item(),
+                "final_distance_mean": final_distance[:, i].mean().item(),
+            }
+            for i in range(env.num_agents)
+        ],
+        "episodes": episodes,
+        "seed": seed,
+    }
+
+
+def random_policy(generator: torch.Generator) -> Policy:
+    """Uniform actions in [-1, 1]²: the floor every learner must beat."""
+
+    def act(obs: torch.Tensor) -> torch.Tensor:
+        shape = (*obs.shape[:2], 2)
+        return torch.rand(shape, generator=generator, device=obs.device) * 2 - 1
+
+    return act

@@ -1,0 +1,415 @@
+"""The off-policy training loop: E env copies, a transition-counted update schedule, periodic
+evaluation, per-episode metrics, atomic checkpoints and exact resume.
+
+A run folder holds:
+
+- ``config.json``: the full ``TrainConfig`` (the graph itself included);
+- ``metrics.csv``: one row per training episode (columns in ``METRIC_COLUMNS``);
+- ``evaluations.csv``: one row per periodic deterministic evaluation;
+- ``checkpoint.pt``: the latest full state (networks, optimisers, replay, RNG, counters);
+- ``policies/episode_XXXXXX.pt``: actor weights every ``snapshot_every`` episodes;
+- ``eval.json``: the final evaluation; its presence marks the run as finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from mad3pg.algorithms.ddpg_family import ACTION_SIZE, DDPGFamily
+from mad3pg.buffers import ReplayBuffer, Transitions
+from mad3pg.env.rng import mix32_int
+from mad3pg.env.tracking import TrackingEnv
+from mad3pg.evaluation import evaluate_policy
+from mad3pg.training.config import TrainConfig
+
+RUN_FILES = ("config.json", "metrics.csv", "evaluations.csv", "checkpoint.pt", "eval.json")
+EVALUATION_COLUMNS = (
+    "episode",
+    "tracking_reward",
+    "episode_reward_var",
+    "final_distance_mean",
+    "wall_seconds",
+)
+
+
+def metric_columns(num_agents: int) -> list[str]:
+    return [
+        "episode",
+        "transitions",
+        "updates",
+        "reward_mean",
+        *(f"reward_agent_{i}" for i in range(num_agents)),
+        "distance_mean",
+        "wall_seconds",
+    ]
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be used as asked (finished, unfinished, or not a run)."""
+
+
+def default_run_dir(config: TrainConfig) -> Path:
+    return Path("runs") / (
+        f"{config.graph.name}__{config.env.reward}__{config.algo}__seed{config.seed}"
+    )
+
+
+def train(
+    config: TrainConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool | None = None,
+    stop_after_episodes: int | None = None,
+) -> Path:
+    """Train one run into the folder ``out`` and return it.
+
+    ``resume``: continue the unfinished run in ``out`` from its checkpoint (its saved config is
+    used; ``config`` must then be None or equal to it). ``overwrite``: replace whatever run is
+    in ``out``. ``progress``: show a progress bar (None: only on a terminal).
+    ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
+    (used to test resuming).
+    """
+    if resume and overwrite:
+        raise RunFolderError("choose one of resume and overwrite")
+    if resume:
+        if out is None:
+            raise RunFolderError("resume needs the run folder to continue")
+        run_dir = Path(out)
+        saved = _load_run_config(run_dir)
+        if config is not None and config.to_dict() != saved.to_dict():
+            raise RunFolderError(f"{run_dir} was started with another config; resume uses its own")
+        config = saved
+        if (run_dir / "eval.json").exists():
+            raise RunFolderError(f"{run_dir} holds a finished run; there is nothing to resume")
+        if not (run_dir / "checkpoint.pt").exists():
+            raise RunFolderError(f"{run_dir} has no checkpoint to resume from")
+    else:
+        config = config or TrainConfig()
+        run_dir = Path(out) if out is not None else default_run_dir(config)
+        _prepare_fresh(run_dir, overwrite)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        config.save(run_dir / "config.json")
+    return _Trainer(config, run_dir).run(resume, progress, stop_after_episodes)
+
+
+def _load_run_config(run_dir: Path) -> TrainConfig:
+    path = run_dir / "config.json"
+    if not path.exists():
+        raise RunFolderError(f"{run_dir} is not a run folder (no config.json)")
+    return TrainConfig.load(path)
+
+
+def _prepare_fresh(run_dir: Path, overwrite: bool) -> None:
+    present = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if (run_dir / "policies").exists():
+        present.append("policies/")
+    if not present:
+        return
+    if not overwrite:
+        state = "a finished run" if "eval.json" in present else "an unfinished run"
+        hint = "" if "eval.json" in present else " or --resume to continue it"
+        raise RunFolderError(
+            f"{run_dir} already holds {state} ({', '.join(present)}); "
+            f"pass --overwrite to replace it{hint}"
+        )
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    shutil.rmtree(run_dir / "policies", ignore_errors=True)
+
+
+def round_seed(seed: int, round_index: int) -> int:
+    """The env seed of the ``round_index``-th batch of E training episodes."""
+    return mix32_int((seed << 40) | (round_index << 1) | 1)
+
+
+class _Trainer:
+    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+        self.config, self.run_dir = config, run_dir
+        graph, device = config.graph, torch.device(config.device)
+        self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
+        self.learner = DDPGFamily(
+            graph,
+            self.env.obs_sizes,
+            self.env.obs_dim,
+            config.critic_view,
+            config.learner,
+            device=device,
+            generator=torch.Generator().manual_seed(config.seed),
+        )
+        self.buffer = ReplayBuffer(
+            config.learner.buffer_size,
+            self.env.num_agents,
+            self.env.obs_dim,
+            (ACTION_SIZE,),
+            device=device,
+        )
+        # exploration noise and replay sampling; its state is checkpointed
+        self.generator = torch.Generator(device).manual_seed(mix32_int(config.seed))
+        self.columns = metric_columns(self.env.num_agents)
+        self.episode = self.transitions = self.updates = 0
+        self.wall_offset = 0.0  # seconds spent before a resume
+
+    # -- schedule ----------------------------------------------------------------------
+    def updates_due(self) -> int:
+        """Updates owed after ``transitions``: one per ``update_every`` transitions from
+        ``learning_starts`` on, the MADDPG code's schedule, independent of E."""
+        every, start = self.config.learner.update_every, self.config.learning_starts
+        if self.transitions < start:
+            return 0
+        return self.transitions // every - (start - 1) // every
+
+    def noise_std(self) -> float:
+        cfg = self.config.learner
+        if cfg.noise_std_final is None:
+            return cfg.noise_std
+        fraction = self.episode / self.config.episodes
+        return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * fraction
+
+    # -- the loop ----------------------------------------------------------------------
+    def run(self, resume: bool, progress: bool | None, stop_after: int | None) -> Path:
+        cfg = self.config
+        if resume:
+            self._load_checkpoint()
+        else:
+            self._write_header("metrics.csv", self.columns)
+            self._write_header("evaluations.csv", EVALUATION_COLUMNS)
+        self.started = time.perf_counter()
+        bar = tqdm(
+            total=cfg.episodes,
+            initial=self.episode,
+            unit="ep",
+            disable=(not progress) if progress is not None else None,
+            desc=f"{cfg.algo} {cfg.graph.name}",
+        )
+        with bar:
+            while self.episode < cfg.episodes:
+                rows = self._train_round(self.episode // cfg.num_envs)
+                self._append_rows("metrics.csv", rows)
+                previous, self.episode = self.episode, self.episode + cfg.num_envs
+                bar.update(cfg.num_envs)
+                bar.set_postfix(reward=f"{rows[-1][3]:.4f}", updates=self.updates)
+                self._periodic(previous)
+                if stop_after is not None and self.episode >= stop_after:
+                    return self.run_dir
+        result = self.evaluate(cfg.final_eval_episodes)
+        result.update(
+            algo=cfg.algo,
+            topology=cfg.graph.name,
+            reward_scheme=cfg.env.reward,
+            training_episodes=self.episode,
+            training_seed=cfg.seed,
+            policy_episode=self.episode,
+            wall_seconds=self.wall_seconds(),
+        )
+        _atomic_write_text(self.run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
+        return self.run_dir
+
+    def _train_round(self, round_index: int) -> list[list]:
+        """E episodes in lock-step; updates interleaved as the transition count requires."""
+        env, cfg = self.env, self.config
+        obs = env.reset(seed=round_seed(cfg.seed, round_index))
+        reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
+        distance_sum = torch.zeros_like(reward_sum)
+        sigma = self.noise_std()
+        for _ in range(env.episode_length):
+            actions = self.learner.act(obs, sigma, self.generator)  # [E, N, A]
+            next_obs, rewards, terminated, truncated, info = env.step(actions)
+            self.buffer.add(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
+            reward_sum += info["private_reward"]
+            distance_sum += info["distance"]
+            self.transitions += env.num_envs
+            for _ in range(self.updates_due() - self.updates):
+                self.learner.update(self.buffer.sample(cfg.learner.batch_size, self.generator))
+                self.updates += 1
+            obs = next_obs
+        per_agent = (reward_sum / env.episode_length).cpu()  # [E, N]
+        distance = (distance_sum / env.episode_length).mean(dim=1).cpu()  # [E]
+        wall = round(self.wall_seconds(), 3)
+        return [
+            [
+                self.episode + e + 1,
+                self.transitions,
+                self.updates,
+                per_agent[e].mean().item(),
+                *per_agent[e].tolist(),
+                distance[e].item(),
+                wall,
+            ]
+            for e in range(env.num_envs)
+        ]
+
+    def _periodic(self, previous: int) -> None:
+        """Snapshots, evaluations and checkpoints whose period was crossed by this round."""
+        cfg = self.config
+
+        def crossed(every: int) -> bool:
+            return every > 0 and self.episode // every > previous // every
+
+        if crossed(cfg.snapshot_every) or self.episode == cfg.episodes:
+            self._save_policy()
+        if crossed(cfg.eval_every):
+            result = self.evaluate(cfg.eval_episodes)
+            row = [self.episode, *(result[c] for c in EVALUATION_COLUMNS[1:-1])]
+            self._append_rows("evaluations.csv", [[*row, round(self.wall_seconds(), 3)]])
+        if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
+            self._save_checkpoint()
+
+    def evaluate(self, episodes: int, seed: int | None = None) -> dict:
+        cfg = self.config
+        return evaluate_policy(
+            self.learner.act,
+            cfg.graph,
+            cfg.env,
+            episodes,
+            cfg.eval_seed if seed is None else seed,
+            cfg.device,
+        )
+
+    def wall_seconds(self) -> float:
+        return self.wall_offset + time.perf_counter() - self.started
+
+    # -- files -------------------------------------------------------------------------
+    def _write_header(self, name: str, columns) -> None:
+        with open(self.run_dir / name, "w", newline="") as file:
+            csv.writer(file).writerow(columns)
+
+    def _append_rows(self, name: str, rows: list[list]) -> None:
+        with open(self.run_dir / name, "a", newline="") as file:
+            csv.writer(file).writerows(rows)
+
+    def _save_policy(self) -> None:
+        folder = self.run_dir / "policies"
+        folder.mkdir(exist_ok=True)
+        state = {"episode": self.episode, "actor": self.learner.actor.params.detach().cpu()}
+        _atomic_save(state, folder / f"episode_{self.episode:06d}.pt")
+
+    def _save_checkpoint(self) -> None:
+        state = {
+            "episode": self.episode,
+            "transitions": self.transitions,
+            "updates": self.updates,
+            "wall_seconds": self.wall_seconds(),
+            "learner": self.learner.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+        _atomic_save(state, self.run_dir / "checkpoint.pt")
+
+    def _load_checkpoint(self) -> None:
+        state = torch.load(self.run_dir / "checkpoint.pt", map_location=self.config.device)
+        self.episode, self.transitions = state["episode"], state["transitions"]
+        self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
+        self.learner.load_state_dict(state["learner"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.generator.set_state(state["generator"].cpu())
+        # rows written after the checkpoint belong to the lost stretch and are redone
+        _truncate_rows(self.run_dir / "metrics.csv", self.episode)
+        _truncate_rows(self.run_dir / "evaluations.csv", self.episode)
+        for snapshot in (self.run_dir / "policies").glob("episode_*.pt"):
+            if int(snapshot.stem.split("_")[1]) > self.episode:
+                snapshot.unlink()
+
+
+def _truncate_rows(path: Path, last_episode: int) -> None:
+    """Keep the header and the rows whose first column (the episode) is ≤ last_episode."""
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    kept = [rows[0], *(row for row in rows[1:] if int(row[0]) <= last_episode)]
+    with open(path, "w", newline="") as file:
+        csv.writer(file).writerows(kept)
+
+
+def _atomic_save(state: dict, path: Path) -> None:
+    """Write to a temporary file, then rename: a killed run never leaves half a file."""
+    temporary = path.with_name(path.name + ".tmp")
+    torch.save(state, temporary)
+    os.replace(temporary, path)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
+class TrainedPolicy:
+    """The deterministic actors of a run, ``a_i = μ_i(o_i)``: obs [E, N, D] -> actions [E, N, A]."""
+
+    def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
+        run_dir = Path(run_dir)
+        self.config = _load_run_config(run_dir)
+        snapshots = sorted((run_dir / "policies").glob("episode_*.pt"))
+        if episode is not None:
+            snapshots = [s for s in snapshots if s.name == f"episode_{episode:06d}.pt"]
+        if not snapshots:
+            which = "any" if episode is None else f"episode {episode}'s"
+            raise RunFolderError(f"{run_dir} has no saved policy ({which} snapshot is missing)")
+        state = torch.load(snapshots[-1], map_location=self.config.device)
+        self.episode = state["episode"]
+        env = TrackingEnv(self.config.graph, config=self.config.env)
+        self.learner = DDPGFamily(
+            self.config.graph,
+            env.obs_sizes,
+            env.obs_dim,
+            self.config.critic_view,
+            self.config.learner,
+            device=self.config.device,
+        )
+        with torch.no_grad():
+            self.learner.actor.params.copy_(state["actor"])
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.learner.act(obs)
+
+
+def load_policy(run_dir: str | Path, episode: int | None = None) -> TrainedPolicy:
+    """The run's latest saved actors, or those saved after ``episode`` training episodes."""
+    return TrainedPolicy(run_dir, episode)
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    episodes: int | None = None,
+    seed: int | None = None,
+    out: str | Path | None = None,
+    overwrite: bool = False,
+) -> tuple[dict, Path]:
+    """Evaluate a run's final policy and write the result (default ``run_dir/eval.json``).
+
+    A finished run's ``eval.json`` is rewritten only when the request matches it (the same
+    episodes and seed give the same numbers) or with ``overwrite``; an unfinished run's
+    evaluation must go to another file (``out``), since ``eval.json`` marks a run finished.
+    """
+    run_dir = Path(run_dir)
+    policy = load_policy(run_dir)
+    config = policy.config
+    episodes = config.final_eval_episodes if episodes is None else episodes
+    seed = config.eval_seed if seed is None else seed
+    path = Path(out) if out is not None else run_dir / "eval.json"
+    previous = json.loads(path.read_text()) if path.exists() else None
+    if out is None and previous is None:
+        raise RunFolderError(
+            f"{run_dir} is unfinished (no eval.json); pass --out FILE to evaluate its latest "
+            f"policy (episode {policy.episode}) without marking it finished"
+        )
+    if previous is not None and not overwrite:
+        if (previous.get("episodes"), previous.get("seed")) != (episodes, seed):
+            raise RunFolderError(
+                f"{path} holds an evaluation with episodes={previous.get('episodes')} and "
+                f"seed={previous.get('seed')}; pass --overwrite to replace it"
+            )
+    result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
+    kept = {k: v for k, v in (previous or {}).items() if k not in result}
+    result = {**result, **kept, "policy_episode": policy.episode}
+    _atomic_write_text(path, json.dumps(result, indent=2) + "\n")
+    return result, path

@@ -1,0 +1,229 @@
+"""The training loop, run folders, checkpoints, resume, evaluation and the CLI around them."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from mad3pg.cli import main
+from mad3pg.env.tracking import TrackingEnv
+from mad3pg.evaluation import evaluate_policy, random_policy
+from mad3pg.training import RunFolderError, TrainConfig, evaluate_run, load_policy, train
+from mad3pg.training.config import config_from_options
+
+TINY = dict(
+    episodes=40,
+    num_envs=10,
+    batch_size=64,
+    learning_starts=500,
+    buffer_size=3000,
+    update_every=20,
+    eval_every=20,
+    eval_episodes=8,
+    final_eval_episodes=16,
+    checkpoint_every=20,
+    snapshot_every=20,
+)
+
+
+def tiny(**options) -> TrainConfig:
+    return config_from_options({**TINY, **options})
+
+
+def rows(path, drop=("wall_seconds",)):
+    with open(path, newline="") as file:
+        table = list(csv.DictReader(file))
+    return [{k: v for k, v in row.items() if k not in drop} for row in table]
+
+
+def test_run_folder_layout_and_metrics(tmp_path):
+    run = train(tiny(), tmp_path / "run", progress=False)
+    assert {p.name for p in run.iterdir()} >= {
+        "config.json",
+        "metrics.csv",
+        "evaluations.csv",
+        "checkpoint.pt",
+        "eval.json",
+        "policies",
+    }
+    metrics = rows(run / "metrics.csv", drop=())
+    assert [int(r["episode"]) for r in metrics] == list(range(1, 41))
+    assert list(metrics[0]) == [
+        "episode",
+        "transitions",
+        "updates",
+        "reward_mean",
+        "reward_agent_0",
+        "reward_agent_1",
+        "reward_agent_2",
+        "distance_mean",
+        "wall_seconds",
+    ]
+    # 10 copies × 100 steps per round; updates every 20 transitions from the 500th on
+    assert [int(metrics[i]["transitions"]) for i in (0, 10, 39)] == [1000, 2000, 4000]
+    assert int(metrics[0]["updates"]) == 1000 // 20 - 499 // 20
+    assert int(metrics[-1]["updates"]) == 4000 // 20 - 499 // 20
+    first = metrics[0]
+    per_agent = [float(first[f"reward_agent_{i}"]) for i in range(3)]
+    assert float(first["reward_mean"]) == pytest.approx(sum(per_agent) / 3, rel=1e-5)
+    assert [int(r["episode"]) for r in rows(run / "evaluations.csv")] == [20, 40]
+    assert sorted(p.name for p in (run / "policies").iterdir()) == [
+        "episode_000020.pt",
+        "episode_000040.pt",
+    ]
+    result = json.loads((run / "eval.json").read_text())
+    for key in ("tracking_reward", "episode_reward_mean", "episode_reward_var"):
+        assert isinstance(result[key], float)
+    assert result["episodes"] == 16 and len(result["per_agent"]) == 3
+    assert result["tracking_reward"] == pytest.approx(
+        sum(a["tracking_reward"] for a in result["per_agent"]) / 3, rel=1e-5
+    )
+    assert TrainConfig.load(run / "config.json").to_dict() == tiny().to_dict()
+
+
+def test_same_seed_same_metrics_and_another_seed_differs(tmp_path):
+    a = train(tiny(), tmp_path / "a", progress=False)
+    b = train(tiny(), tmp_path / "b", progress=False)
+    c = train(tiny(seed=1), tmp_path / "c", progress=False)
+    assert rows(a / "metrics.csv") == rows(b / "metrics.csv")
+    assert rows(a / "metrics.csv") != rows(c / "metrics.csv")
+    assert rows(a / "evaluations.csv") == rows(b / "evaluations.csv")
+
+
+def test_resume_after_a_stop_gives_the_uninterrupted_run(tmp_path):
+    whole = train(tiny(), tmp_path / "whole", progress=False)
+    # killed after 30 episodes: its last checkpoint is at 20, rows 21-30 were written after it
+    part = train(tiny(), tmp_path / "part", progress=False, stop_after_episodes=30)
+    assert len(rows(part / "metrics.csv")) == 30 and not (part / "eval.json").exists()
+    with pytest.raises(RunFolderError, match="--resume"):
+        train(tiny(), part, progress=False)
+    train(None, part, resume=True, progress=False)
+    assert rows(part / "metrics.csv") == rows(whole / "metrics.csv")
+    assert rows(part / "evaluations.csv") == rows(whole / "evaluations.csv")
+    done = json.loads((part / "eval.json").read_text())
+    expected = json.loads((whole / "eval.json").read_text())
+    assert done["tracking_reward"] == expected["tracking_reward"]
+    assert done["per_agent"] == expected["per_agent"]
+
+
+def test_checkpoint_reload_gives_identical_actions(tmp_path):
+    run = train(tiny(episodes=20, snapshot_every=0), tmp_path / "run", progress=False)
+    state = torch.load(run / "checkpoint.pt")
+    policy = load_policy(run)
+    assert torch.equal(policy.learner.actor.params.detach(), state["learner"]["actor"])
+    obs = TrackingEnv("paper-n3", num_envs=5).reset(seed=3)
+    again = load_policy(run)
+    assert torch.equal(policy(obs), again(obs))
+    assert policy(obs).shape == (5, 3, 2)
+
+
+def test_finished_runs_are_not_overwritten(tmp_path):
+    run = train(tiny(episodes=20), tmp_path / "run", progress=False)
+    before = (run / "metrics.csv").read_text()
+    with pytest.raises(RunFolderError, match="--overwrite"):
+        train(tiny(episodes=20), run, progress=False)
+    assert (run / "metrics.csv").read_text() == before
+    with pytest.raises(RunFolderError, match="nothing to resume"):
+        train(None, run, resume=True, progress=False)
+    train(tiny(episodes=20, seed=4), run, overwrite=True, progress=False)
+    assert (run / "metrics.csv").read_text() != before
+
+
+def test_evaluate_run_reproduces_and_protects_eval_json(tmp_path):
+    run = train(tiny(episodes=20), tmp_path / "run", progress=False)
+    written = json.loads((run / "eval.json").read_text())
+    result, path = evaluate_run(run)  # same episodes and seed: the same numbers again
+    assert path == run / "eval.json" and result["tracking_reward"] == written["tracking_reward"]
+    with pytest.raises(RunFolderError, match="--overwrite"):
+        evaluate_run(run, episodes=5)
+    result, path = evaluate_run(run, episodes=5, seed=7, out=tmp_path / "other.json")
+    assert json.loads(path.read_text())["episodes"] == 5
+
+
+def test_bad_config_values_name_the_option():
+    with pytest.raises(ValueError, match="multiple of num_envs"):
+        tiny(episodes=45)
+    with pytest.raises(ValueError, match="unknown option 'learning_rate'"):
+        config_from_options({"learning_rate": 0.1})
+    with pytest.raises(ValueError, match="algo"):
+        tiny(algo="ppo2")
+    with pytest.raises(ValueError, match="continuous"):
+        tiny(actions="discrete")
+
+
+def test_cli_train_evaluate_and_errors(tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+    code = main(["train", "--algo", "ddpg", "--reward", "shared", "--out", str(out), *args])
+    assert code == 0 and "tracking reward" in capsys.readouterr().out
+    config = TrainConfig.load(out / "config.json")
+    assert (
+        config.algo == "ddpg" and config.env.reward == "shared" and config.learner.batch_size == 64
+    )
+    assert main(["train", "--out", str(out), *args]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(out), "--seed", "3"]) == 2
+    assert "drop --seed" in capsys.readouterr().err
+    assert main(["evaluate", str(out), "--episodes", "4", "--out", str(tmp_path / "e.json")]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 4
+    assert main(["train", "--topology", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown topology" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("algo", ["mad3pg", "maddpg", "ddpg"])
+def test_every_critic_view_trains_on_n5(tmp_path, algo):
+    run = train(
+        tiny(algo=algo, topology="paper-n5-a1", episodes=20), tmp_path / algo, progress=False
+    )
+    assert len(json.loads((run / "eval.json").read_text())["per_agent"]) == 5
+
+
+def test_learning_beats_random_and_untrained_policies(tmp_path):
+    """A reduced task: one tracker, a slow target, a faster update schedule (see README)."""
+    task = dict(topology="chain-1", target="linear", target_speed=0.2)
+    config = config_from_options(
+        {
+            **task,
+            "episodes": 300,
+            "num_envs": 10,
+            "batch_size": 128,
+            "learning_starts": 2000,
+            "update_every": 10,
+            "eval_every": 0,
+            "snapshot_every": 0,
+            "checkpoint_every": 0,
+            "final_eval_episodes": 200,
+            "seed": 0,
+        }
+    )
+    untrained = train(
+        config_from_options(
+            {
+                **task,
+                "episodes": 10,
+                "num_envs": 10,
+                "learning_starts": 10**9,
+                "final_eval_episodes": 200,
+                "snapshot_every": 0,
+                "checkpoint_every": 0,
+                "eval_every": 0,
+            }
+        ),
+        tmp_path / "untrained",
+        progress=False,
+    )
+    trained = train(config, tmp_path / "trained", progress=False)
+    random_reward = evaluate_policy(
+        random_policy(torch.Generator().manual_seed(0)),
+        config.graph,
+        config.env,
+        200,
+        config.eval_seed,
+    )["tracking_reward"]
+    untrained_reward = json.loads((untrained / "eval.json").read_text())["tracking_reward"]
+    reward = json.loads((trained / "eval.json").read_text())["tracking_reward"]
+    # rewards are negative: the learner must cut the random policy's loss by 4× or more
+    assert reward > 0.25 * random_reward, (reward, random_reward)
+    assert reward > 0.25 * untrained_reward, (reward, untrained_reward)
