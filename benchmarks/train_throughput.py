@@ -250,14 +250,16 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, nargs=2, default=[50, 250], metavar="E",
                         help="MAD3PG is run at both; MADDPG at the first")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="tiny budgets, a smoke run")
+    parser.add_argument("--no-reference", action="store_true", help="skip the mpe2 reference")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     if args.quick:
-        args.episodes, args.reference_episodes, args.num_envs = 20, 2, [10, 20]
+        args.episodes, args.reference_episodes, args.num_envs = 20, 12, [10, 20]
     small = {} if not args.quick else dict(batch_size=64, learning_starts=500, buffer_size=5000)
 
-    ref = isolated("reference", args.reference_episodes)
-    print(f"reference: {ref['full_run']:.0f} s extrapolated", flush=True)
+    ref = None if args.no_reference else isolated("reference", args.reference_episodes)
+    if ref:
+        print(f"reference: {ref['full_run']:.0f} s extrapolated", flush=True)
     runs = []
     for algo, num_envs in (("mad3pg", args.num_envs[0]), ("maddpg", args.num_envs[0]),
                            ("mad3pg", args.num_envs[1])):  # fmt: skip
@@ -290,12 +292,13 @@ def main() -> None:
         "| eval tracking reward |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    ref_rate = ref["transitions"] / ref["wall"]
-    lines.append(
-        f"| reference (mpe2 simple_tag_v3, per-agent modules) | {ref['episodes']} | "
-        f"{ref['wall']:.1f} | {1 / ref['per_transition']:,.0f} (env + act) | "
-        f"{1 / ref['per_update']:,.1f} | {ref['full_run']:,.0f} (extrapolated) | 1× | – |"
-    )
+    if ref:
+        lines.append(
+            f"| reference (mpe2 simple_tag_v3, per-agent modules) | {ref['episodes']} | "
+            f"{ref['wall']:.1f} | {1 / ref['per_transition']:,.0f} (env + act) | "
+            f"{1 / ref['per_update']:,.1f} | {ref['full_run']:,.0f} (extrapolated) | 1× | – |"
+        )
+    ref_full = ref["full_run"] if ref else None
     for algo, num_envs, r in runs:
         scale = PAPER_EPISODES / args.episodes
         full = r["wall"] * scale
@@ -303,14 +306,18 @@ def main() -> None:
             f"| {algo}, E = {num_envs} | {args.episodes:,} | {r['wall']:.1f} | "
             f"{r['transitions'] / r['wall']:,.0f} | {r['updates'] / r['wall']:,.1f} | "
             f"{full:,.0f}{'' if scale == 1 else ' (extrapolated)'} | "
-            f"{ref['full_run'] / full:,.1f}× | {r['tracking_reward']:.4f} |"
+            f"{f'{ref_full / full:,.1f}×' if ref else '–'} | {r['tracking_reward']:.4f} |"
         )
+    if ref:
+        lines += [
+            "",
+            "Full-run time of the reference = its measured seconds per transition (env step, "
+            "acting, storing) × 2.5M + its measured seconds per update of the 3 agents × "
+            f"{full_updates:,}, from {ref['updates']} updates and {ref['transitions']:,} "
+            "transitions.",
+        ]
     lines += [
         "",
-        "Full-run time of the reference = its measured seconds per transition (env step, acting, "
-        "storing) × 2.5M + its measured seconds per update of the 3 agents × "
-        f"{full_updates:,}, from {ref['updates']} updates and {ref['transitions']:,} "
-        f"transitions (reference transitions/s overall in its short run: {ref_rate:,.0f}). "
         "Ours are whole `train` calls: env, acting, replay, updates, periodic evaluations, "
         "snapshots, checkpoints and the final 1000-episode evaluation.",
         "",

@@ -1,5 +1,6 @@
 """The benchmark scripts still run (a smoke run; speed itself is never asserted)."""
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -25,3 +26,17 @@ def test_env_throughput_quick_run_writes_its_table(tmp_path):
     )
     table = out.read_text()
     assert "| 3 | 8 |" in table and "| 5 | 1 |" in table
+
+
+def test_train_throughput_quick_run_writes_its_table(tmp_path):
+    """With the mpe2 reference when the ``bench`` extra is installed, without it otherwise."""
+    out = tmp_path / "train.md"
+    has_reference = importlib.util.find_spec("mpe2") is not None
+    command = [sys.executable, str(ROOT / "benchmarks" / "train_throughput.py"), "--quick"]
+    if not has_reference:
+        command.append("--no-reference")
+    subprocess.run([*command, "--out", str(out)], check=True, capture_output=True)
+    table = out.read_text()
+    assert ("| reference (mpe2" in table) == has_reference
+    assert "| mad3pg, E = 10 |" in table and "| mad3pg, E = 20 |" in table
+    assert "| maddpg, E = 10 |" in table and "GFLOP" in table

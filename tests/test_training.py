@@ -181,40 +181,20 @@ def test_every_critic_view_trains_on_n5(tmp_path, algo):
 
 
 def test_learning_beats_random_and_untrained_policies(tmp_path):
-    """A reduced task: one tracker, a slow target, a faster update schedule (see README)."""
-    task = dict(topology="chain-1", target="linear", target_speed=0.2)
+    """A reduced task (one tracker after a slow straight-moving target, 25-step episodes) on a
+    faster schedule (an update per 5 transitions, batch 128, lr 1e-3): the paper's schedule
+    needs most of its 25,000 episodes, far beyond a CI budget."""
+    task = dict(topology="chain-1", target="linear", target_speed=0.2, episode_length=25)
+    quiet = dict(eval_every=0, snapshot_every=0, checkpoint_every=0, final_eval_episodes=200)
+    schedule = dict(update_every=5, batch_size=128, learning_starts=2000)
+    lr = dict(lr_actor=1e-3, lr_critic=1e-3)
     config = config_from_options(
-        {
-            **task,
-            "episodes": 300,
-            "num_envs": 10,
-            "batch_size": 128,
-            "learning_starts": 2000,
-            "update_every": 10,
-            "eval_every": 0,
-            "snapshot_every": 0,
-            "checkpoint_every": 0,
-            "final_eval_episodes": 200,
-            "seed": 0,
-        }
-    )
-    untrained = train(
-        config_from_options(
-            {
-                **task,
-                "episodes": 10,
-                "num_envs": 10,
-                "learning_starts": 10**9,
-                "final_eval_episodes": 200,
-                "snapshot_every": 0,
-                "checkpoint_every": 0,
-                "eval_every": 0,
-            }
-        ),
-        tmp_path / "untrained",
-        progress=False,
+        {**task, **quiet, **schedule, **lr, "episodes": 1000, "num_envs": 20}
     )
     trained = train(config, tmp_path / "trained", progress=False)
+    untrained_config = config_from_options({**task, **quiet, "episodes": 20, "num_envs": 20})
+    untrained = train(untrained_config, tmp_path / "untrained", progress=False)
+    assert json.loads((untrained / "eval.json").read_text())["policy_episode"] == 20
     random_reward = evaluate_policy(
         random_policy(torch.Generator().manual_seed(0)),
         config.graph,
@@ -224,6 +204,7 @@ def test_learning_beats_random_and_untrained_policies(tmp_path):
     )["tracking_reward"]
     untrained_reward = json.loads((untrained / "eval.json").read_text())["tracking_reward"]
     reward = json.loads((trained / "eval.json").read_text())["tracking_reward"]
-    # rewards are negative: the learner must cut the random policy's loss by 4× or more
+    # rewards are negative: the learner must cut the random and untrained policies' loss 4×
+    # (measured with seed 0: -0.024 against -0.178 for the random policy)
     assert reward > 0.25 * random_reward, (reward, random_reward)
     assert reward > 0.25 * untrained_reward, (reward, untrained_reward)

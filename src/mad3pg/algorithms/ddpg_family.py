@@ -183,23 +183,24 @@ class DDPGFamily:
         return actions
 
     def update(self, batch: Transitions) -> dict[str, torch.Tensor]:
-        """One update of every agent's critic, then actor, then targets (Algorithm 1)."""
+        """One update of every agent: critic, then actor, then targets (Algorithm 1, lines 12-19;
+        the targets move after every update, as in the MADDPG code, SPEC §5)."""
         cfg = self.config
         obs = batch.obs.transpose(0, 1)  # [N, B, D]: actor i reads o_i and nothing else
         with torch.no_grad():
-            # eq. (14): y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'_{i∪N_i}(o'_{i∪N_i}))
+            # Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i}))
             # next actions from the *target* actors; a time-limit truncation still bootstraps
             next_actions = self.actor(batch.next_obs.transpose(0, 1), self.actor_target)
             next_input = joint_input(batch.next_obs, next_actions.transpose(0, 1))
             q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
             target = batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
 
-        # eq. (15): L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
+        # line 15: L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
         q = self.critic(joint_input(batch.obs, batch.actions)).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
         self._descend(self.critic.params, self.critic_optimizer, critic_loss.sum())
 
-        # eq. (16): actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
+        # line 16: actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
         # out of saturation (MADDPG code)
         actions, pre = self.actor.forward_with_preactivation(obs)  # [N, B, A]

@@ -31,7 +31,7 @@ class TrainConfig:
     """Training episodes (paper: 25,000), summed over all parallel copies."""
     seed: int = 0
     """Drives everything: initial weights, exploration noise, replay sampling, episode starts."""
-    num_envs: int = 250
+    num_envs: int = 50
     """Parallel environment copies E; episodes must be a multiple of it. The update schedule
     counts transitions, so E changes how often the policy that collects data changes, not the
     number of updates."""
