@@ -64,9 +64,11 @@ class ReplayBuffer:
                 raise ValueError(
                     f"{name} must have shape {(count, *stored.shape[1:])}, got {tuple(new.shape)}"
                 )
-        index = (self.position + torch.arange(count, device=self.device)) % self.capacity
+        first = min(count, self.capacity - self.position)  # up to the end, the rest from 0
         for stored, new in zip(self.storage, batch):
-            stored[index] = new.to(device=self.device, dtype=stored.dtype)
+            stored[self.position : self.position + first] = new[:first]
+            if count > first:
+                stored[: count - first] = new[first:]
         self.position = (self.position + count) % self.capacity
         self.size = min(self.size + count, self.capacity)
 
