@@ -3,6 +3,7 @@
 from mad3pg.training.config import ALGORITHMS, TrainConfig
 from mad3pg.training.loop import (
     RunFolderError,
+    build_learner,
     evaluate_run,
     load_policy,
     metric_columns,
@@ -12,6 +13,7 @@ from mad3pg.training.loop import (
 __all__ = [
     "ALGORITHMS",
     "RunFolderError",
+    "build_learner",
     "TrainConfig",
     "evaluate_run",
     "load_policy",

@@ -127,6 +127,20 @@ def _prepare_fresh(run_dir: Path, overwrite: bool) -> None:
     shutil.rmtree(run_dir / "policies", ignore_errors=True)
 
 
+def build_learner(config: TrainConfig) -> DDPGFamily:
+    """The run's learner with its initial weights (drawn from ``config.seed``)."""
+    env = TrackingEnv(config.graph, config=config.env)  # for the observation sizes
+    return DDPGFamily(
+        config.graph,
+        env.obs_sizes,
+        env.obs_dim,
+        config.critic_view,
+        config.learner,
+        device=config.device,
+        generator=torch.Generator().manual_seed(config.seed),
+    )
+
+
 def round_seed(seed: int, round_index: int) -> int:
     """The env seed of the ``round_index``-th batch of E training episodes."""
     return mix32_int((seed << 40) | (round_index << 1) | 1)
@@ -137,15 +151,7 @@ class _Trainer:
         self.config, self.run_dir = config, run_dir
         graph, device = config.graph, torch.device(config.device)
         self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
-        self.learner = DDPGFamily(
-            graph,
-            self.env.obs_sizes,
-            self.env.obs_dim,
-            config.critic_view,
-            config.learner,
-            device=device,
-            generator=torch.Generator().manual_seed(config.seed),
-        )
+        self.learner = build_learner(config)
         self.buffer = ReplayBuffer(
             config.learner.buffer_size,
             self.env.num_agents,
@@ -356,15 +362,7 @@ class TrainedPolicy:
             raise RunFolderError(f"{run_dir} has no saved policy ({which} snapshot is missing)")
         state = torch.load(snapshots[-1], map_location=self.config.device)
         self.episode = state["episode"]
-        env = TrackingEnv(self.config.graph, config=self.config.env)
-        self.learner = DDPGFamily(
-            self.config.graph,
-            env.obs_sizes,
-            env.obs_dim,
-            self.config.critic_view,
-            self.config.learner,
-            device=self.config.device,
-        )
+        self.learner = build_learner(self.config)
         with torch.no_grad():
             self.learner.actor.params.copy_(state["actor"])
 
