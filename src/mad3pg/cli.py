@@ -90,9 +90,8 @@ def _add_config_options(parser: argparse.ArgumentParser, cls, title: str, skip=(
             continue
         flag = "--" + field.name.replace("_", "-")
         default = field.default if field.default is not dataclasses.MISSING else None
-        help_text = f"{docs.get(field.name, '')} (default: {default})".replace("%", "%%").replace(
-            "``", ""
-        )
+        doc = docs.get(field.name, "").replace("``", "").replace("%", "%%")
+        help_text = f"{doc} (default: {default})"
         if field.type == "bool":
             group.add_argument(
                 flag,
