@@ -97,9 +97,15 @@ def agent_mlp(params_row, net, x, agent, with_preactivation=False):
     return (out, pre) if with_preactivation else out
 
 
-def adam_first_step(grad: torch.Tensor, lr: float = 0.01, eps: float = 1e-8) -> torch.Tensor:
-    """Adam's first step from zero moments: m̂ = g, v̂ = g², so θ moves by lr·g/(|g| + ε)."""
-    return lr * grad / (grad.abs() + eps)
+def assert_first_adam_step(loss, row, after, lr: float = 0.01, eps: float = 1e-8) -> None:
+    """``after`` is ``row`` after one clipped Adam step on ``loss``, computed here by hand:
+    clip to norm 0.5 (one agent, one network), then, from zero moments (m̂ = g, v̂ = g²),
+    θ moves by lr·g/(|g| + ε)."""
+    (grad,) = torch.autograd.grad(loss, row)
+    grad = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
+    assert (grad.abs() > 1e-4).sum() > 100
+    step = row.detach() - after.detach()
+    torch.testing.assert_close(step, lr * grad / (grad.abs() + eps), atol=1e-5, rtol=0)
 
 
 def test_critic_target_terminal_and_truncation_by_hand():
@@ -133,11 +139,7 @@ def test_critic_target_terminal_and_truncation_by_hand():
         critic_row = before.critic.params[i].detach().clone().requires_grad_()
         xa = torch.cat([batch.obs.reshape(6, -1), batch.actions.reshape(6, -1)], dim=1)
         q = agent_mlp(critic_row, before.critic, xa, i).squeeze(-1)
-        (grad,) = torch.autograd.grad((q - y).square().mean(), critic_row)
-        expected = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
-        step = before.critic.params[i].detach() - learner.critic.params[i].detach()
-        assert (expected.abs() > 1e-4).sum() > 100
-        torch.testing.assert_close(step, adam_first_step(expected), atol=1e-5, rtol=0)
+        assert_first_adam_step((q - y).square().mean(), critic_row, learner.critic.params[i])
 
 
 def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
@@ -156,11 +158,7 @@ def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
         # the actor steps through the critic as updated in this same update (MADDPG code)
         q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
-        (grad,) = torch.autograd.grad(loss, row)
-        grad = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
-        step = before.actor.params[i].detach() - learner.actor.params[i].detach()
-        assert (grad.abs() > 1e-4).sum() > 100
-        torch.testing.assert_close(step, adam_first_step(grad), atol=1e-5, rtol=0)
+        assert_first_adam_step(loss, row, learner.actor.params[i])
 
 
 def test_actor_step_leaves_the_critics_alone():

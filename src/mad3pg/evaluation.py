@@ -42,10 +42,11 @@ def evaluate_policy(
     per_step = reward_sum / env.episode_length  # [E, N]: each agent's tracking reward
     episode_reward = per_step.mean(dim=1)  # [E]
     final_distance = info["distance"]  # [E, N]
+    mean = episode_reward.mean().item()  # Table 3's tracking reward is Table 4's E(r)
     variance = episode_reward.var().item() if episodes > 1 else 0.0
     return {
-        "tracking_reward": episode_reward.mean().item(),
-        "episode_reward_mean": episode_reward.mean().item(),
+        "tracking_reward": mean,
+        "episode_reward_mean": mean,
         "episode_reward_var": variance,
         "final_distance_mean": final_distance.mean().item(),
         "per_agent": [

@@ -23,6 +23,7 @@ import torch
 
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
+from mad3pg.options import require_choice, require_integers, require_non_negative, require_positive
 from mad3pg.topology import Topology
 
 CRITIC_VIEWS = ("neighbours", "all", "self")
@@ -66,25 +67,14 @@ class DDPGConfig:
     their ``current`` policies (detached, so no gradient reaches the other actors)."""
 
     def __post_init__(self) -> None:
-        if self.other_actions not in OTHER_ACTIONS:
-            raise ValueError(
-                f"option other_actions must be one of {', '.join(OTHER_ACTIONS)}, "
-                f"got {self.other_actions!r}"
-            )
-        for name in ("batch_size", "buffer_size", "hidden", "update_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"option {name} must be a positive integer, got {value!r}")
-        for name in ("lr_actor", "lr_critic", "grad_clip"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"option {name} must be positive, got {getattr(self, name)!r}")
+        require_choice(self, "other_actions", OTHER_ACTIONS)
+        require_integers(self, ("batch_size", "buffer_size", "hidden", "update_every"))
+        require_positive(self, ("lr_actor", "lr_critic", "grad_clip"))
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"option gamma must be in [0, 1], got {self.gamma!r}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"option tau must be in (0, 1], got {self.tau!r}")
-        for name in ("actor_reg", "noise_std"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"option {name} must be non-negative, got {getattr(self, name)!r}")
+        require_non_negative(self, ("actor_reg", "noise_std"))
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         if self.learning_starts is not None and self.learning_starts < 1:

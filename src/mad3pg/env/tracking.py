@@ -23,6 +23,7 @@ import torch
 from mad3pg.env import physics
 from mad3pg.env.rng import StreamRNG, fold_in, seed_keys
 from mad3pg.env.target import TARGET_MOTIONS, TargetParams
+from mad3pg.options import require_choice, require_integers, require_non_negative, require_positive
 from mad3pg.topology import Topology, resolve_topology
 
 REWARD_SCHEMES = ("private", "shared")
@@ -81,35 +82,34 @@ class TrackingConfig:
     """``sine``: sway period in seconds."""
 
     def __post_init__(self) -> None:
-        _require_choice("reward", self.reward, REWARD_SCHEMES)
-        _require_choice("actions", self.actions, ACTION_MODES)
-        _require_choice("target", self.target, tuple(TARGET_MOTIONS))
-        for name in ("episode_length", "target_turn_interval"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"option {name} must be a positive integer, got {value!r}")
-        for name in (
-            "dt",
-            "mass",
-            "sensitivity",
-            "contact_margin",
-            "target_radius",
-            "target_period",
-            "arena",
-        ):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"option {name} must be positive, got {getattr(self, name)!r}")
-        for name in (
-            "reward_k",
-            "reward_m",
-            "contact_force",
-            "tracker_size",
-            "target_speed",
-            "target_max_turn_rate",
-            "target_amplitude",
-        ):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"option {name} must be non-negative, got {getattr(self, name)!r}")
+        require_choice(self, "reward", REWARD_SCHEMES)
+        require_choice(self, "actions", ACTION_MODES)
+        require_choice(self, "target", TARGET_MOTIONS)
+        require_integers(self, ("episode_length", "target_turn_interval"))
+        require_positive(
+            self,
+            (
+                "dt",
+                "mass",
+                "sensitivity",
+                "contact_margin",
+                "target_radius",
+                "target_period",
+                "arena",
+            ),
+        )
+        require_non_negative(
+            self,
+            (
+                "reward_k",
+                "reward_m",
+                "contact_force",
+                "tracker_size",
+                "target_speed",
+                "target_max_turn_rate",
+                "target_amplitude",
+            ),
+        )
         if not 0 <= self.damping < 1:
             raise ValueError(f"option damping must be in [0, 1), got {self.damping!r}")
         if self.max_speed is not None and not self.max_speed > 0:
@@ -138,11 +138,6 @@ class TrackingConfig:
             amplitude=self.target_amplitude,
             period=self.target_period,
         )
-
-
-def _require_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"option {name} must be one of {', '.join(choices)}; got {value!r}")
 
 
 def observation_slots(topology: Topology) -> list[list[tuple[int, float]]]:

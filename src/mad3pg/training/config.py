@@ -13,6 +13,7 @@ from pathlib import Path
 
 from mad3pg.algorithms.ddpg_family import DDPGConfig
 from mad3pg.env.tracking import TrackingConfig
+from mad3pg.options import require_choice, require_integers
 from mad3pg.topology import Topology, resolve_topology
 
 # algorithm name -> which agents each critic sees (see algorithms/ddpg_family.py)
@@ -55,16 +56,13 @@ class TrainConfig:
     """The algorithm's hyperparameters."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGORITHMS:
-            raise ValueError(
-                f"option algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}"
-            )
-        for name in ("episodes", "num_envs", "eval_episodes", "final_eval_episodes"):
-            _require_positive_int(name, getattr(self, name))
-        for name in ("seed", "eval_seed", "eval_every", "checkpoint_every", "snapshot_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"option {name} must be a non-negative integer, got {value!r}")
+        require_choice(self, "algo", ALGORITHMS)
+        require_integers(self, ("episodes", "num_envs", "eval_episodes", "final_eval_episodes"))
+        require_integers(
+            self,
+            ("seed", "eval_seed", "eval_every", "checkpoint_every", "snapshot_every"),
+            minimum=0,
+        )
         if self.episodes % self.num_envs:
             raise ValueError(
                 f"option episodes ({self.episodes}) must be a multiple of num_envs "
@@ -112,11 +110,6 @@ class TrainConfig:
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
         return cls.from_dict(json.loads(Path(path).read_text()))
-
-
-def _require_positive_int(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"option {name} must be a positive integer, got {value!r}")
 
 
 def config_from_options(options: dict, base: TrainConfig | None = None) -> TrainConfig:

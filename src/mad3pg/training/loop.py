@@ -270,15 +270,10 @@ class _Trainer:
         if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
             self._save_checkpoint()
 
-    def evaluate(self, episodes: int, seed: int | None = None) -> dict:
+    def evaluate(self, episodes: int) -> dict:
         cfg = self.config
         return evaluate_policy(
-            self.learner.act,
-            cfg.graph,
-            cfg.env,
-            episodes,
-            cfg.eval_seed if seed is None else seed,
-            cfg.device,
+            self.learner.act, cfg.graph, cfg.env, episodes, cfg.eval_seed, cfg.device
         )
 
     def wall_seconds(self) -> float:
