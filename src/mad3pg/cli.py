@@ -19,7 +19,7 @@ from mad3pg.env.tracking import ACTION_MODES, TrackingEnv
 from mad3pg.topology import TopologyError
 
 # options of the config dataclasses that the train command does not expose as flags
-_HIDDEN_OPTIONS = {"actions"}  # the DDPG family acts in the continuous mode only
+_HIDDEN_OPTIONS = {"actions"}  # the algorithm decides the action mode
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -81,36 +81,55 @@ _TYPES = {
 }
 
 
+def _add_option(group, field, doc: str, default_text: str) -> None:
+    """A ``--flag`` for one dataclass field, its docstring as help, absent unless given."""
+    flag = "--" + field.name.replace("_", "-")
+    help_text = f"{doc.replace('``', '').replace('%', '%%')} (default: {default_text})"
+    if field.type == "bool":
+        group.add_argument(
+            flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, help=help_text
+        )
+    else:
+        group.add_argument(
+            flag,
+            type=_TYPES[field.type],
+            default=argparse.SUPPRESS,
+            help=help_text,
+            metavar=field.name.upper(),
+        )
+
+
 def _add_config_options(parser: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
-    """One ``--flag`` per dataclass field, its docstring as help, absent unless given."""
     group = parser.add_argument_group(title)
     docs = _field_docs(cls)
     for field in dataclasses.fields(cls):
         if field.name in skip or field.name in _HIDDEN_OPTIONS:
             continue
-        flag = "--" + field.name.replace("_", "-")
-        default = field.default if field.default is not dataclasses.MISSING else None
-        doc = docs.get(field.name, "").replace("``", "").replace("%", "%%")
-        help_text = f"{doc} (default: {default})"
-        if field.type == "bool":
-            group.add_argument(
-                flag,
-                action=argparse.BooleanOptionalAction,
-                default=argparse.SUPPRESS,
-                help=help_text,
-            )
-        else:
-            group.add_argument(
-                flag,
-                type=_TYPES[field.type],
-                default=argparse.SUPPRESS,
-                help=help_text,
-                metavar=field.name.upper(),
-            )
+        _add_option(group, field, docs.get(field.name, ""), str(field.default))
+
+
+def _add_learner_options(parser: argparse.ArgumentParser) -> None:
+    """One flag per learner option of any algorithm; its help names the algorithms that take
+    it and their defaults (the same name means the same thing wherever it appears)."""
+    from mad3pg.algorithms.registry import ALGORITHMS
+
+    group = parser.add_argument_group(
+        "algorithm (SPEC §5; each option applies to the algorithms its help names)"
+    )
+    seen: dict[str, tuple] = {}  # name -> (field, doc, {default: [algo, ...]})
+    for algorithm in ALGORITHMS.values():
+        docs = _field_docs(algorithm.config_class)
+        for field in dataclasses.fields(algorithm.config_class):
+            entry = seen.setdefault(field.name, (field, docs.get(field.name, ""), {}))
+            entry[2].setdefault(repr(field.default), []).append(algorithm.name)
+    for field, doc, defaults in seen.values():
+        text = "; ".join(f"{'/'.join(algos)}: {value}" for value, algos in defaults.items())
+        _add_option(group, field, doc, text)
 
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
+    own.add("paper_hparams")
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -124,12 +143,13 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.out is None:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
-        if options:
-            given = ", ".join("--" + name.replace("_", "-") for name in sorted(options))
+        if options or args.paper_hparams:
+            names = sorted(options) + (["paper_hparams"] if args.paper_hparams else [])
+            given = ", ".join("--" + name.replace("_", "-") for name in names)
             raise ValueError(f"--resume takes every option from DIR/config.json; drop {given}")
         config = None
     else:
-        config = config_from_options(options)
+        config = config_from_options(options, paper_hparams=args.paper_hparams)
     run_dir = train(
         config, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress
     )
@@ -182,16 +202,16 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     render.set_defaults(handler=_render)
 
-    from mad3pg.algorithms.ddpg_family import DDPGConfig
     from mad3pg.env.tracking import TrackingConfig
     from mad3pg.training.config import TrainConfig
 
     train = commands.add_parser(
         "train",
-        help="train one run (MAD3PG, MADDPG or DDPG) into a run folder",
+        help="train one run (MAD3PG, MADDPG, DDPG, PPO, DQN or the consensus law)",
         description="Train one run. Writes DIR/config.json, DIR/metrics.csv (one row per "
         "episode), DIR/evaluations.csv, checkpoints and, at the end, DIR/eval.json. Defaults "
-        "are the paper's Table 2 on its N = 3 graph.",
+        "are the paper's Table 2 on its N = 3 graph (PPO and DQN: the usual settings of each, "
+        "see --paper-hparams).",
     )
     train.add_argument(
         "--out", default=None, help="run folder (default: runs/TOPOLOGY__REWARD__ALGO__seedS)"
@@ -206,8 +226,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="progress bar (default: on a terminal only)",
     )
     _add_config_options(train, TrainConfig, "run", skip=("env", "learner"))
+    train.add_argument(
+        "--paper-hparams",
+        action="store_true",
+        help="the paper's Table 2 values where the learner has them (lr 0.01, gamma 0.95, "
+        "hidden 64), before the other options; for PPO and DQN, whose defaults differ",
+    )
     _add_config_options(train, TrackingConfig, "task (SPEC §1-4)")
-    _add_config_options(train, DDPGConfig, "algorithm (SPEC §5, paper Table 2)")
+    _add_learner_options(train)
     train.set_defaults(handler=_train)
 
     evaluate = commands.add_parser(

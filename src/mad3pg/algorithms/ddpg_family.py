@@ -155,21 +155,28 @@ class DDPGFamily:
         self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=self.config.lr_critic)
         self.own_action_slots = own_action_slots(n, obs_dim, self.device)
 
+    def exploration(self, progress: float) -> float:
+        """σ of the exploration noise after ``progress`` (0..1) of the training episodes."""
+        cfg = self.config
+        if cfg.noise_std_final is None:
+            return cfg.noise_std
+        return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * progress
+
     @torch.no_grad()
     def act(
         self,
         obs: torch.Tensor,
-        noise_std: float = 0.0,
+        exploration: float = 0.0,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
-        """Decentralised actions ``a_i = μ_i(o_i)`` (+ Gaussian noise, clipped).  obs [E, N, D]
-        -> [E, N, A]"""
+        """Decentralised actions ``a_i = μ_i(o_i)`` (+ Gaussian noise of σ = ``exploration``,
+        clipped).  obs [E, N, D] -> [E, N, A]"""
         actions = self.actor(obs.transpose(0, 1)).transpose(0, 1)
-        if noise_std > 0:
+        if exploration > 0:
             noise = torch.randn(
                 actions.shape, generator=generator, device=actions.device, dtype=actions.dtype
             )
-            actions = (actions + noise_std * noise).clamp_(-1.0, 1.0)
+            actions = (actions + exploration * noise).clamp_(-1.0, 1.0)
         return actions
 
     def update(self, batch: Transitions) -> dict[str, torch.Tensor]:
@@ -222,6 +229,14 @@ class DDPGFamily:
         per_agent_clip_(grad, self.config.grad_clip)
         params.grad = grad
         optimizer.step()
+
+    def policy_state(self) -> dict:
+        """What acting needs: the actors' weights (saved in ``policies/`` snapshots)."""
+        return {"actor": self.actor.params.detach().cpu()}
+
+    def load_policy_state(self, state: dict) -> None:
+        with torch.no_grad():
+            self.actor.params.copy_(state["actor"])
 
     def state_dict(self) -> dict:
         return {

@@ -1,23 +1,21 @@
 """The full, typed configuration of one training run; saved as ``config.json`` in the run folder.
 
 The task (graph + ``TrackingConfig``) is kept apart from the learner's hyperparameters
-(``DDPGConfig``) and from the run's own settings (episodes, seed, parallel copies, ...).
+(the algorithm's own config class: ``DDPGConfig``, ``PPOConfig``, ``DQNConfig`` or
+``ConsensusConfig``) and from the run's own settings (episodes, seed, parallel copies, ...).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from mad3pg.algorithms.ddpg_family import DDPGConfig
+from mad3pg.algorithms.registry import ALGORITHMS, PAPER_HPARAMS, Algorithm, get_algorithm
 from mad3pg.env.tracking import TrackingConfig
-from mad3pg.options import require_choice, require_integers
+from mad3pg.options import require_integers
 from mad3pg.topology import Topology, resolve_topology
-
-# algorithm name -> which agents each critic sees (see algorithms/ddpg_family.py)
-ALGORITHMS = {"mad3pg": "neighbours", "maddpg": "all", "ddpg": "self"}
 
 
 @dataclass(frozen=True)
@@ -25,7 +23,8 @@ class TrainConfig:
     """One run. Defaults reproduce the paper's Table 2 on its N = 3 graph, POSG rewards."""
 
     algo: str = "mad3pg"
-    """``mad3pg`` (critic sees self + graph neighbours), ``maddpg`` (all), ``ddpg`` (self)."""
+    """``mad3pg`` (critic sees self + graph neighbours), ``maddpg`` (all), ``ddpg`` (self),
+    ``ppo``, ``dqn`` (discrete moves) or ``consensus`` (the control law, no learning)."""
     topology: str | Topology = "paper-n3"
     """Preset name, family like ``ring-6``, path to a graph JSON file, or a ``Topology``."""
     episodes: int = 25_000
@@ -50,13 +49,24 @@ class TrainConfig:
     """Full checkpoint (networks, optimisers, replay, RNG) every this many episodes."""
     snapshot_every: int = 1000
     """Actor weights saved to ``policies/`` every this many episodes (for trajectory plots)."""
-    env: TrackingConfig = field(default_factory=TrackingConfig)
-    """The task's options (rewards, target motion, physics)."""
-    learner: DDPGConfig = field(default_factory=DDPGConfig)
-    """The algorithm's hyperparameters."""
+    env: TrackingConfig | None = None
+    """The task's options (rewards, target motion, physics); None: the defaults, in the
+    algorithm's action mode."""
+    learner: object = None
+    """The algorithm's hyperparameters (its config class); None: its defaults."""
 
     def __post_init__(self) -> None:
-        require_choice(self, "algo", ALGORITHMS)
+        algorithm = get_algorithm(self.algo)
+        # None stands for "the algorithm's defaults"; fill them in so the config is complete
+        if self.env is None:
+            object.__setattr__(self, "env", TrackingConfig(actions=algorithm.actions))
+        if self.learner is None:
+            object.__setattr__(self, "learner", algorithm.config_class())
+        if not isinstance(self.learner, algorithm.config_class):
+            raise ValueError(
+                f"{self.algo} takes a {algorithm.config_class.__name__} as learner, "
+                f"got {type(self.learner).__name__}"
+            )
         require_integers(self, ("episodes", "num_envs", "eval_episodes", "final_eval_episodes"))
         require_integers(
             self,
@@ -68,9 +78,10 @@ class TrainConfig:
                 f"option episodes ({self.episodes}) must be a multiple of num_envs "
                 f"({self.num_envs}): every copy runs the same number of episodes"
             )
-        if self.env.actions != "continuous":
+        if self.env.actions != algorithm.actions:
             raise ValueError(
-                f"{self.algo} needs the continuous action mode, got {self.env.actions!r}"
+                f"{self.algo} acts in the {algorithm.actions} action mode, "
+                f"got actions={self.env.actions!r}"
             )
         resolve_topology(self.topology)  # refuse a bad graph before anything is written
 
@@ -79,12 +90,13 @@ class TrainConfig:
         return resolve_topology(self.topology)
 
     @property
-    def critic_view(self) -> str:
+    def algorithm(self) -> Algorithm:
         return ALGORITHMS[self.algo]
 
     @property
     def learning_starts(self) -> int:
-        """Transitions before the first update (default: batch × episode length, SPEC §5)."""
+        """Off-policy learners: transitions before the first update (default: batch × episode
+        length, SPEC §5)."""
         if self.learner.learning_starts is not None:
             return self.learner.learning_starts
         return self.learner.batch_size * self.env.episode_length
@@ -101,7 +113,8 @@ class TrainConfig:
         if isinstance(graph, dict):
             data["topology"] = Topology(graph["A"], graph["B"], name=graph.get("name", "custom"))
         data["env"] = TrackingConfig(**data.get("env", {}))
-        data["learner"] = DDPGConfig(**data.get("learner", {}))
+        learner_class = get_algorithm(data.get("algo", cls.algo)).config_class
+        data["learner"] = learner_class(**(data.get("learner") or {}))
         return cls(**data)
 
     def save(self, path: Path) -> None:
@@ -112,25 +125,55 @@ class TrainConfig:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
-def config_from_options(options: dict, base: TrainConfig | None = None) -> TrainConfig:
+def learner_option_owners() -> dict[str, list[str]]:
+    """Learner option name -> the algorithms that take it."""
+    owners: dict[str, list[str]] = {}
+    for algorithm in ALGORITHMS.values():
+        for f in dataclasses.fields(algorithm.config_class):
+            owners.setdefault(f.name, []).append(algorithm.name)
+    return owners
+
+
+def config_from_options(
+    options: dict, base: TrainConfig | None = None, *, paper_hparams: bool = False
+) -> TrainConfig:
     """``base`` (or the defaults) with flat ``options`` routed to the run, the task
-    (``TrackingConfig``) or the learner (``DDPGConfig``) by name; unknown names are refused."""
+    (``TrackingConfig``) or the learner by name; unknown names, and learner options the chosen
+    algorithm does not have, are refused. A change of algorithm starts from its own learner
+    defaults and action mode. ``paper_hparams``: the paper's Table 2 values (``PAPER_HPARAMS``)
+    where the learner has them, before ``options``."""
     base = base or TrainConfig()
-    groups = {"run": {}, "env": {}, "learner": {}}
-    owners = {
-        **{f.name: "learner" for f in dataclasses.fields(DDPGConfig)},
-        **{f.name: "env" for f in dataclasses.fields(TrackingConfig)},
-        **{f.name: "run" for f in dataclasses.fields(TrainConfig) if f.name not in groups},
-    }
+    algorithm = get_algorithm(options.get("algo", base.algo))
+    learner_owners = learner_option_owners()
+    run_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"env", "learner"}
+    env_fields = {f.name for f in dataclasses.fields(TrackingConfig)}
+    learner_fields = {f.name for f in dataclasses.fields(algorithm.config_class)}
+    groups: dict[str, dict] = {"run": {}, "env": {}, "learner": {}}
     for name, value in options.items():
-        if name not in owners:
+        if name in run_fields:
+            groups["run"][name] = value
+        elif name in env_fields:
+            groups["env"][name] = value
+        elif name in learner_fields:
+            groups["learner"][name] = value
+        elif name in learner_owners:
             raise ValueError(
-                f"unknown option {name!r}; the options are: {', '.join(sorted(owners))}"
+                f"option {name!r} does not apply to {algorithm.name}; it is an option of "
+                f"{', '.join(learner_owners[name])}"
             )
-        groups[owners[name]][name] = value
+        else:
+            known = sorted(run_fields | env_fields | set(learner_owners))
+            raise ValueError(f"unknown option {name!r}; the options are: {', '.join(known)}")
+    same = algorithm.name == base.algo
+    learner = base.learner if same else algorithm.config_class()
+    env = base.env if same else dataclasses.replace(base.env, actions=algorithm.actions)
+    if paper_hparams:
+        learner = dataclasses.replace(
+            learner, **{k: v for k, v in PAPER_HPARAMS.items() if k in learner_fields}
+        )
     return dataclasses.replace(
         base,
         **groups["run"],
-        env=dataclasses.replace(base.env, **groups["env"]),
-        learner=dataclasses.replace(base.learner, **groups["learner"]),
+        env=dataclasses.replace(env, **groups["env"]),
+        learner=dataclasses.replace(learner, **groups["learner"]),
     )

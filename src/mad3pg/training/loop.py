@@ -1,5 +1,6 @@
-"""The off-policy training loop: E env copies, a transition-counted update schedule, periodic
-evaluation, per-episode metrics, atomic checkpoints and exact resume.
+"""The training loop of every algorithm: E env copies, a transition-counted update schedule
+(off-policy learners) or one rollout per round of E episodes (on-policy), periodic evaluation,
+per-episode metrics, atomic checkpoints and exact resume.
 
 A run folder holds:
 
@@ -23,7 +24,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from mad3pg.algorithms.ddpg_family import ACTION_SIZE, DDPGFamily
+from mad3pg.algorithms import registry
 from mad3pg.buffers import ReplayBuffer, Transitions
 from mad3pg.env.rng import mix32_int
 from mad3pg.env.tracking import TrackingEnv
@@ -127,14 +128,14 @@ def _prepare_fresh(run_dir: Path, overwrite: bool) -> None:
     shutil.rmtree(run_dir / "policies", ignore_errors=True)
 
 
-def build_learner(config: TrainConfig) -> DDPGFamily:
+def build_learner(config: TrainConfig):
     """The run's learner with its initial weights (drawn from ``config.seed``)."""
     env = TrackingEnv(config.graph, config=config.env)  # for the observation sizes
-    return DDPGFamily(
+    return registry.build(
+        config.algo,
         config.graph,
         env.obs_sizes,
         env.obs_dim,
-        config.critic_view,
         config.learner,
         device=config.device,
         generator=torch.Generator().manual_seed(config.seed),
@@ -152,13 +153,17 @@ class _Trainer:
         graph, device = config.graph, torch.device(config.device)
         self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
         self.learner = build_learner(config)
-        self.buffer = ReplayBuffer(
-            config.learner.buffer_size,
-            self.env.num_agents,
-            self.env.obs_dim,
-            (ACTION_SIZE,),
-            device=device,
-        )
+        self.training = config.algorithm.training
+        self.buffer = None
+        if self.training == registry.OFF_POLICY:
+            self.buffer = ReplayBuffer(
+                config.learner.buffer_size,
+                self.env.num_agents,
+                self.env.obs_dim,
+                self.env.action_shape[2:],
+                torch.long if self.env.discrete else torch.float32,
+                device=device,
+            )
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(mix32_int(config.seed))
         self.columns = metric_columns(self.env.num_agents)
@@ -173,13 +178,6 @@ class _Trainer:
         if self.transitions < start:
             return 0
         return self.transitions // every - (start - 1) // every
-
-    def noise_std(self) -> float:
-        cfg = self.config.learner
-        if cfg.noise_std_final is None:
-            return cfg.noise_std
-        fraction = self.episode / self.config.episodes
-        return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * fraction
 
     # -- the loop ----------------------------------------------------------------------
     def run(self, resume: bool, progress: bool | None, stop_after: int | None) -> Path:
@@ -221,23 +219,34 @@ class _Trainer:
         return self.run_dir
 
     def _train_round(self, round_index: int) -> list[list]:
-        """E episodes in lock-step; updates interleaved as the transition count requires."""
+        """E episodes in lock-step. Off-policy: updates interleaved as the transition count
+        requires; on-policy: the round's transitions are one rollout, learnt at its end."""
         env, cfg = self.env, self.config
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
-        sigma = self.noise_std()
+        exploration = self.learner.exploration(self.episode / cfg.episodes)
+        rollout = []
         for _ in range(env.episode_length):
-            actions = self.learner.act(obs, sigma, self.generator)  # [E, N, A]
+            actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
-            self.buffer.add(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
+            step = Transitions(obs, actions, rewards, next_obs, terminated, truncated)
+            if self.training == registry.OFF_POLICY:
+                self.buffer.add(step)
+            elif self.training == registry.ON_POLICY:
+                rollout.append(Transitions(*(x.clone() for x in step)))  # obs are env views
             reward_sum += info["private_reward"]
             distance_sum += info["distance"]
             self.transitions += env.num_envs
-            for _ in range(self.updates_due() - self.updates):
-                self.learner.update(self.buffer.sample(cfg.learner.batch_size, self.generator))
-                self.updates += 1
+            if self.training == registry.OFF_POLICY:
+                for _ in range(self.updates_due() - self.updates):
+                    batch = self.buffer.sample(cfg.learner.batch_size, self.generator)
+                    self.learner.update(batch)
+                    self.updates += 1
             obs = next_obs
+        if rollout:  # fields [T, E, ...]
+            stacked = Transitions(*(torch.stack(field) for field in zip(*rollout)))
+            self.updates += self.learner.learn(stacked, self.generator)
         per_agent = (reward_sum / env.episode_length).cpu()  # [E, N]
         distance = (distance_sum / env.episode_length).mean(dim=1).cpu()  # [E]
         wall = round(self.wall_seconds(), 3)
@@ -291,7 +300,7 @@ class _Trainer:
     def _save_policy(self) -> None:
         folder = self.run_dir / "policies"
         folder.mkdir(exist_ok=True)
-        state = {"episode": self.episode, "actor": self.learner.actor.params.detach().cpu()}
+        state = {"episode": self.episode, **self.learner.policy_state()}
         _atomic_save(state, folder / f"episode_{self.episode:06d}.pt")
 
     def _save_checkpoint(self) -> None:
@@ -301,7 +310,7 @@ class _Trainer:
             "updates": self.updates,
             "wall_seconds": self.wall_seconds(),
             "learner": self.learner.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            "buffer": self.buffer.state_dict() if self.buffer is not None else None,
             "generator": self.generator.get_state(),
         }
         _atomic_save(state, self.run_dir / "checkpoint.pt")
@@ -311,7 +320,8 @@ class _Trainer:
         self.episode, self.transitions = state["episode"], state["transitions"]
         self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
         self.learner.load_state_dict(state["learner"])
-        self.buffer.load_state_dict(state["buffer"])
+        if self.buffer is not None:
+            self.buffer.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"].cpu())
         # rows written after the checkpoint belong to the lost stretch and are redone
         _truncate_rows(self.run_dir / "metrics.csv", self.episode)
@@ -344,7 +354,8 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 class TrainedPolicy:
-    """The deterministic actors of a run, ``a_i = μ_i(o_i)``: obs [E, N, D] -> actions [E, N, A]."""
+    """The deterministic policy of a run (actors ``a_i = μ_i(o_i)``, PPO's means, DQN's greedy
+    moves, the consensus law): obs [E, N, D] -> actions [E, N, A] (DQN: [E, N])."""
 
     def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
         run_dir = Path(run_dir)
@@ -358,8 +369,7 @@ class TrainedPolicy:
         state = torch.load(snapshots[-1], map_location=self.config.device)
         self.episode = state["episode"]
         self.learner = build_learner(self.config)
-        with torch.no_grad():
-            self.learner.actor.params.copy_(state["actor"])
+        self.learner.load_policy_state(state)
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         return self.learner.act(obs)

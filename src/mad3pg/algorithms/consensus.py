@@ -1,0 +1,96 @@
+"""The distributed consensus-tracking controller: a control-theory yardstick, no learning.
+
+The classical second-order consensus law for leader tracking on the graph (A, B) the paper's
+model comes from (Ren and Beard's consensus tracking; SPEC §5):
+
+    u_i = clip(K_p·[Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i)]
+               + K_d·[Σ_j α_ij (v_j − v_i) + β_i (v_T − v_i)], −1, 1)
+
+computed from o_i alone: eq. (8) already holds the α/β-weighted relative positions and
+velocities of agent i's neighbours and target in its slots after its own (p_i, v_i), and
+padding slots are zero. So the controller has exactly the information a learned actor has.
+
+The default gains come from ``grid_search`` on training starts, not the evaluation ones
+(``experiments/consensus_gains.py``, results in ``results/consensus_gains.md``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from mad3pg.env.tracking import TrackingConfig
+from mad3pg.evaluation import evaluate_policy
+from mad3pg.options import require_non_negative
+from mad3pg.topology import Topology
+
+
+@dataclass(frozen=True)
+class ConsensusConfig:
+    """The gains of the consensus law, chosen by grid search on paper-n3 (see module doc)."""
+
+    gain_p: float = 4.0
+    """K_p, the gain on the weighted relative positions."""
+    gain_d: float = 1.0
+    """K_d, the gain on the weighted relative velocities."""
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, ("gain_p", "gain_d"))
+
+
+def consensus_action(obs: torch.Tensor, gain_p: float, gain_d: float) -> torch.Tensor:
+    """The law above on observations [E, N, D] -> actions [E, N, 2]."""
+    slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)  # [E, N, 4]: Σ weighted X̃
+    return (gain_p * slots[..., :2] + gain_d * slots[..., 2:]).clamp(-1.0, 1.0)
+
+
+class Consensus:
+    """The controller behind the learner interface: it acts and never learns."""
+
+    def __init__(self, config: ConsensusConfig | None = None) -> None:
+        self.config = config or ConsensusConfig()
+
+    def exploration(self, progress: float) -> float:
+        return 0.0
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
+        return consensus_action(obs, self.config.gain_p, self.config.gain_d)
+
+    def policy_state(self) -> dict:
+        return {}
+
+    def load_policy_state(self, state: dict) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+def grid_search(
+    topology: Topology,
+    env_config: TrackingConfig,
+    gains_p: Sequence[float],
+    gains_d: Sequence[float],
+    episodes: int,
+    seed: int,
+) -> list[dict]:
+    """Evaluation tracking reward of every (K_p, K_d) on the same ``episodes`` starts drawn
+    from ``seed``, best first."""
+    results = []
+    for gain_p, gain_d in itertools.product(gains_p, gains_d):
+        result = evaluate_policy(
+            lambda obs, p=gain_p, d=gain_d: consensus_action(obs, p, d),
+            topology,
+            env_config,
+            episodes,
+            seed,
+        )
+        results.append({"gain_p": gain_p, "gain_d": gain_d, **result})
+    return sorted(results, key=lambda r: -r["tracking_reward"])
