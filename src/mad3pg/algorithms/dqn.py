@@ -131,9 +131,7 @@ class DQN:
         if exploration <= 0:
             return greedy
         explore = torch.rand(greedy.shape, generator=generator, device=greedy.device)
-        random = torch.randint(
-            NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device
-        )
+        random = torch.randint(NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device)
         return torch.where(explore < exploration, random, greedy)
 
     def update(self, batch: Transitions) -> dict[str, torch.Tensor]:

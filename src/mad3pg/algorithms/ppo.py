@@ -185,13 +185,12 @@ class PPO:
         advantages, returns = advantages.reshape(-1, n).T, returns.reshape(-1, n).T
         with torch.no_grad():
             old_log_prob = gaussian_log_prob(actions, self.actor(obs), self.log_std[:, None])
-        size = obs.shape[1]
+        data = (obs, actions, old_log_prob, advantages, returns)
         steps = 0
         for _ in range(cfg.epochs):
-            order = torch.randperm(size, generator=generator, device=generator.device)
+            order = torch.randperm(obs.shape[1], generator=generator, device=generator.device)
             for index in order.to(self.device).chunk(cfg.minibatches):
-                self._step(obs[:, index], actions[:, index], old_log_prob[:, index],
-                           advantages[:, index], returns[:, index])
+                self._step(*(x[:, index] for x in data))
                 steps += 1
         return steps
 

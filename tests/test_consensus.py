@@ -1,0 +1,52 @@
+"""The consensus-tracking controller: the formula on a hand-built world, and it tracks."""
+
+import torch
+
+from mad3pg.algorithms.consensus import Consensus, ConsensusConfig, consensus_action, grid_search
+from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.evaluation import evaluate_policy, random_policy
+from mad3pg.topology import Topology, resolve_topology
+
+
+def test_action_on_a_hand_built_world_equals_the_formula():
+    """u_i = clip(K_p·[Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i)] + K_d·[same with v]), written
+    out from positions and velocities, not from the observation's layout."""
+    alpha = [[0.0, 0.5, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    beta = [0.0, 0.0, 3.0]
+    top = Topology(alpha, beta, name="weighted")
+    env = TrackingEnv(top, contacts=False, target="static")
+    env.reset(seed=0)
+    p = torch.tensor([[0.1, 0.2], [0.3, -0.1], [-0.2, 0.05], [0.15, 0.1]])  # trackers, target
+    v = torch.tensor([[0.05, 0.0], [-0.02, 0.03], [0.01, -0.04], [0.0, 0.0]])
+    env.pos[0] = p
+    env.vel[0] = v
+    gain_p, gain_d = 0.7, 0.4
+    u = consensus_action(env.observe(), gain_p, gain_d)[0]  # [N, 2]
+    for i in range(3):
+        position = sum(alpha[i][j] * (p[j] - p[i]) for j in range(3)) + beta[i] * (p[3] - p[i])
+        velocity = sum(alpha[i][j] * (v[j] - v[i]) for j in range(3)) + beta[i] * (v[3] - v[i])
+        expected = (gain_p * position + gain_d * velocity).clamp(-1, 1)
+        torch.testing.assert_close(u[i], expected)
+    # far away, the law saturates at the action bound
+    env.pos[0, 3] = torch.tensor([50.0, -50.0])
+    assert consensus_action(env.observe(), gain_p, gain_d)[0, 2].tolist() == [1.0, -1.0]
+
+
+def test_it_tracks_far_better_than_random():
+    env_config = TrackingConfig()
+    controller = Consensus(ConsensusConfig())
+    ours = evaluate_policy(controller.act, "paper-n3", env_config, 200, seed=5)
+    random = evaluate_policy(
+        random_policy(torch.Generator().manual_seed(0)), "paper-n3", env_config, 200, seed=5
+    )
+    # measured: about −0.005 against −0.36
+    assert ours["tracking_reward"] > 20 * random["tracking_reward"]
+    assert ours["final_distance_mean"] < 0.2
+
+
+def test_grid_search_ranks_the_gains():
+    graph = resolve_topology("paper-n3")
+    results = grid_search(graph, TrackingConfig(), [0.1, 4.0], [0.0, 1.0], 20, seed=3)
+    rewards = [r["tracking_reward"] for r in results]
+    assert rewards == sorted(rewards, reverse=True) and len(results) == 4
+    assert (results[0]["gain_p"], results[0]["gain_d"]) == (4.0, 1.0)

@@ -1,0 +1,150 @@
+"""Independent PPO: GAE with a truncation, the clipped loss, Gaussian scoring, agent isolation."""
+
+import math
+
+import pytest
+import torch
+
+from mad3pg.algorithms.ppo import (
+    PPO,
+    PPOConfig,
+    clipped_surrogate_loss,
+    gae,
+    gaussian_log_prob,
+)
+from mad3pg.buffers import Transitions
+from mad3pg.topology import resolve_topology
+
+
+def test_gae_and_returns_by_hand_with_a_truncation_and_a_termination():
+    gamma, lam = 0.9, 0.8  # γλ = 0.72
+    rewards = torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0])
+    values = torch.tensor([0.5, 0.4, 0.3, 0.2, 0.1])
+    # V of the observation after each step; after step 1 the time limit cut the episode, and
+    # 9.0 is the value of its final observation (not of the next episode's first)
+    next_values = torch.tensor([0.4, 9.0, 0.2, 0.1, 0.7])
+    truncated = torch.tensor([False, True, False, False, False])
+    terminated = torch.tensor([False, False, False, True, False])
+    advantages, returns = gae(rewards, values, next_values, terminated, truncated, gamma, lam)
+    # by hand, backwards:
+    a4 = 5 + 0.9 * 0.7 - 0.1  # 5.53, the rollout ends here: bootstrap V(o_5)
+    a3 = 4 - 0.2  # 3.8, terminated: no bootstrap, no continuation
+    a2 = (3 + 0.9 * 0.2 - 0.3) + 0.72 * a3  # 2.88 + 2.736
+    a1 = 2 + 0.9 * 9.0 - 0.4  # 9.7, truncated: bootstrap V(final obs), then stop
+    a0 = (1 + 0.9 * 0.4 - 0.5) + 0.72 * a1  # 0.86 + 6.984
+    expected = torch.tensor([a0, a1, a2, a3, a4])
+    torch.testing.assert_close(advantages, expected)
+    torch.testing.assert_close(returns, expected + values)
+
+
+def test_gae_is_vectorised_over_envs_and_agents():
+    generator = torch.Generator().manual_seed(0)
+    shape = (6, 4, 3)  # [T, E, N]
+    r, v, nv = (torch.randn(shape, generator=generator) for _ in range(3))
+    term = torch.rand(shape, generator=generator) < 0.2
+    trunc = torch.rand(shape, generator=generator) < 0.2
+    advantages, _ = gae(r, v, nv, term, trunc, 0.95, 0.9)
+    for e in range(4):
+        for i in range(3):
+            one, _ = gae(
+                r[:, e, i], v[:, e, i], nv[:, e, i], term[:, e, i], trunc[:, e, i], 0.95, 0.9
+            )
+            torch.testing.assert_close(advantages[:, e, i], one)
+
+
+def test_clipped_surrogate_loss_by_hand():
+    ratio = torch.tensor([[1.5, 0.5, 1.1, 0.7]])
+    advantages = torch.tensor([[1.0, 1.0, -1.0, -1.0]])
+    old = torch.zeros(1, 4)
+    log_prob = ratio.log().requires_grad_()
+    loss = clipped_surrogate_loss(log_prob, old, advantages, clip_range=0.2)
+    # min(ρA, clip(ρ, 0.8, 1.2)A): 1.2, 0.5, −1.1, −0.8 -> mean −0.05
+    torch.testing.assert_close(loss, torch.tensor([0.05]))
+    loss.sum().backward()
+    # clipped terms carry no gradient; the others d(−ρA/4)/d log π = −ρA/4
+    torch.testing.assert_close(log_prob.grad, torch.tensor([[0.0, -0.125, 0.275, 0.0]]))
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    generator = torch.Generator().manual_seed(1)
+    mean = torch.randn(3, 7, 2, generator=generator)
+    log_std = torch.randn(3, 1, 2, generator=generator)
+    actions = torch.randn(3, 7, 2, generator=generator)
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(-1)
+    torch.testing.assert_close(gaussian_log_prob(actions, mean, log_std), expected)
+
+
+def _rollout(generator, obs_dim, steps=4, envs=8, n=3):
+    obs = torch.randn(steps, envs, n, obs_dim, generator=generator)
+    truncated = torch.zeros(steps, envs, dtype=torch.bool)
+    truncated[-1] = True
+    return Transitions(
+        obs=obs,
+        actions=torch.randn(steps, envs, n, 2, generator=generator),
+        rewards=torch.randn(steps, envs, n, generator=generator),
+        next_obs=torch.randn(steps, envs, n, obs_dim, generator=generator),
+        terminated=torch.zeros(steps, envs, dtype=torch.bool),
+        truncated=truncated,
+    )
+
+
+def _ppo(seed=0):
+    top = resolve_topology("paper-n3")
+    sizes = [8, 8, 8]  # paper-n3: every agent sees one neighbour or the target
+    return PPO(
+        top,
+        sizes,
+        8,
+        PPOConfig(epochs=2, minibatches=2),
+        generator=torch.Generator().manual_seed(seed),
+    )
+
+
+def test_agents_learn_independently():
+    """Agent 0's update depends on agent 0's data alone: changing agent 2's observations,
+    actions and rewards changes agent 2's networks and leaves agent 0's bit for bit."""
+    data = _rollout(torch.Generator().manual_seed(2), 8)
+    other = data._replace(
+        obs=data.obs.clone(), actions=data.actions.clone(), rewards=data.rewards.clone()
+    )
+    other.obs[..., 2, :] += 1.0
+    other.actions[..., 2, :] *= -1
+    other.rewards[..., 2] += 3.0
+    a, b = _ppo(), _ppo()
+    assert a.learn(data, torch.Generator().manual_seed(5)) == 2 * 2
+    b.learn(other, torch.Generator().manual_seed(5))
+    for name in ("actor", "critic"):
+        pa, pb = getattr(a, name).params.detach(), getattr(b, name).params.detach()
+        assert torch.equal(pa[:2], pb[:2])
+        assert not torch.equal(pa[2], pb[2])
+    assert torch.equal(a.log_std[:2], b.log_std[:2])
+    fresh = _ppo()
+    assert not torch.equal(fresh.actor.params, a.actor.params)
+
+
+def test_act_samples_around_the_mean_and_is_deterministic_without_exploration():
+    ppo = _ppo()
+    obs = torch.randn(4000, 3, 8, generator=torch.Generator().manual_seed(3))
+    mean = ppo.act(obs)
+    assert mean.abs().max() <= 1.0
+    sample = ppo.act(obs, 1.0, torch.Generator().manual_seed(4))
+    noise = sample - mean
+    assert noise.std().item() == pytest.approx(math.exp(0.0), rel=0.05)
+    assert torch.equal(ppo.act(obs), mean)
+
+
+def test_state_dict_round_trip():
+    a = _ppo()
+    a.learn(_rollout(torch.Generator().manual_seed(2), 8), torch.Generator().manual_seed(5))
+    b = _ppo(seed=9)
+    b.load_state_dict(a.state_dict())
+    obs = torch.randn(5, 3, 8, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(a.act(obs), b.act(obs))
+    assert torch.equal(a.values(obs), b.values(obs))
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match="gae_lambda"):
+        PPOConfig(gae_lambda=1.5)
+    with pytest.raises(ValueError, match="minibatches"):
+        PPOConfig(minibatches=0)
