@@ -8,6 +8,7 @@ import dataclasses
 import inspect
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,32 +25,50 @@ _HIDDEN_OPTIONS = {"actions"}  # the algorithm decides the action mode
 
 def _render(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    if out.suffix.lower() != ".png":
-        raise ValueError(f"--out must name a .png file, got {str(out)!r}")
+    if out.suffix.lower() not in (".png", ".gif"):
+        raise ValueError(f"--out must name a .png or .gif file, got {str(out)!r}")
     if out.exists() and not args.overwrite:
         raise ValueError(f"{str(out)!r} exists; pass --overwrite to replace it")
-    env = TrackingEnv(args.topology, num_envs=1, target=args.target, actions=args.actions)
-    generator = torch.Generator().manual_seed(args.seed)
-    env.reset(seed=args.seed)
-    trail, rewards = [env.pos[0].clone()], []
-    for _ in range(env.episode_length):
-        if env.discrete:
-            actions = torch.randint(env.num_actions, env.action_shape, generator=generator)
-        else:
-            actions = torch.rand(env.action_shape, generator=generator) * 2 - 1
-        _, _, _, _, info = env.step(actions)
-        trail.append(env.pos[0].clone())
-        rewards.append(info["private_reward"])
-    tracking_reward = torch.stack(rewards).mean().item()
-    from mad3pg.env.render import save_trajectory_plot
+    if args.run_dir is not None:
+        from mad3pg.training import load_policy
 
-    title = (
-        f"random policy on {env.topology.name}, seed {args.seed}: "
-        f"tracking reward {tracking_reward:.3f}"
-    )
-    save_trajectory_plot(np.stack([p.numpy() for p in trail]), env.topology, out, title)
+        policy = load_policy(args.run_dir, args.episode)
+        config = policy.config
+        env = TrackingEnv(config.graph, num_envs=1, config=config.env)
+        seed = config.eval_seed if args.seed is None else args.seed
+        who = f"{config.algo} after {policy.episode} episodes"
+    else:
+        env = TrackingEnv(args.topology, num_envs=1, target=args.target, actions=args.actions)
+        seed = 0 if args.seed is None else args.seed
+        policy = _random_policy(env, torch.Generator().manual_seed(seed))
+        who = "random policy"
+    obs = env.reset(seed=seed)
+    trail, rewards = [env.pos[0].clone()], []
+    with torch.no_grad():
+        for _ in range(env.episode_length):
+            obs, _, _, _, info = env.step(policy(obs))
+            trail.append(env.pos[0].clone())
+            rewards.append(info["private_reward"])
+    tracking_reward = torch.stack(rewards).mean().item()
+    trail = np.stack([p.cpu().numpy() for p in trail])  # [T+1, N+1, 2]
+    title = f"{who} on {env.topology.name}, seed {seed}: tracking reward {tracking_reward:.4f}"
+    from mad3pg.env.render import save_trajectory_gif, save_trajectory_plot
+
+    if out.suffix.lower() == ".gif":
+        save_trajectory_gif(trail, env.topology, out, title)
+    else:
+        save_trajectory_plot(trail, env.topology, out, title)
     print(f"wrote {out} (mean private reward per agent and step {tracking_reward:.4f})")
     return 0
+
+
+def _random_policy(env: TrackingEnv, generator: torch.Generator):
+    def act(obs):
+        if env.discrete:
+            return torch.randint(env.num_actions, env.action_shape, generator=generator)
+        return torch.rand(env.action_shape, generator=generator) * 2 - 1
+
+    return act
 
 
 def _field_docs(cls) -> dict[str, str]:
@@ -129,7 +148,7 @@ def _add_learner_options(parser: argparse.ArgumentParser) -> None:
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
-    own.add("paper_hparams")
+    own |= {"paper_hparams", "command_line"}
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -175,6 +194,77 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from mad3pg.reproduce.grid import PRESETS, TABLES, grid
+    from mad3pg.reproduce.report import write_report
+    from mad3pg.reproduce.runner import machine_description, run_grid
+
+    tables = TABLES if args.which == "all" else (args.which,)
+    if args.preset is not None:
+        preset = PRESETS[args.preset]
+        tables = tuple(t for t in preset.tables if t in tables)
+        rewards, graphs = preset.rewards, preset.graphs
+        seeds = preset.seeds if args.seeds is None else args.seeds
+        episodes = preset.episodes if args.episodes is None else args.episodes
+        budget = f"preset {args.preset}: {preset.description}"
+    else:
+        from mad3pg.reproduce.grid import REWARDS, TABLE4_GRAPHS
+
+        rewards, graphs = tuple(REWARDS), TABLE4_GRAPHS
+        seeds = 3 if args.seeds is None else args.seeds
+        episodes = 25_000 if args.episodes is None else args.episodes
+        budget = "the full grid"
+    for name, value in (
+        ("--seeds", seeds),
+        ("--episodes", episodes),
+        ("--jobs", args.jobs),
+        ("--threads", args.threads),
+        ("--num-envs", args.num_envs),
+    ):
+        if value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value}")
+    if episodes % args.num_envs:
+        raise ValueError(
+            f"--episodes ({episodes}) must be a multiple of --num-envs ({args.num_envs})"
+        )
+    specs = grid(tables, seeds, rewards, graphs)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta_path = out / "reproduction.json"
+    previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    started = time.perf_counter()
+    run_grid(
+        specs,
+        out,
+        episodes=episodes,
+        num_envs=args.num_envs,
+        jobs=args.jobs,
+        threads=args.threads,
+        device=args.device,
+    )
+    meta = {
+        "command": args.command_line,
+        "budget": f"{budget}; {len(specs)} runs: tables {', '.join(tables)}, {seeds} seed(s), "
+        f"{episodes} episodes per run, E = {args.num_envs}",
+        "machine": machine_description(),
+        "jobs": args.jobs,
+        "threads": args.threads,
+        "wall_seconds": previous.get("wall_seconds", 0.0) + time.perf_counter() - started,
+    }
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    report = write_report(out)
+    print(f"wrote {report}")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from mad3pg.reproduce.report import write_report
+
+    report = write_report(args.dir)
+    print(f"wrote {report} and its figures from {Path(args.dir) / 'runs'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mad3pg",
@@ -183,18 +273,28 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     render = commands.add_parser(
         "render",
-        help="draw one episode's trajectories to a PNG",
-        description="Run one episode of a random policy and draw the trajectories "
-        "(trackers in colour, target in red, graph links as grey arrows).",
+        help="draw one episode (a run's policy, or a random one) to a PNG or an animated GIF",
+        description="Run one episode and draw the trajectories (trackers in colour, target in "
+        "red, graph links as grey arrows): with RUN_DIR, the run's latest saved policy (or "
+        "--episode's) on its first evaluation start; without, a random policy on --topology.",
     )
-    render.add_argument("--out", default="random_episode.png", help="PNG file to write")
+    render.add_argument("run_dir", nargs="?", default=None, help="a run folder (optional)")
+    render.add_argument("--out", default="episode.png", help="a .png (still) or .gif (animation)")
+    render.add_argument(
+        "--episode",
+        type=int,
+        default=None,
+        help="with RUN_DIR: the policy saved after this many training episodes",
+    )
     render.add_argument(
         "--topology",
         default="paper-n3",
-        help="preset (paper-n3, paper-n5-a1..a4), family with size (chain-5, ring-6, ...) "
-        "or a JSON file {'A': [[...]], 'B': [...]} (default: paper-n3)",
+        help="without RUN_DIR: preset (paper-n3, paper-n5-a1..a4), family with size (chain-5, "
+        "ring-6, ...) or a JSON file {'A': [[...]], 'B': [...]} (default: paper-n3)",
     )
-    render.add_argument("--seed", type=int, default=0, help="seed of env and policy")
+    render.add_argument(
+        "--seed", type=int, default=None, help="episode start (default: the run's eval_seed, or 0)"
+    )
     render.add_argument(
         "--target", default="maneuvering", choices=tuple(TARGET_MOTIONS), help="target motion"
     )
@@ -256,12 +356,60 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", default=None, help="JSON file (default: RUN_DIR/eval.json)")
     evaluate.add_argument("--overwrite", action="store_true", help="replace a different eval.json")
     evaluate.set_defaults(handler=_evaluate)
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="rerun the paper's Tables 3 and 4 and draw Figures 3-7",
+        description="Run the grid (Table 3: the five methods x {Dec-POMDP, POSG} on paper-n3; "
+        "Table 4: the five methods x graphs A1-A4 on N = 5; the consensus law as a yardstick "
+        "row) as ordinary run folders in DIR/runs, J at a time, skipping finished runs and "
+        "resuming unfinished ones; then write DIR/report.md with the tables (mean and 95%% CI "
+        "over seeds, the paper's numbers beside them), CSV/JSON copies, marl-eval JSON and "
+        "the figures in DIR/figures.",
+    )
+    reproduce.add_argument("which", choices=("table3", "table4", "all"))
+    reproduce.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds per method and cell (default: 3, or the preset's)",
+    )
+    reproduce.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="training episodes per run (default: 25000, or the preset's)",
+    )
+    reproduce.add_argument("--out", default="reproduction", help="output folder DIR")
+    reproduce.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
+    reproduce.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    reproduce.add_argument("--num-envs", type=int, default=50, help="env copies per run (E)")
+    reproduce.add_argument("--device", default="cpu", help="torch device of every run")
+    reproduce.add_argument(
+        "--preset",
+        choices=("quick", "tiny"),
+        default=None,
+        help="a reduced grid: quick (the README's main job, about 10 "
+        "minutes on 2 cores) or tiny (a seconds-long smoke test)",
+    )
+    reproduce.set_defaults(handler=_reproduce)
+
+    plot = commands.add_parser(
+        "plot",
+        help="redraw a reproduction's report and figures from its run folders",
+        description="Rewrite DIR/report.md, its tables and DIR/figures/*.png from DIR/runs "
+        "alone (no training code is imported).",
+    )
+    plot.add_argument("dir", help="a reproduction folder (holding runs/)")
+    plot.set_defaults(handler=_plot)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.command_line = " ".join(["mad3pg", *argv])
     try:
         return args.handler(args)
     except (ValueError, TopologyError, FileNotFoundError) as error:

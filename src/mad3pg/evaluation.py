@@ -31,7 +31,8 @@ def evaluate_policy(
 
     Returns the ``eval.json`` layout: ``tracking_reward``, ``episode_reward_mean``,
     ``episode_reward_var`` (unbiased, over episodes), ``final_distance_mean`` (each tracker's
-    distance to the target after the last step, averaged), ``per_agent`` and the settings.
+    distance to the target after the last step, averaged), ``per_agent``, the settings, and
+    ``episode_rewards`` (each episode's tracking reward, for statistics tools).
     """
     env = TrackingEnv(topology, num_envs=episodes, device=device, config=env_config)
     obs = env.reset(seed=seed)
@@ -59,6 +60,7 @@ def evaluate_policy(
         ],
         "episodes": episodes,
         "seed": seed,
+        "episode_rewards": episode_reward.tolist(),
     }
 
 

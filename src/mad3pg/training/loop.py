@@ -7,6 +7,7 @@ A run folder holds:
 - ``config.json``: the full ``TrainConfig`` (the graph itself included);
 - ``metrics.csv``: one row per training episode (columns in ``METRIC_COLUMNS``);
 - ``evaluations.csv``: one row per periodic deterministic evaluation;
+- ``evaluations.jsonl``: the same evaluations' per-episode tracking rewards, one JSON line each;
 - ``checkpoint.pt``: the latest full state (networks, optimisers, replay, RNG, counters);
 - ``policies/episode_XXXXXX.pt``: actor weights every ``snapshot_every`` episodes;
 - ``eval.json``: the final evaluation; its presence marks the run as finished.
@@ -31,7 +32,14 @@ from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.training.config import TrainConfig
 
-RUN_FILES = ("config.json", "metrics.csv", "evaluations.csv", "checkpoint.pt", "eval.json")
+RUN_FILES = (
+    "config.json",
+    "metrics.csv",
+    "evaluations.csv",
+    "evaluations.jsonl",
+    "checkpoint.pt",
+    "eval.json",
+)
 EVALUATION_COLUMNS = (
     "episode",
     "tracking_reward",
@@ -187,6 +195,7 @@ class _Trainer:
         else:
             self._write_header("metrics.csv", self.columns)
             self._write_header("evaluations.csv", EVALUATION_COLUMNS)
+            (self.run_dir / "evaluations.jsonl").write_text("")
         self.started = time.perf_counter()
         bar = tqdm(
             total=cfg.episodes,
@@ -276,6 +285,13 @@ class _Trainer:
             result = self.evaluate(cfg.eval_episodes)
             row = [self.episode, *(result[c] for c in EVALUATION_COLUMNS[1:-1])]
             self._append_rows("evaluations.csv", [[*row, round(self.wall_seconds(), 3)]])
+            record = {
+                "episode": self.episode,
+                "transitions": self.transitions,
+                "episode_rewards": result["episode_rewards"],
+            }
+            with open(self.run_dir / "evaluations.jsonl", "a") as file:
+                file.write(json.dumps(record) + "\n")
         if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
             self._save_checkpoint()
 
@@ -326,6 +342,7 @@ class _Trainer:
         # rows written after the checkpoint belong to the lost stretch and are redone
         _truncate_rows(self.run_dir / "metrics.csv", self.episode)
         _truncate_rows(self.run_dir / "evaluations.csv", self.episode)
+        _truncate_json_lines(self.run_dir / "evaluations.jsonl", self.episode)
         for snapshot in (self.run_dir / "policies").glob("episode_*.pt"):
             if int(snapshot.stem.split("_")[1]) > self.episode:
                 snapshot.unlink()
@@ -338,6 +355,19 @@ def _truncate_rows(path: Path, last_episode: int) -> None:
     kept = [rows[0], *(row for row in rows[1:] if int(row[0]) <= last_episode)]
     with open(path, "w", newline="") as file:
         csv.writer(file).writerows(kept)
+
+
+def _truncate_json_lines(path: Path, last_episode: int) -> None:
+    """Keep the JSON lines whose ``episode`` is ≤ last_episode (a line cut short by a kill
+    belongs to the lost stretch too)."""
+    kept = []
+    for line in path.read_text().splitlines() if path.exists() else []:
+        try:
+            if json.loads(line)["episode"] <= last_episode:
+                kept.append(line)
+        except json.JSONDecodeError:
+            break
+    path.write_text("".join(line + "\n" for line in kept))
 
 
 def _atomic_save(state: dict, path: Path) -> None:
