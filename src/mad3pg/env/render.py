@@ -88,3 +88,33 @@ def save_trajectory_plot(
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path)
     return path
+
+
+def save_trajectory_gif(
+    trail: np.ndarray,
+    topology: Topology,
+    path: str | Path,
+    title: str | None = None,
+    every: int = 2,
+    frame_ms: int = 80,
+) -> Path:
+    """One episode as an animated GIF, a frame every ``every`` steps.  trail  # [T, N+1, 2]"""
+    from PIL import Image  # Pillow, matplotlib's own image dependency
+
+    renderer = FrameRenderer(topology, size_px=480)
+    limits = trail.reshape(-1, 2)
+    low, high = limits.min(axis=0) - 0.2, limits.max(axis=0) + 0.2
+    frames = []
+    for t in [*range(1, len(trail), every), len(trail)]:
+        renderer.ax.clear()
+        draw_world(renderer.ax, trail[:t], topology, title)
+        renderer.ax.set_xlim(low[0], high[0])
+        renderer.ax.set_ylim(low[1], high[1])
+        renderer.ax.title.set_fontsize(8)
+        renderer.canvas.draw()
+        frames.append(Image.fromarray(np.asarray(renderer.canvas.buffer_rgba())[..., :3].copy()))
+    renderer.close()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0)
+    return path

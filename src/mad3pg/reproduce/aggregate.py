@@ -1,0 +1,160 @@
+"""Read run folders and aggregate them into the paper's tables: mean ± 95% confidence interval
+over seeds (Student's t), never importing the training code.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+
+@dataclass(frozen=True)
+class Run:
+    """What a finished run folder says about itself."""
+
+    path: Path
+    algo: str
+    graph: str
+    reward: str
+    seed: int
+    episodes: int
+    result: dict  # eval.json
+
+    @property
+    def tracking_reward(self) -> float:
+        return self.result["tracking_reward"]
+
+    @property
+    def wall_seconds(self) -> float:
+        return self.result["wall_seconds"]
+
+
+def read_run(path: Path) -> Run | None:
+    """The run in ``path``, or None while it is unfinished (no ``eval.json``)."""
+    path = Path(path)
+    if not (path / "eval.json").exists():
+        return None
+    config = json.loads((path / "config.json").read_text())
+    return Run(
+        path=path,
+        algo=config["algo"],
+        graph=config["topology"]["name"],
+        reward=config["env"]["reward"],
+        seed=config["seed"],
+        episodes=config["episodes"],
+        result=json.loads((path / "eval.json").read_text()),
+    )
+
+
+def read_runs(out: Path) -> list[Run]:
+    """Every finished run under ``out/runs``, in name order."""
+    folders = sorted(p for p in (Path(out) / "runs").glob("*") if p.is_dir())
+    return [run for run in map(read_run, folders) if run is not None]
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Mean over n seeds and the half-width of its 95% confidence interval (NaN for n = 1)."""
+
+    mean: float
+    half_width: float
+    n: int
+
+    def format(self, digits: int = 4, scientific: bool = False) -> str:
+        spec = f".{digits - 1}e" if scientific else f".{digits}f"
+        if self.n == 0:
+            return "–"
+        if self.n == 1 or math.isnan(self.half_width):
+            return f"{self.mean:{spec}} (n=1)"
+        return f"{self.mean:{spec}} ± {self.half_width:{spec}}"
+
+
+def mean_ci(values, confidence: float = 0.95) -> Summary:
+    """Mean and t-interval half-width ``t_{(1+c)/2, n−1} · s / √n`` (s: sample std, ddof 1)."""
+    values = np.asarray(list(values), dtype=float)
+    n = len(values)
+    if n == 0:
+        return Summary(math.nan, math.nan, 0)
+    if n == 1:
+        return Summary(float(values[0]), math.nan, 1)
+    sem = values.std(ddof=1) / math.sqrt(n)
+    return Summary(float(values.mean()), float(stats.t.ppf((1 + confidence) / 2, n - 1) * sem), n)
+
+
+def select(runs: list[Run], **where) -> list[Run]:
+    return [r for r in runs if all(getattr(r, k) == v for k, v in where.items())]
+
+
+def table3(runs: list[Run], methods, rewards, graph: str) -> dict:
+    """method -> reward -> {"reward": Summary, "seconds": Summary, "seeds": [...]}"""
+    table = {}
+    for method in methods:
+        table[method] = {}
+        for reward in rewards:
+            cell = select(runs, algo=method, reward=reward, graph=graph)
+            table[method][reward] = {
+                "reward": mean_ci(r.tracking_reward for r in cell),
+                "seconds": mean_ci(r.wall_seconds for r in cell),
+                "seeds": sorted(r.seed for r in cell),
+            }
+    return table
+
+
+def table4(runs: list[Run], methods, graphs) -> dict:
+    """method -> graph -> {"mean": Summary of E(r), "var": Summary of D(r), "seeds": [...]}:
+    E(r) and D(r) are each run's mean and variance over its evaluation episodes, then
+    summarised over seeds."""
+    table = {}
+    for method in methods:
+        table[method] = {}
+        for graph in graphs:
+            cell = select(runs, algo=method, graph=graph, reward="private")
+            table[method][graph] = {
+                "mean": mean_ci(r.result["episode_reward_mean"] for r in cell),
+                "var": mean_ci(r.result["episode_reward_var"] for r in cell),
+                "seconds": mean_ci(r.wall_seconds for r in cell),
+                "seeds": sorted(r.seed for r in cell),
+            }
+    return table
+
+
+def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """The run's training reward (``reward_mean`` of metrics.csv) averaged in ``bins`` equal
+    stretches of episodes: (last episode of each stretch, mean reward in it)."""
+    with open(run.path / "metrics.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    episodes = np.array([int(r["episode"]) for r in rows])
+    rewards = np.array([float(r["reward_mean"]) for r in rows])
+    groups = np.array_split(np.arange(len(rows)), min(bins, len(rows)))
+    return (
+        np.array([episodes[g[-1]] for g in groups]),
+        np.array([rewards[g].mean() for g in groups]),
+    )
+
+
+def marl_eval_json(runs: list[Run]) -> dict:
+    """Per-run evaluation results in the ``marl-eval`` layout, environment -> task -> algorithm
+    -> run -> step: ``{"step_count", "tracking_reward": [one value per evaluation episode]}``,
+    with the final 1000-episode evaluation under ``absolute_metrics``. The task is
+    ``GRAPH__REWARD``; the periodic steps come from ``evaluations.jsonl``."""
+    data: dict = {"mad3pg_tracking": {}}
+    for run in runs:
+        task = data["mad3pg_tracking"].setdefault(f"{run.graph}__{run.reward}", {})
+        entry = {}
+        periodic = run.path / "evaluations.jsonl"
+        if periodic.exists():
+            for k, line in enumerate(periodic.read_text().splitlines()):
+                record = json.loads(line)
+                entry[f"step_{k}"] = {
+                    "step_count": record["transitions"],
+                    "tracking_reward": record["episode_rewards"],
+                }
+        entry["absolute_metrics"] = {"tracking_reward": run.result.get("episode_rewards", [])}
+        task.setdefault(run.algo, {})[f"run_{run.seed}"] = entry
+    return data

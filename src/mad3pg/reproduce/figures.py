@@ -1,0 +1,212 @@
+"""The paper's Figures 3-7 from run folders alone (matplotlib, no training code).
+
+Fig. 3: tracking reward against training time (Table 3's cells, ours filled, the paper's hollow);
+Fig. 4: training time per method; Fig. 5: learning curves with seed bands; Fig. 6: the N = 3
+MAD3PG trajectories at six points of training (target in red); Fig. 7: the N = 5 trajectories.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from mad3pg.env.render import draw_world
+from mad3pg.reproduce.aggregate import Run, learning_curve, select
+from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
+from mad3pg.topology import Topology
+
+FIGURES = {
+    "fig3": "fig3_reward_vs_time.png",
+    "fig4": "fig4_training_time.png",
+    "fig5": "fig5_learning_curves.png",
+    "fig6": "fig6_trajectories_n3.png",
+    "fig7": "fig7_trajectories_n5.png",
+}
+METHOD_COLOURS = {
+    "mad3pg": "tab:red",
+    "maddpg": "tab:blue",
+    "ddpg": "tab:green",
+    "ppo": "tab:purple",
+    "dqn": "tab:orange",
+    "consensus": "black",
+}
+REWARD_MARKERS = {"shared": "s", "private": "o"}
+
+
+def _figure(width: float, height: float) -> Figure:
+    figure = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    figure.tight_layout()
+    figure.savefig(path)
+    return path
+
+
+def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
+    """Each Table 3 cell at (mean training seconds, mean tracking reward), CI bars; the
+    paper's numbers hollow. Log time axis: the paper's runs took 30× ours."""
+    figure = _figure(7, 4.5)
+    ax = figure.add_subplot()
+    for method, cells in table.items():
+        colour = METHOD_COLOURS[method]
+        for reward in rewards:
+            cell = cells[reward]
+            if cell["reward"].n:
+                ax.errorbar(
+                    cell["seconds"].mean,
+                    cell["reward"].mean,
+                    yerr=np.nan_to_num(cell["reward"].half_width),
+                    xerr=np.nan_to_num(cell["seconds"].half_width),
+                    fmt=REWARD_MARKERS[reward],
+                    color=colour,
+                    ms=7,
+                    capsize=3,
+                )
+            if method in PAPER_TABLE3:
+                paper_reward, paper_seconds = PAPER_TABLE3[method][reward]
+                ax.plot(
+                    paper_seconds,
+                    paper_reward,
+                    REWARD_MARKERS[reward],
+                    mfc="none",
+                    color=colour,
+                    ms=7,
+                )
+    ax.set_xscale("log")
+    ax.set_xlabel("training time (s), log scale")
+    ax.set_ylabel("evaluation tracking reward")
+    for method in table:
+        ax.plot([], [], "o", color=METHOD_COLOURS[method], label=LABELS[method])
+    for reward in rewards:
+        ax.plot([], [], REWARD_MARKERS[reward], color="0.4", label=REWARDS[reward])
+    ax.plot([], [], "o", mfc="none", color="0.4", label="paper (hollow)")
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    ax.set_title("Fig. 3: tracking reward against training time, N = 3")
+    return _save(figure, path)
+
+
+def fig4_training_time(table: dict, rewards, path: Path) -> Path:
+    """Mean training seconds per method and reward scheme (ours), with CI bars."""
+    figure = _figure(7, 4)
+    ax = figure.add_subplot()
+    methods = list(table)
+    width = 0.8 / max(len(rewards), 1)
+    for k, reward in enumerate(rewards):
+        means = [table[m][reward]["seconds"].mean for m in methods]
+        errors = [np.nan_to_num(table[m][reward]["seconds"].half_width) for m in methods]
+        x = np.arange(len(methods)) + (k - (len(rewards) - 1) / 2) * width
+        ax.bar(
+            x,
+            means,
+            width,
+            yerr=errors,
+            capsize=3,
+            label=REWARDS[reward],
+            color=[METHOD_COLOURS[m] for m in methods],
+            alpha=0.55 + 0.45 * k,
+        )
+    ax.set_xticks(np.arange(len(methods)), [LABELS[m] for m in methods])
+    ax.set_ylabel("training wall time (s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title("Fig. 4: training time, N = 3 (the paper: 5177-6283 s per run)")
+    return _save(figure, path)
+
+
+def fig5_learning_curves(runs: list[Run], panels: list[tuple[str, str]], path: Path) -> Path:
+    """One panel per (graph, reward): each method's training reward against episodes, the
+    mean over seeds as a line and the range over seeds as a band; symlog y axis, since the
+    early rewards are hundreds of times the final ones."""
+    columns = min(len(panels), 3)
+    rows = (len(panels) + columns - 1) // columns
+    figure = _figure(5.5 * columns, 4.2 * rows)
+    for k, (graph, reward) in enumerate(panels):
+        ax = figure.add_subplot(rows, columns, k + 1)
+        for method in METHOD_COLOURS:
+            cell = select(runs, algo=method, graph=graph, reward=reward)
+            if not cell:
+                continue
+            curves = [learning_curve(run) for run in cell]
+            length = min(len(c[0]) for c in curves)
+            episodes = curves[0][0][:length]
+            values = np.stack([c[1][:length] for c in curves])
+            colour = METHOD_COLOURS[method]
+            ax.plot(
+                episodes,
+                values.mean(axis=0),
+                color=colour,
+                label=f"{LABELS[method]} ({len(cell)} seed{'s' if len(cell) > 1 else ''})",
+            )
+            if len(cell) > 1:
+                ax.fill_between(
+                    episodes, values.min(axis=0), values.max(axis=0), color=colour, alpha=0.2
+                )
+        ax.set_yscale("symlog", linthresh=0.01)
+        ax.set_xlabel("training episode")
+        ax.set_ylabel("mean training reward per agent and step")
+        ax.set_title(f"Fig. 5: {graph}, {REWARDS[reward]}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return _save(figure, path)
+
+
+def _trajectories(run: Run) -> dict | None:
+    path = run.path / "trajectories.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _graph(data: dict) -> Topology:
+    graph = data["graph"]
+    return Topology(graph["A"], graph["B"], name=graph.get("name", "custom"))
+
+
+def fig6_trajectories(run: Run, path: Path) -> Path | None:
+    """The run's saved policies at six points of training, one evaluation episode each."""
+    data = _trajectories(run)
+    if not data or not data["episodes"]:
+        return None
+    topology = _graph(data)
+    figure = _figure(12, 8)
+    for k, episode in enumerate(data["episodes"]):
+        ax = figure.add_subplot(2, 3, k + 1)
+        trail = np.asarray(data["positions"][str(episode)])
+        draw_world(ax, trail, topology, f"after {episode} episodes")
+        if k == 0:
+            ax.legend(fontsize=7, loc="best")
+    figure.suptitle(
+        f"Fig. 6: {LABELS[run.algo]} on {run.graph}, {REWARDS[run.reward]}, "
+        f"seed {run.seed} (target in red)"
+    )
+    return _save(figure, path)
+
+
+def fig7_trajectories(runs: list[Run], path: Path) -> Path | None:
+    """The final policies of the N = 5 runs given, one evaluation episode each."""
+    runs = [r for r in runs if _trajectories(r)]
+    if not runs:
+        return None
+    columns = min(len(runs), 2)
+    rows = (len(runs) + columns - 1) // columns
+    figure = _figure(6 * columns, 5.5 * rows)
+    for k, run in enumerate(runs):
+        data = _trajectories(run)
+        ax = figure.add_subplot(rows, columns, k + 1)
+        last = str(data["episodes"][-1])
+        draw_world(
+            ax,
+            np.asarray(data["positions"][last]),
+            _graph(data),
+            f"{LABELS[run.algo]}, {run.graph}, after {last} episodes",
+        )
+        if k == 0:
+            ax.legend(fontsize=7, loc="best")
+    figure.suptitle("Fig. 7: trajectories for N = 5 (target in red)")
+    return _save(figure, path)

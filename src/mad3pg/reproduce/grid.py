@@ -1,0 +1,121 @@
+"""What the reproduction runs: the paper's grid (SPEC §6), its presets, and the paper's numbers.
+
+Pure data and small functions; nothing here imports the training code, so the report and the
+figures can be redrawn from run folders alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+METHODS = ("mad3pg", "maddpg", "ddpg", "ppo", "dqn")  # the paper's five, in its order
+YARDSTICK = "consensus"  # the control-law row every table gets (ours)
+LABELS = {
+    "mad3pg": "MAD3PG",
+    "maddpg": "MADDPG",
+    "ddpg": "DDPG",
+    "ppo": "PPO",
+    "dqn": "DQN",
+    "consensus": "consensus law",
+}
+REWARDS = {"shared": "Dec-POMDP", "private": "POSG"}  # Table 3's two columns
+TABLE3_GRAPH = "paper-n3"
+TABLE4_GRAPHS = ("paper-n5-a1", "paper-n5-a2", "paper-n5-a3", "paper-n5-a4")
+TABLES = ("table3", "table4")
+
+# SPEC §6: the paper's single-run numbers
+PAPER_TABLE3 = {  # method -> {reward: (tracking reward, training seconds)}
+    "mad3pg": {"shared": (-0.061, 5532), "private": (-0.013, 5177)},
+    "maddpg": {"shared": (-0.046, 6054), "private": (-0.032, 5692)},
+    "ddpg": {"shared": (-0.165, 5732), "private": (-0.047, 5381)},
+    "ppo": {"shared": (-0.166, 6283), "private": (-0.166, 6198)},
+    "dqn": {"shared": (-0.125, 5907), "private": (-0.105, 5578)},
+}
+PAPER_TABLE4 = {  # method -> (E(r), D(r)), N = 5 (the paper gives one pair per method)
+    "mad3pg": (-1.17e-2, 2.11e-6),
+    "maddpg": (-1.94e-2, 4.23e-5),
+    "ddpg": (-1.93e-2, 4.63e-6),
+    "ppo": (-1.53e-1, 1.30e-3),
+    "dqn": (-1.60e-1, 3.55e-3),
+}
+# Fig. 6: the MAD3PG policy after these fractions of training (1k, 5k, ..., 25k of 25k)
+TRAJECTORY_FRACTIONS = (1 / 25, 5 / 25, 10 / 25, 15 / 25, 20 / 25, 1.0)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the grid; ``name`` is its folder under ``DIR/runs``."""
+
+    algo: str
+    graph: str
+    reward: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.graph}__{self.reward}__{self.algo}__seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A reduced grid with its own budget (``None`` fields: take the command's options)."""
+
+    description: str
+    tables: tuple[str, ...]
+    rewards: tuple[str, ...]  # Table 3's columns
+    graphs: tuple[str, ...]  # Table 4's graphs
+    seeds: int
+    episodes: int
+
+
+PRESETS = {
+    "quick": Preset(
+        "Table 3's POSG column and Table 4's graph A1, one seed, 10,000 episodes per run",
+        tables=TABLES,
+        rewards=("private",),
+        graphs=("paper-n5-a1",),
+        seeds=1,
+        episodes=10_000,
+    ),
+    "tiny": Preset(
+        "a smoke test of the whole pipeline (seconds; no real learning)",
+        tables=TABLES,
+        rewards=("private",),
+        graphs=("paper-n5-a1",),
+        seeds=1,
+        episodes=100,
+    ),
+}
+
+
+def grid(
+    tables: tuple[str, ...],
+    seeds: int,
+    rewards: tuple[str, ...] = tuple(REWARDS),
+    graphs: tuple[str, ...] = TABLE4_GRAPHS,
+) -> list[RunSpec]:
+    """Every run of the chosen tables: the five methods with ``seeds`` seeds each, and the
+    consensus law once per cell (it does not learn: its evaluation is the same for every seed).
+    Table 4 trains on the private (POSG) reward. Runs shared by two tables appear once."""
+    for table in tables:
+        if table not in TABLES:
+            raise ValueError(f"unknown table {table!r}; choose from {', '.join(TABLES)}")
+    cells = []
+    if "table3" in tables:
+        cells += [(TABLE3_GRAPH, reward) for reward in rewards]
+    if "table4" in tables:
+        cells += [(graph, "private") for graph in graphs]
+    specs = []
+    for graph, reward in cells:
+        specs += [RunSpec(a, graph, reward, s) for s in range(seeds) for a in METHODS]
+        specs.append(RunSpec(YARDSTICK, graph, reward, 0))
+    return list(dict.fromkeys(specs))
+
+
+def trajectory_episodes(episodes: int, saved: list[int]) -> list[int]:
+    """Of the ``saved`` policy snapshots, those closest to Fig. 6's fractions of a run of
+    ``episodes`` episodes (each at most once, in order)."""
+    if not saved:
+        return []
+    chosen = [min(saved, key=lambda e: abs(e - f * episodes)) for f in TRAJECTORY_FRACTIONS]
+    return sorted(set(chosen))

@@ -1,0 +1,263 @@
+"""``DIR/report.md`` with Tables 3 and 4 next to the paper's numbers, the same tables as CSV
+and JSON, the per-run results in the ``marl-eval`` layout, and Figures 3-7, all from the run
+folders in ``DIR/runs`` (and ``DIR/reproduction.json``, the budget and machine, if present).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+from mad3pg.reproduce.aggregate import Run, Summary, marl_eval_json, read_runs, table3, table4
+from mad3pg.reproduce.figures import (
+    FIGURES,
+    fig3_reward_vs_time,
+    fig4_training_time,
+    fig5_learning_curves,
+    fig6_trajectories,
+    fig7_trajectories,
+)
+from mad3pg.reproduce.grid import (
+    LABELS,
+    METHODS,
+    PAPER_TABLE3,
+    PAPER_TABLE4,
+    REWARDS,
+    TABLE3_GRAPH,
+    TABLE4_GRAPHS,
+    YARDSTICK,
+)
+
+ROWS = (*METHODS, YARDSTICK)
+
+
+def _number(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
+def _summary_json(summary: Summary) -> dict:
+    return {"mean": _number(summary.mean), "ci95": _number(summary.half_width), "n": summary.n}
+
+
+def build_tables(runs: list[Run]) -> tuple[dict, list[str], dict, list[str]]:
+    """Table 3 over the reward schemes present on paper-n3, Table 4 over the N = 5 graphs
+    present; rows: the five methods and the consensus law."""
+    rewards = [r for r in REWARDS if any(x.graph == TABLE3_GRAPH and x.reward == r for x in runs)]
+    graphs = [g for g in TABLE4_GRAPHS if any(x.graph == g for x in runs)]
+    return table3(runs, ROWS, rewards, TABLE3_GRAPH), rewards, table4(runs, ROWS, graphs), graphs
+
+
+def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
+    header = ["method"]
+    for reward in rewards:
+        header += [f"{REWARDS[reward]} reward", "paper", "time (s)", "paper time (s)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for method in ROWS:
+        cells = [LABELS[method]]
+        for reward in rewards:
+            cell = table[method][reward]
+            paper = PAPER_TABLE3.get(method, {}).get(reward)
+            cells += [
+                cell["reward"].format(4),
+                f"{paper[0]:.3f}" if paper else "",
+                cell["seconds"].format(0),
+                f"{paper[1]}" if paper else "",
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _table4_markdown(table: dict, graphs: list[str]) -> list[str]:
+    header = ["method"]
+    for graph in graphs:
+        header += [f"{graph[-2:].upper()} E(r)", f"{graph[-2:].upper()} D(r)"]
+    header += ["paper E(r)", "paper D(r)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for method in ROWS:
+        cells = [LABELS[method]]
+        for graph in graphs:
+            cell = table[method][graph]
+            cells += [cell["mean"].format(3, scientific=True), cell["var"].format(3, True)]
+        paper = PAPER_TABLE4.get(method)
+        cells += [f"{paper[0]:.3g}", f"{paper[1]:.3g}"] if paper else ["", ""]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> None:
+    rows3, rows4 = [], []
+    for method in ROWS:
+        for reward in rewards:
+            c = t3[method][reward]
+            paper = PAPER_TABLE3.get(method, {}).get(reward, (None, None))
+            rows3.append(
+                [
+                    method,
+                    reward,
+                    c["reward"].n,
+                    _number(c["reward"].mean),
+                    _number(c["reward"].half_width),
+                    _number(c["seconds"].mean),
+                    _number(c["seconds"].half_width),
+                    *paper,
+                ]
+            )
+        for graph in graphs:
+            c = t4[method][graph]
+            paper = PAPER_TABLE4.get(method, (None, None))
+            rows4.append(
+                [
+                    method,
+                    graph,
+                    c["mean"].n,
+                    _number(c["mean"].mean),
+                    _number(c["mean"].half_width),
+                    _number(c["var"].mean),
+                    _number(c["var"].half_width),
+                    _number(c["seconds"].mean),
+                    *paper,
+                ]
+            )
+    _write_csv(
+        out / "table3.csv",
+        [
+            "method",
+            "reward",
+            "seeds",
+            "tracking_reward_mean",
+            "tracking_reward_ci95",
+            "seconds_mean",
+            "seconds_ci95",
+            "paper_tracking_reward",
+            "paper_seconds",
+        ],
+        rows3,
+    )
+    _write_csv(
+        out / "table4.csv",
+        [
+            "method",
+            "graph",
+            "seeds",
+            "E_r_mean",
+            "E_r_ci95",
+            "D_r_mean",
+            "D_r_ci95",
+            "seconds_mean",
+            "paper_E_r",
+            "paper_D_r",
+        ],
+        rows4,
+    )
+
+    def cell_json(cell: dict) -> dict:
+        return {k: (_summary_json(v) if isinstance(v, Summary) else v) for k, v in cell.items()}
+
+    tables = {
+        "table3": {m: {r: cell_json(t3[m][r]) for r in rewards} for m in ROWS},
+        "table4": {m: {g: cell_json(t4[m][g]) for g in graphs} for m in ROWS},
+        "paper": {"table3": PAPER_TABLE3, "table4": PAPER_TABLE4},
+    }
+    (out / "tables.json").write_text(json.dumps(tables, indent=2) + "\n")
+
+
+def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list[Path]:
+    """Every figure the runs allow; returns the files written."""
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    written = []
+    if rewards:
+        written.append(fig3_reward_vs_time(t3, rewards, figures / FIGURES["fig3"]))
+        written.append(fig4_training_time(t3, rewards, figures / FIGURES["fig4"]))
+    panels = [(TABLE3_GRAPH, r) for r in rewards] + [(g, "private") for g in graphs]
+    if panels:
+        written.append(fig5_learning_curves(runs, panels, figures / FIGURES["fig5"]))
+    mad3pg_n3 = sorted(
+        (r for r in runs if r.algo == "mad3pg" and r.graph == TABLE3_GRAPH),
+        key=lambda r: (r.reward != "private", r.seed),
+    )
+    if mad3pg_n3 and fig6_trajectories(mad3pg_n3[0], figures / FIGURES["fig6"]):
+        written.append(figures / FIGURES["fig6"])
+    n5 = [
+        min(c, key=lambda r: r.seed)
+        for g in graphs
+        if (c := [r for r in runs if r.algo == "mad3pg" and r.graph == g])
+    ]
+    if n5 and fig7_trajectories(n5, figures / FIGURES["fig7"]):
+        written.append(figures / FIGURES["fig7"])
+    return written
+
+
+def write_report(out: str | Path) -> Path:
+    """Aggregate ``out/runs`` into ``out/report.md`` and its tables and figures."""
+    out = Path(out)
+    runs = read_runs(out)
+    if not runs:
+        raise ValueError(f"{out} holds no finished runs (no {out}/runs/*/eval.json)")
+    t3, rewards, t4, graphs = build_tables(runs)
+    write_tables(out, t3, rewards, t4, graphs)
+    (out / "marl_eval.json").write_text(json.dumps(marl_eval_json(runs)) + "\n")
+    figures = write_figures(out, runs, t3, rewards, graphs)
+    meta_path = out / "reproduction.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    episodes = sorted({r.episodes for r in runs})
+    lines = [
+        "# MAD3PG reproduction: Tables 3 and 4, Figures 3-7",
+        "",
+        f"- runs: {len(runs)} finished run folders in `runs/`, "
+        f"{', '.join(map(str, episodes))} training episodes each (the paper: 25,000)",
+    ]
+    if meta:
+        lines += [
+            f"- command: `{meta['command']}`",
+            f"- budget: {meta['budget']}",
+            f"- machine: {meta['machine']}; {meta['jobs']} run(s) at a time, "
+            f"{meta['threads']} torch thread(s) each; total {meta['wall_seconds']:.0f} s",
+        ]
+    lines += [
+        "- every cell: mean over seeds ± half-width of the 95% Student-t confidence interval "
+        "(n=1: a single seed, no interval); evaluation on the same 1000 fixed starts for every run",
+        "- tracking reward: the mean private reward r_i (eq. 9) per agent and step, whatever "
+        "the training reward; time: the run's training wall seconds (the final evaluation "
+        "included)",
+        "- the consensus law does not learn; it is run once per cell as a control-theory "
+        "yardstick (its time is only the episodes' stepping)",
+        "",
+    ]
+    if rewards:
+        lines += ["## Table 3: N = 3 (paper-n3)", "", *_table3_markdown(t3, rewards), ""]
+    if graphs:
+        lines += [
+            "## Table 4: N = 5, graphs A1-A4, POSG reward",
+            "",
+            "E(r) and D(r): mean and variance over a run's 1000 evaluation episodes of the "
+            "episode's tracking reward; each cell summarises them over seeds. The paper gives "
+            "one pair per method.",
+            "",
+            *_table4_markdown(t4, graphs),
+            "",
+        ]
+    lines += ["## Figures", ""]
+    for path in figures:
+        lines += [f"![{path.stem}](figures/{path.name})", ""]
+    missing = sorted(set(FIGURES.values()) - {p.name for p in figures})
+    if missing:
+        lines += [f"Not drawn (the grid has no runs for them): {', '.join(missing)}", ""]
+    lines += [
+        "Files: `table3.csv`, `table4.csv`, `tables.json` (the tables), `marl_eval.json` "
+        "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders). "
+        "`mad3pg plot DIR` redraws all of this from `runs/`.",
+        "",
+    ]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report

@@ -1,0 +1,173 @@
+"""Run a reproduction grid: J ordinary training runs at a time in local worker processes,
+skipping finished runs and resuming unfinished ones, so an interrupted reproduction resumes.
+
+After each run, the positions of one evaluation episode under the policies saved at Fig. 6's
+points of training go to ``RUN/trajectories.json``, so that the figures can later be drawn
+from the run folders alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import torch
+
+from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
+from mad3pg.training import TrainConfig, load_policy, train
+from mad3pg.training.config import config_from_options
+
+TRAJECTORY_SEED = 1_000_000  # the first evaluation start of every run
+
+
+def machine_description() -> str:
+    """CPU model and core count (and the GPU, if torch sees one), for the report."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    text = f"{model}, {os.cpu_count()} cores, torch {torch.__version__}"
+    if torch.cuda.is_available():
+        text += f", GPU {torch.cuda.get_device_name()}"
+    return text
+
+
+def run_config(spec: RunSpec, episodes: int, num_envs: int, device: str) -> TrainConfig:
+    """The run's config: the defaults of its algorithm with the grid's graph, reward, seed and
+    budget; periodic evaluations and policy snapshots at 1/25 of the run (Fig. 5, Fig. 6)."""
+    step = max(num_envs, (episodes // 25) // num_envs * num_envs)
+    return config_from_options(
+        {
+            "algo": spec.algo,
+            "topology": spec.graph,
+            "reward": spec.reward,
+            "seed": spec.seed,
+            "episodes": episodes,
+            "num_envs": num_envs,
+            "device": device,
+            "eval_every": step,
+            "snapshot_every": step,
+            "checkpoint_every": max(step, episodes // 5 // num_envs * num_envs),
+        }
+    )
+
+
+def run_state(run_dir: Path, config: TrainConfig) -> str:
+    """``finished``, ``unfinished`` (a checkpoint to resume), ``new``; a folder holding another
+    config is refused, so a reproduction never overwrites a different run."""
+    saved = run_dir / "config.json"
+    if not saved.exists():
+        return "new"
+    if TrainConfig.load(saved).to_dict() != config.to_dict():
+        raise ValueError(
+            f"{run_dir} holds a run with another config; move it away or use another --out"
+        )
+    if (run_dir / "eval.json").exists() and (run_dir / "trajectories.json").exists():
+        return "finished"
+    if (run_dir / "eval.json").exists() or (run_dir / "checkpoint.pt").exists():
+        return "unfinished"
+    return "new"
+
+
+def _execute(run_dir: str, config_dict: dict, state: str, threads: int) -> dict:
+    """One run in a worker process (also called in-process when J = 1)."""
+    torch.set_num_threads(threads)
+    run_dir, config = Path(run_dir), TrainConfig.from_dict(config_dict)
+    started = time.perf_counter()
+    if not (run_dir / "eval.json").exists():
+        if state == "unfinished":
+            train(None, run_dir, resume=True, progress=False)
+        else:
+            train(config, run_dir, overwrite=True, progress=False)
+    write_trajectories(run_dir)
+    result = json.loads((run_dir / "eval.json").read_text())
+    return {"run": run_dir.name, "seconds": time.perf_counter() - started, **result}
+
+
+@torch.no_grad()
+def write_trajectories(run_dir: Path) -> Path:
+    """Positions [T+1][N+1][2] of evaluation episode 0 under the saved policies nearest to
+    Fig. 6's points of training, as ``{"episodes": [...], "positions": {episode: ...}}``."""
+    from mad3pg.env.tracking import TrackingEnv
+
+    config = TrainConfig.load(run_dir / "config.json")
+    saved = sorted(int(p.stem.split("_")[1]) for p in (run_dir / "policies").glob("episode_*.pt"))
+    chosen = trajectory_episodes(config.episodes, saved)
+    positions = {}
+    for episode in chosen:
+        policy = load_policy(run_dir, episode)
+        env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
+        obs = env.reset(seed=TRAJECTORY_SEED)
+        trail = [env.pos[0].cpu().clone()]
+        for _ in range(env.episode_length):
+            obs, *_ = env.step(policy(obs))
+            trail.append(env.pos[0].cpu().clone())
+        positions[str(episode)] = torch.stack(trail).round(decimals=4).tolist()
+    data = {
+        "graph": config.graph.to_json(),
+        "seed": TRAJECTORY_SEED,
+        "episodes": chosen,
+        "positions": positions,
+    }
+    path = run_dir / "trajectories.json"
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps(data) + "\n")
+    os.replace(temporary, path)
+    return path
+
+
+def run_grid(
+    specs: list[RunSpec],
+    out: Path,
+    *,
+    episodes: int,
+    num_envs: int = 50,
+    jobs: int = 1,
+    threads: int = 1,
+    device: str = "cpu",
+    log=print,
+) -> list[dict]:
+    """Run every spec not finished in ``out/runs`` (J at a time) and return what each
+    finished run reported; finished runs are skipped, unfinished ones resumed."""
+    runs = Path(out) / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    todo = []
+    for spec in specs:
+        config = run_config(spec, episodes, num_envs, device)
+        state = run_state(runs / spec.name, config)
+        if state == "finished":
+            log(f"skip {spec.name} (finished)")
+        else:
+            todo.append((str(runs / spec.name), config.to_dict(), state, threads))
+    log(
+        f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run, "
+        f"{jobs} at a time, {threads} thread(s) each"
+    )
+    done = []
+    started = time.perf_counter()
+
+    def report(result: dict) -> None:
+        done.append(result)
+        log(
+            f"[{len(done)}/{len(todo)}] {result['run']}: tracking reward "
+            f"{result['tracking_reward']:.4f}, {result['seconds']:.0f} s "
+            f"(elapsed {time.perf_counter() - started:.0f} s)"
+        )
+
+    if jobs == 1:
+        for task in todo:
+            report(_execute(*task))
+    else:
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+            for future in as_completed([pool.submit(_execute, *task) for task in todo]):
+                report(future.result())
+    return done
