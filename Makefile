@@ -16,9 +16,10 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks experiments
 	$(BIN)/python -m pytest -q
 
-# The main job on its built-in defaults.
+# The main job on its built-in defaults: the quick reproduction of the paper (about 10-12
+# minutes on 2 cores); rerunning it skips the finished runs and redraws the report.
 run: $(STAMP)
-	$(BIN)/mad3pg train --out runs/main --overwrite --progress
+	$(BIN)/mad3pg reproduce all --preset quick --jobs 2 --out reproduction-quick
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,bench]'

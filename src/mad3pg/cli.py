@@ -194,6 +194,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+_COMMANDS = ("render", "train", "evaluate", "reproduce", "plot")
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.grid import PRESETS, TABLES, grid
     from mad3pg.reproduce.report import write_report
@@ -203,14 +206,14 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.preset is not None:
         preset = PRESETS[args.preset]
         tables = tuple(t for t in preset.tables if t in tables)
-        rewards, graphs = preset.rewards, preset.graphs
+        rewards, graphs, table4_methods = preset.rewards, preset.graphs, preset.table4_methods
         seeds = preset.seeds if args.seeds is None else args.seeds
         episodes = preset.episodes if args.episodes is None else args.episodes
         budget = f"preset {args.preset}: {preset.description}"
     else:
-        from mad3pg.reproduce.grid import REWARDS, TABLE4_GRAPHS
+        from mad3pg.reproduce.grid import METHODS, REWARDS, TABLE4_GRAPHS
 
-        rewards, graphs = tuple(REWARDS), TABLE4_GRAPHS
+        rewards, graphs, table4_methods = tuple(REWARDS), TABLE4_GRAPHS, METHODS
         seeds = 3 if args.seeds is None else args.seeds
         episodes = 25_000 if args.episodes is None else args.episodes
         budget = "the full grid"
@@ -227,13 +230,13 @@ def _reproduce(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--episodes ({episodes}) must be a multiple of --num-envs ({args.num_envs})"
         )
-    specs = grid(tables, seeds, rewards, graphs)
+    specs = grid(tables, seeds, rewards, graphs, table4_methods)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / "reproduction.json"
-    previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    history = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
     started = time.perf_counter()
-    run_grid(
+    ran = run_grid(
         specs,
         out,
         episodes=episodes,
@@ -242,16 +245,19 @@ def _reproduce(args: argparse.Namespace) -> int:
         threads=args.threads,
         device=args.device,
     )
-    meta = {
-        "command": args.command_line,
-        "budget": f"{budget}; {len(specs)} runs: tables {', '.join(tables)}, {seeds} seed(s), "
-        f"{episodes} episodes per run, E = {args.num_envs}",
-        "machine": machine_description(),
-        "jobs": args.jobs,
-        "threads": args.threads,
-        "wall_seconds": previous.get("wall_seconds", 0.0) + time.perf_counter() - started,
-    }
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    history.append(
+        {
+            "command": args.command_line,
+            "budget": f"{budget}; {len(specs)} runs: tables {', '.join(tables)}, {seeds} "
+            f"seed(s), {episodes} episodes per run, E = {args.num_envs}",
+            "runs_trained": len(ran),
+            "machine": machine_description(),
+            "jobs": args.jobs,
+            "threads": args.threads,
+            "wall_seconds": round(time.perf_counter() - started, 1),
+        }
+    )
+    meta_path.write_text(json.dumps({"invocations": history}, indent=2) + "\n")
     report = write_report(out)
     print(f"wrote {report}")
     return 0
@@ -265,7 +271,10 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; given the subcommand about to run, the train options (built
+    from the training configs) are only added when it is ``train`` (or unknown), so that
+    ``plot`` never imports the training code."""
     parser = argparse.ArgumentParser(
         prog="mad3pg",
         description="Multi-agent RL for distributed, partially observable target tracking.",
@@ -302,9 +311,6 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     render.set_defaults(handler=_render)
 
-    from mad3pg.env.tracking import TrackingConfig
-    from mad3pg.training.config import TrainConfig
-
     train = commands.add_parser(
         "train",
         help="train one run (MAD3PG, MADDPG, DDPG, PPO, DQN or the consensus law)",
@@ -325,15 +331,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="progress bar (default: on a terminal only)",
     )
-    _add_config_options(train, TrainConfig, "run", skip=("env", "learner"))
     train.add_argument(
         "--paper-hparams",
         action="store_true",
         help="the paper's Table 2 values where the learner has them (lr 0.01, gamma 0.95, "
         "hidden 64), before the other options; for PPO and DQN, whose defaults differ",
     )
-    _add_config_options(train, TrackingConfig, "task (SPEC §1-4)")
-    _add_learner_options(train)
+    if command in (None, "train"):
+        from mad3pg.env.tracking import TrackingConfig
+        from mad3pg.training.config import TrainConfig
+
+        _add_config_options(train, TrainConfig, "run", skip=("env", "learner"))
+        _add_config_options(train, TrackingConfig, "task (SPEC §1-4)")
+        _add_learner_options(train)
     train.set_defaults(handler=_train)
 
     evaluate = commands.add_parser(
@@ -406,8 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command if command in _COMMANDS else None)
     args = parser.parse_args(argv)
     args.command_line = " ".join(["mad3pg", *argv])
     try:

@@ -58,7 +58,7 @@ class RunSpec:
 
 @dataclass(frozen=True)
 class Preset:
-    """A reduced grid with its own budget (``None`` fields: take the command's options)."""
+    """A reduced grid with its own budget."""
 
     description: str
     tables: tuple[str, ...]
@@ -66,16 +66,19 @@ class Preset:
     graphs: tuple[str, ...]  # Table 4's graphs
     seeds: int
     episodes: int
+    table4_methods: tuple[str, ...] = METHODS
 
 
 PRESETS = {
     "quick": Preset(
-        "Table 3's POSG column and Table 4's graph A1, one seed, 10,000 episodes per run",
+        "the paper's 25,000 episodes per run, one seed, on a cut grid: Table 3's POSG column "
+        "(all five methods) and, for Fig. 7 and a glimpse of Table 4, MAD3PG on graph A1",
         tables=TABLES,
         rewards=("private",),
         graphs=("paper-n5-a1",),
         seeds=1,
-        episodes=10_000,
+        episodes=25_000,
+        table4_methods=("mad3pg",),
     ),
     "tiny": Preset(
         "a smoke test of the whole pipeline (seconds; no real learning)",
@@ -93,21 +96,22 @@ def grid(
     seeds: int,
     rewards: tuple[str, ...] = tuple(REWARDS),
     graphs: tuple[str, ...] = TABLE4_GRAPHS,
+    table4_methods: tuple[str, ...] = METHODS,
 ) -> list[RunSpec]:
-    """Every run of the chosen tables: the five methods with ``seeds`` seeds each, and the
-    consensus law once per cell (it does not learn: its evaluation is the same for every seed).
-    Table 4 trains on the private (POSG) reward. Runs shared by two tables appear once."""
+    """Every run of the chosen tables: the methods with ``seeds`` seeds each, and the consensus
+    law once per cell (it does not learn: its evaluation is the same for every seed). Table 4
+    trains on the private (POSG) reward. Runs shared by two tables appear once."""
     for table in tables:
         if table not in TABLES:
             raise ValueError(f"unknown table {table!r}; choose from {', '.join(TABLES)}")
     cells = []
     if "table3" in tables:
-        cells += [(TABLE3_GRAPH, reward) for reward in rewards]
+        cells += [(TABLE3_GRAPH, reward, METHODS) for reward in rewards]
     if "table4" in tables:
-        cells += [(graph, "private") for graph in graphs]
+        cells += [(graph, "private", table4_methods) for graph in graphs]
     specs = []
-    for graph, reward in cells:
-        specs += [RunSpec(a, graph, reward, s) for s in range(seeds) for a in METHODS]
+    for graph, reward, methods in cells:
+        specs += [RunSpec(a, graph, reward, s) for s in range(seeds) for a in methods]
         specs.append(RunSpec(YARDSTICK, graph, reward, 0))
     return list(dict.fromkeys(specs))
 

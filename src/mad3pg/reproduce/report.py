@@ -208,7 +208,7 @@ def write_report(out: str | Path) -> Path:
     (out / "marl_eval.json").write_text(json.dumps(marl_eval_json(runs)) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
     meta_path = out / "reproduction.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    invocations = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
     episodes = sorted({r.episodes for r in runs})
     lines = [
         "# MAD3PG reproduction: Tables 3 and 4, Figures 3-7",
@@ -216,12 +216,11 @@ def write_report(out: str | Path) -> Path:
         f"- runs: {len(runs)} finished run folders in `runs/`, "
         f"{', '.join(map(str, episodes))} training episodes each (the paper: 25,000)",
     ]
-    if meta:
+    for meta in invocations:
         lines += [
-            f"- command: `{meta['command']}`",
-            f"- budget: {meta['budget']}",
-            f"- machine: {meta['machine']}; {meta['jobs']} run(s) at a time, "
-            f"{meta['threads']} torch thread(s) each; total {meta['wall_seconds']:.0f} s",
+            f"- `{meta['command']}`: {meta['budget']}; trained {meta['runs_trained']} run(s) "
+            f"in {meta['wall_seconds']:.0f} s on {meta['machine']}, {meta['jobs']} run(s) at "
+            f"a time, {meta['threads']} torch thread(s) each",
         ]
     lines += [
         "- every cell: mean over seeds ± half-width of the 95% Student-t confidence interval "

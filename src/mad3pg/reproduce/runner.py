@@ -23,6 +23,8 @@ from mad3pg.training import TrainConfig, load_policy, train
 from mad3pg.training.config import config_from_options
 
 TRAJECTORY_SEED = 1_000_000  # the first evaluation start of every run
+# rough relative cost per agent of a run, to start the longest runs first
+RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
 
 
 def machine_description() -> str:
@@ -147,7 +149,9 @@ def run_grid(
         if state == "finished":
             log(f"skip {spec.name} (finished)")
         else:
-            todo.append((str(runs / spec.name), config.to_dict(), state, threads))
+            cost = RUN_COST.get(spec.algo, 1.0) * config.graph.num_agents
+            todo.append((cost, (str(runs / spec.name), config.to_dict(), state, threads)))
+    todo = [task for _, task in sorted(todo, key=lambda item: -item[0])]  # longest first
     log(
         f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run, "
         f"{jobs} at a time, {threads} thread(s) each"

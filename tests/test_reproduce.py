@@ -1,0 +1,185 @@
+"""The reproduction: the grid, aggregation by hand on made-up run folders, the tiny preset end
+to end through the CLI with resume, plot from run folders alone, render of a run."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from mad3pg.cli import main
+from mad3pg.reproduce.aggregate import mean_ci, read_runs, table3, table4
+from mad3pg.reproduce.figures import FIGURES
+from mad3pg.reproduce.grid import METHODS, grid, trajectory_episodes
+from mad3pg.reproduce.report import write_report
+from mad3pg.reproduce.runner import run_config, run_state
+
+
+def test_grid_counts_and_shared_runs():
+    specs = grid(("table3", "table4"), seeds=3)
+    # Table 3: 2 reward columns, Table 4: 4 graphs; each cell 5 methods × 3 seeds + consensus
+    assert len(specs) == (2 + 4) * (5 * 3 + 1)
+    assert len({s.name for s in specs}) == len(specs)
+    only_posg = grid(("table3",), seeds=2, rewards=("private",))
+    assert [s.name for s in only_posg][:2] == [
+        "paper-n3__private__mad3pg__seed0",
+        "paper-n3__private__maddpg__seed0",
+    ]
+    assert sum(s.algo == "consensus" for s in only_posg) == 1
+    with pytest.raises(ValueError, match="unknown table 'table5'"):
+        grid(("table5",), seeds=1)
+
+
+def test_trajectory_points_follow_fig6():
+    saved = list(range(1000, 25001, 1000))
+    assert trajectory_episodes(25_000, saved) == [1000, 5000, 10000, 15000, 20000, 25000]
+    assert trajectory_episodes(100, [10, 20, 50, 100]) == [10, 20, 50, 100]
+    assert trajectory_episodes(100, []) == []
+
+
+def test_mean_and_confidence_interval_by_hand():
+    summary = mean_ci([-0.01, -0.02, -0.03])
+    # mean −0.02, sample std 0.01, t(0.975, 2 dof) = 4.302653 (tables)
+    assert summary.mean == pytest.approx(-0.02)
+    assert summary.half_width == pytest.approx(4.302653 * 0.01 / math.sqrt(3), rel=1e-6)
+    two = mean_ci([1.0, 3.0])  # std √2, t(0.975, 1) = 12.706205
+    assert two.half_width == pytest.approx(12.706205 * math.sqrt(2) / math.sqrt(2), rel=1e-6)
+    one = mean_ci([0.5])
+    assert one.mean == 0.5 and math.isnan(one.half_width) and one.format() == "0.5000 (n=1)"
+
+
+def _fake_run(root, algo, graph, reward, seed, tracking, var, seconds, episodes=100):
+    folder = root / "runs" / f"{graph}__{reward}__{algo}__seed{seed}"
+    folder.mkdir(parents=True)
+    config = {
+        "algo": algo,
+        "topology": {"name": graph, "A": [[0.0]], "B": [1.0]},
+        "env": {"reward": reward},
+        "seed": seed,
+        "episodes": episodes,
+    }
+    (folder / "config.json").write_text(json.dumps(config))
+    result = {
+        "tracking_reward": tracking,
+        "episode_reward_mean": tracking,
+        "episode_reward_var": var,
+        "wall_seconds": seconds,
+        "episode_rewards": [tracking - 0.001, tracking + 0.001],
+    }
+    (folder / "eval.json").write_text(json.dumps(result))
+    with open(folder / "metrics.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["episode", "reward_mean"])
+        writer.writerows([[e, tracking * (1 + 10 / e)] for e in range(1, episodes + 1)])
+    return folder
+
+
+def test_tables_from_made_up_run_folders(tmp_path):
+    for seed, (reward, seconds) in enumerate([(-0.01, 100), (-0.02, 110), (-0.03, 120)]):
+        _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, reward, 1e-5, seconds)
+    _fake_run(tmp_path, "ppo", "paper-n3", "private", 0, -0.1, 1e-4, 50)
+    _fake_run(tmp_path, "mad3pg", "paper-n5-a2", "private", 0, -0.012, 2e-6, 300)
+    _fake_run(tmp_path, "mad3pg", "paper-n5-a2", "private", 1, -0.014, 4e-6, 320)
+    unfinished = _fake_run(tmp_path, "ddpg", "paper-n3", "private", 0, -0.5, 0.1, 1)
+    (unfinished / "eval.json").unlink()  # not finished: left out of every table
+    runs = read_runs(tmp_path)
+    assert len(runs) == 6
+
+    t3 = table3(runs, ["mad3pg", "ppo", "ddpg"], ["private"], "paper-n3")
+    cell = t3["mad3pg"]["private"]
+    assert cell["reward"].mean == pytest.approx(-0.02) and cell["seeds"] == [0, 1, 2]
+    assert cell["reward"].half_width == pytest.approx(4.302653 * 0.01 / math.sqrt(3), rel=1e-6)
+    assert cell["seconds"].mean == pytest.approx(110)
+    assert t3["ppo"]["private"]["reward"].n == 1 and t3["ddpg"]["private"]["reward"].n == 0
+
+    t4 = table4(runs, ["mad3pg"], ["paper-n5-a2"])
+    cell = t4["mad3pg"]["paper-n5-a2"]
+    assert cell["mean"].mean == pytest.approx(-0.013)
+    assert cell["var"].mean == pytest.approx(3e-6)
+    # two seeds: half-width t(0.975, 1)·s/√2 with s = √2·0.001 (E(r)), √2·1e-6 (D(r))
+    assert cell["mean"].half_width == pytest.approx(12.706205 * 0.001, rel=1e-6)
+    assert cell["var"].half_width == pytest.approx(12.706205 * 1e-6, rel=1e-6)
+
+    report = write_report(tmp_path)
+    text = report.read_text()
+    assert "| MAD3PG | -0.0200 ± 0.0248 | -0.013 |" in text
+    with open(tmp_path / "table3.csv", newline="") as file:
+        rows = {(r["method"], r["reward"]): r for r in csv.DictReader(file)}
+    assert float(rows[("mad3pg", "private")]["tracking_reward_mean"]) == pytest.approx(-0.02)
+    assert rows[("mad3pg", "private")]["seeds"] == "3"
+    marl = json.loads((tmp_path / "marl_eval.json").read_text())["mad3pg_tracking"]
+    absolute = marl["paper-n3__private"]["mad3pg"]["run_1"]["absolute_metrics"]
+    assert absolute["tracking_reward"] == pytest.approx([-0.021, -0.019])
+
+
+def _reproduce(out, capsys):
+    argv = ["reproduce", "all", "--preset", "tiny", "--out", str(out), "--episodes", "20"]
+    assert main([*argv, "--num-envs", "10"]) == 0
+    return capsys.readouterr().out
+
+
+def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
+    out = tmp_path / "repro"
+    log = _reproduce(out, capsys)
+    assert "0 of 12 runs already finished; 12 to run" in log
+    for name in ("report.md", "table3.csv", "table4.csv", "tables.json", "marl_eval.json"):
+        assert (out / name).exists(), name
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == sorted(FIGURES.values())
+    report = (out / "report.md").read_text()
+    for name in FIGURES.values():
+        assert f"(figures/{name})" in report
+    (meta,) = json.loads((out / "reproduction.json").read_text())["invocations"]
+    assert "20 episodes per run" in meta["budget"] and "cores" in meta["machine"]
+    assert meta["runs_trained"] == 12
+
+    # an interrupted reproduction: one run lost its end (eval.json) after its last checkpoint
+    ppo = out / "runs" / "paper-n3__private__ppo__seed0"
+    (ppo / "eval.json").unlink()
+    kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv").stat().st_mtime_ns
+    log = _reproduce(out, capsys)
+    assert "11 of 12 runs already finished; 1 to run" in log
+    assert "[1/1] paper-n3__private__ppo__seed0" in log
+    assert (ppo / "eval.json").exists()
+    history = json.loads((out / "reproduction.json").read_text())["invocations"]
+    assert [m["runs_trained"] for m in history] == [12, 1]
+    mad3pg_metrics = out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv"
+    assert mad3pg_metrics.stat().st_mtime_ns == kept
+
+    # plot: from the run folders alone, without importing the training code
+    for path in (out / "figures").iterdir():
+        path.unlink()
+    code = (
+        "import sys; from mad3pg.cli import main; "
+        f"assert main(['plot', {str(out)!r}]) == 0; "
+        "assert not [m for m in sys.modules if m.startswith('mad3pg.training')], 'imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert sorted(p.name for p in (out / "figures").iterdir()) == figures
+
+    # a different budget into the same folder is refused, not overwritten
+    assert main(["reproduce", "table3", "--preset", "tiny", "--out", str(out)]) == 2
+    assert "another config" in capsys.readouterr().err
+
+    # render one evaluation episode of a run, still and animated
+    run = out / "runs" / "paper-n3__private__mad3pg__seed0"
+    assert main(["render", str(run), "--out", str(tmp_path / "episode.png")]) == 0
+    assert main(["render", str(run), "--out", str(tmp_path / "episode.gif")]) == 0
+    assert (tmp_path / "episode.gif").read_bytes()[:6] == b"GIF89a"
+    assert main(["render", str(run), "--out", str(tmp_path / "episode.gif")]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+def test_run_state_refuses_a_folder_with_another_config(tmp_path):
+    spec = grid(("table3",), 1, rewards=("private",))[0]
+    config = run_config(spec, episodes=100, num_envs=10, device="cpu")
+    folder = tmp_path / spec.name
+    assert run_state(folder, config) == "new"
+    folder.mkdir()
+    other = run_config(spec, episodes=200, num_envs=10, device="cpu")
+    other.save(folder / "config.json")
+    with pytest.raises(ValueError, match="another config"):
+        run_state(folder, config)
+    assert spec.algo in METHODS
