@@ -1,5 +1,7 @@
 """Independent DQN: the target by hand, the Huber step, target networks, the action mapping."""
 
+import io
+
 import numpy as np
 import pytest
 import torch
@@ -44,16 +46,28 @@ def _batch(generator, size=16):
     )
 
 
-def test_update_takes_a_huber_step_on_the_taken_moves_and_moves_the_targets():
-    dqn = _dqn(DQNConfig(tau=0.25, gamma=0.9))
+@pytest.mark.parametrize("double", [False, True])
+def test_update_takes_a_huber_step_on_the_taken_moves_and_moves_the_targets(double):
+    dqn = _dqn(DQNConfig(tau=0.25, gamma=0.9, double=double))
+    # a target network unlike the online one, so that double DQN picks other moves
+    dqn.q_target.mul_(-1.5)
     batch = _batch(torch.Generator().manual_seed(1))
     online, target = dqn.q.params.detach().clone(), dqn.q_target.clone()
-    # independently: per agent, Q of the taken move, target r + γ(1−terminated)·max Q'
-    obs = batch.obs.transpose(0, 1)
-    q_all = dqn.q(obs).detach()
-    q_taken = q_all.gather(-1, batch.actions.T[..., None]).squeeze(-1)
-    next_max = dqn.q(batch.next_obs.transpose(0, 1), target).max(dim=-1).values
-    y = batch.rewards.T + 0.9 * (~batch.terminated).float() * next_max  # truncation bootstraps
+    # independently, agent by agent: Q of the taken move; y = r + γ(1−terminated)·Q'(o', a*)
+    # with a* the target's best move, or (double) the online network's
+    q_taken, y, other_picks = torch.empty(3, 16), torch.empty(3, 16), 0
+    for i in range(3):
+
+        def pick(params, x, i=i):
+            return dqn.q(x.transpose(0, 1), params)[i].detach()
+
+        q_taken[i] = pick(None, batch.obs)[torch.arange(16), batch.actions[:, i]]
+        next_target = pick(target, batch.next_obs)
+        chooser = pick(None, batch.next_obs) if double else next_target
+        best = next_target[torch.arange(16), chooser.argmax(dim=1)]
+        y[i] = batch.rewards[:, i] + 0.9 * (~batch.terminated).float() * best
+        other_picks += int((chooser.argmax(dim=1) != next_target.argmax(dim=1)).sum())
+    assert (other_picks > 0) == double  # the two targets really differ here
     error = (q_taken - y).abs()
     huber = torch.where(error < 1, 0.5 * error**2, error - 0.5).mean(dim=1)
     info = dqn.update(batch)
@@ -109,11 +123,22 @@ def test_epsilon_greedy_schedule_and_exploration():
     )
 
 
-def test_state_dict_round_trip():
+def test_state_dict_round_trip_includes_the_optimiser():
     a = _dqn()
     a.update(_batch(torch.Generator().manual_seed(1)))
     b = _dqn(seed=4)
-    b.load_state_dict(a.state_dict())
+    b.load_state_dict(_saved_and_loaded(a.state_dict()))  # as a checkpoint is
     assert torch.equal(a.q_target, b.q_target) and b.updates == 1
     obs = torch.randn(5, 3, 8, generator=torch.Generator().manual_seed(1))
     assert torch.equal(a.act(obs), b.act(obs))
+    more = _batch(torch.Generator().manual_seed(2))
+    a.update(more)
+    b.update(more)  # the same Adam moments give the same step
+    assert torch.equal(a.q.params, b.q.params)
+
+
+def _saved_and_loaded(state: dict) -> dict:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return torch.load(buffer)

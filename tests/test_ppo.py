@@ -1,5 +1,6 @@
 """Independent PPO: GAE with a truncation, the clipped loss, Gaussian scoring, agent isolation."""
 
+import io
 import math
 
 import pytest
@@ -133,14 +134,76 @@ def test_act_samples_around_the_mean_and_is_deterministic_without_exploration():
     assert torch.equal(ppo.act(obs), mean)
 
 
-def test_state_dict_round_trip():
+def test_state_dict_round_trip_includes_the_optimiser():
     a = _ppo()
     a.learn(_rollout(torch.Generator().manual_seed(2), 8), torch.Generator().manual_seed(5))
     b = _ppo(seed=9)
-    b.load_state_dict(a.state_dict())
+    b.load_state_dict(_saved_and_loaded(a.state_dict()))  # as a checkpoint is
     obs = torch.randn(5, 3, 8, generator=torch.Generator().manual_seed(1))
     assert torch.equal(a.act(obs), b.act(obs))
     assert torch.equal(a.values(obs), b.values(obs))
+    more = _rollout(torch.Generator().manual_seed(3), 8)
+    a.learn(more, torch.Generator().manual_seed(6))
+    b.learn(more, torch.Generator().manual_seed(6))  # the same Adam moments give the same step
+    assert torch.equal(a.actor.params, b.actor.params)
+    assert torch.equal(a.critic.params, b.critic.params)
+
+
+def test_one_learn_step_gradients_against_a_per_agent_computation():
+    """epochs = minibatches = 1 on a one-step rollout truncated at its end: the gradient the
+    optimiser receives equals, agent by agent, that of the PPO loss written out with
+    torch.distributions (ratio 1 at the first step), clipped to norm 0.5 per network."""
+    cfg = PPOConfig(epochs=1, minibatches=1, gamma=0.9, entropy_coef=0.05, value_coef=0.5)
+    ppo = PPO(
+        resolve_topology("paper-n3"), [8, 8, 8], 8, cfg, generator=torch.Generator().manual_seed(0)
+    )
+    data = _rollout(torch.Generator().manual_seed(4), 8, steps=1, envs=16)
+    captured = {}
+
+    def record():
+        captured.update(
+            actor=ppo.actor.params.grad.clone(),
+            log_std=ppo.log_std.grad.clone(),
+            critic=ppo.critic.params.grad.clone(),
+        )
+
+    ppo.optimizer.step = record
+    fresh = PPO(
+        resolve_topology("paper-n3"), [8, 8, 8], 8, cfg, generator=torch.Generator().manual_seed(0)
+    )
+    ppo.learn(data, torch.Generator().manual_seed(1))
+    for i in range(3):
+        actor = fresh.actor.params.detach().clone().requires_grad_()
+        log_std = fresh.log_std.detach().clone().requires_grad_()
+        critic = fresh.critic.params.detach().clone().requires_grad_()
+        obs = data.obs[0, :, i]  # [B, D]
+
+        def one(net, params, x, i=i):  # agent i's network alone on its own inputs
+            return net(x.expand(3, -1, -1), params)[i]
+
+        value = one(fresh.critic, critic, obs).squeeze(-1)
+        next_value = one(fresh.critic, critic, data.next_obs[0, :, i]).squeeze(-1).detach()
+        # one step, truncated: A = r + γ·V(o') − V(o), return = A + V(o)
+        advantage = (data.rewards[0, :, i] + 0.9 * next_value - value).detach()
+        returns = advantage + value.detach()
+        normalised = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+        dist = torch.distributions.Normal(one(fresh.actor, actor, obs), log_std[i].exp())
+        log_prob = dist.log_prob(data.actions[0, :, i]).sum(-1)
+        ratio = torch.exp(log_prob - log_prob.detach())
+        policy_loss = -torch.minimum(ratio * normalised, ratio.clamp(0.8, 1.2) * normalised).mean()
+        loss = (
+            policy_loss
+            + 0.5 * 0.5 * (value - returns).square().mean()
+            - 0.05 * dist.entropy().sum(-1).mean()
+        )
+        loss.backward()
+        actor_grad = torch.cat([actor.grad[i], log_std.grad[i]])
+        actor_grad *= min(1.0, 0.5 / (actor_grad.norm().item() + 1e-6))
+        critic_grad = critic.grad[i] * min(1.0, 0.5 / (critic.grad[i].norm().item() + 1e-6))
+        p = actor.shape[1]
+        torch.testing.assert_close(captured["actor"][i], actor_grad[:p])
+        torch.testing.assert_close(captured["log_std"][i], actor_grad[p:])
+        torch.testing.assert_close(captured["critic"][i], critic_grad)
 
 
 def test_bad_options_are_refused():
@@ -148,3 +211,10 @@ def test_bad_options_are_refused():
         PPOConfig(gae_lambda=1.5)
     with pytest.raises(ValueError, match="minibatches"):
         PPOConfig(minibatches=0)
+
+
+def _saved_and_loaded(state: dict) -> dict:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return torch.load(buffer)

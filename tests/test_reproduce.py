@@ -4,6 +4,7 @@ to end through the CLI with resume, plot from run folders alone, render of a run
 import csv
 import json
 import math
+import shutil
 import subprocess
 import sys
 
@@ -12,9 +13,10 @@ import pytest
 from mad3pg.cli import main
 from mad3pg.reproduce.aggregate import mean_ci, read_runs, table3, table4
 from mad3pg.reproduce.figures import FIGURES
-from mad3pg.reproduce.grid import METHODS, grid, trajectory_episodes
+from mad3pg.reproduce.grid import grid, trajectory_episodes
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.runner import run_config, run_state
+from mad3pg.training import train
 
 
 def test_grid_counts_and_shared_runs():
@@ -135,16 +137,25 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     assert "20 episodes per run" in meta["budget"] and "cores" in meta["machine"]
     assert meta["runs_trained"] == 12
 
-    # an interrupted reproduction: one run lost its end (eval.json) after its last checkpoint
+    # an interrupted reproduction: one run killed half-way (checkpoint at 10 episodes, rows
+    # written after it), another after its last checkpoint but before its evaluation
     ppo = out / "runs" / "paper-n3__private__ppo__seed0"
+    dqn = out / "runs" / "paper-n5-a1__private__dqn__seed0"
+    expected = {run: json.loads((run / "eval.json").read_text()) for run in (ppo, dqn)}
     (ppo / "eval.json").unlink()
+    shutil.rmtree(dqn)
+    spec = next(s for s in grid(("table4",), 1, graphs=("paper-n5-a1",)) if s.algo == "dqn")
+    train(run_config(spec, 20, 10, "cpu"), dqn, stop_after_episodes=15)
     kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv").stat().st_mtime_ns
     log = _reproduce(out, capsys)
-    assert "11 of 12 runs already finished; 1 to run" in log
-    assert "[1/1] paper-n3__private__ppo__seed0" in log
-    assert (ppo / "eval.json").exists()
+    assert "10 of 12 runs already finished; 2 to run" in log
+    assert "paper-n3__private__ppo__seed0: tracking reward" in log
+    for run in (ppo, dqn):
+        again = json.loads((run / "eval.json").read_text())
+        assert again["tracking_reward"] == expected[run]["tracking_reward"]
+        assert again["episode_rewards"] == expected[run]["episode_rewards"]
     history = json.loads((out / "reproduction.json").read_text())["invocations"]
-    assert [m["runs_trained"] for m in history] == [12, 1]
+    assert [m["runs_trained"] for m in history] == [12, 2]
     mad3pg_metrics = out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv"
     assert mad3pg_metrics.stat().st_mtime_ns == kept
 
@@ -170,6 +181,10 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     assert (tmp_path / "episode.gif").read_bytes()[:6] == b"GIF89a"
     assert main(["render", str(run), "--out", str(tmp_path / "episode.gif")]) == 2
     assert "exists" in capsys.readouterr().err
+    assert main(["render", str(run), "--topology", "ring-4", "--out", "x.png"]) == 2
+    assert "--topology cannot be used with RUN_DIR" in capsys.readouterr().err
+    assert main(["render", str(run), "--episode", "7", "--out", str(tmp_path / "e7.png")]) == 2
+    assert "saved after episodes: 10, 20" in capsys.readouterr().err
 
 
 def test_run_state_refuses_a_folder_with_another_config(tmp_path):
@@ -180,6 +195,7 @@ def test_run_state_refuses_a_folder_with_another_config(tmp_path):
     folder.mkdir()
     other = run_config(spec, episodes=200, num_envs=10, device="cpu")
     other.save(folder / "config.json")
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match=r"episodes: 200 \(saved\) vs 100"):
         run_state(folder, config)
-    assert spec.algo in METHODS
+    moved = run_config(spec, episodes=200, num_envs=10, device="cuda")
+    assert run_state(folder, moved) == "new"  # only the device differs: the same run

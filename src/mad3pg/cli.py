@@ -29,28 +29,39 @@ def _render(args: argparse.Namespace) -> int:
         raise ValueError(f"--out must name a .png or .gif file, got {str(out)!r}")
     if out.exists() and not args.overwrite:
         raise ValueError(f"{str(out)!r} exists; pass --overwrite to replace it")
+    world = {"--topology": args.topology, "--target": args.target, "--actions": args.actions}
     if args.run_dir is not None:
+        given = [flag for flag, value in world.items() if value is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} cannot be used with RUN_DIR (the run's own)")
         from mad3pg.training import load_policy
 
         policy = load_policy(args.run_dir, args.episode)
         config = policy.config
-        env = TrackingEnv(config.graph, num_envs=1, config=config.env)
+        env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
         seed = config.eval_seed if args.seed is None else args.seed
         who = f"{config.algo} after {policy.episode} episodes"
     else:
-        env = TrackingEnv(args.topology, num_envs=1, target=args.target, actions=args.actions)
+        if args.episode is not None:
+            raise ValueError("--episode needs RUN_DIR (a run's saved policy)")
+        env = TrackingEnv(
+            args.topology or "paper-n3",
+            num_envs=1,
+            target=args.target or "maneuvering",
+            actions=args.actions or "continuous",
+        )
         seed = 0 if args.seed is None else args.seed
         policy = _random_policy(env, torch.Generator().manual_seed(seed))
         who = "random policy"
     obs = env.reset(seed=seed)
-    trail, rewards = [env.pos[0].clone()], []
+    trail, rewards = [env.pos[0].cpu().clone()], []
     with torch.no_grad():
         for _ in range(env.episode_length):
             obs, _, _, _, info = env.step(policy(obs))
-            trail.append(env.pos[0].clone())
+            trail.append(env.pos[0].cpu().clone())
             rewards.append(info["private_reward"])
     tracking_reward = torch.stack(rewards).mean().item()
-    trail = np.stack([p.cpu().numpy() for p in trail])  # [T+1, N+1, 2]
+    trail = np.stack([p.numpy() for p in trail])  # [T+1, N+1, 2]
     title = f"{who} on {env.topology.name}, seed {seed}: tracking reward {tracking_reward:.4f}"
     from mad3pg.env.render import save_trajectory_gif, save_trajectory_plot
 
@@ -297,7 +308,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     render.add_argument(
         "--topology",
-        default="paper-n3",
+        default=None,
         help="without RUN_DIR: preset (paper-n3, paper-n5-a1..a4), family with size (chain-5, "
         "ring-6, ...) or a JSON file {'A': [[...]], 'B': [...]} (default: paper-n3)",
     )
@@ -305,9 +316,17 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--seed", type=int, default=None, help="episode start (default: the run's eval_seed, or 0)"
     )
     render.add_argument(
-        "--target", default="maneuvering", choices=tuple(TARGET_MOTIONS), help="target motion"
+        "--target",
+        default=None,
+        choices=tuple(TARGET_MOTIONS),
+        help="without RUN_DIR: target motion (default: maneuvering)",
     )
-    render.add_argument("--actions", default="continuous", choices=ACTION_MODES)
+    render.add_argument(
+        "--actions",
+        default=None,
+        choices=ACTION_MODES,
+        help="without RUN_DIR: action mode (default: continuous)",
+    )
     render.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     render.set_defaults(handler=_render)
 
@@ -367,6 +386,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     evaluate.add_argument("--overwrite", action="store_true", help="replace a different eval.json")
     evaluate.set_defaults(handler=_evaluate)
 
+    from mad3pg.reproduce.grid import PRESETS
+
     reproduce = commands.add_parser(
         "reproduce",
         help="rerun the paper's Tables 3 and 4 and draw Figures 3-7",
@@ -397,7 +418,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     reproduce.add_argument("--device", default="cpu", help="torch device of every run")
     reproduce.add_argument(
         "--preset",
-        choices=("quick", "tiny"),
+        choices=tuple(PRESETS),
         default=None,
         help="a reduced grid: quick (the README's main job, about 10 "
         "minutes on 2 cores) or tiny (a seconds-long smoke test)",

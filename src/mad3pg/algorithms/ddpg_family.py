@@ -78,7 +78,9 @@ class DDPGConfig:
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         if self.learning_starts is not None and self.learning_starts < 1:
-            raise ValueError("option learning_starts must be positive or None")
+            raise ValueError(
+                f"option learning_starts must be positive or None, got {self.learning_starts!r}"
+            )
 
 
 def critic_view(topology: Topology, view: str) -> torch.Tensor:

@@ -70,7 +70,9 @@ class DQNConfig:
         if not 0 < self.tau <= 1:
             raise ValueError(f"option tau must be in (0, 1], got {self.tau!r}")
         if self.learning_starts is not None and self.learning_starts < 1:
-            raise ValueError("option learning_starts must be positive or None")
+            raise ValueError(
+                f"option learning_starts must be positive or None, got {self.learning_starts!r}"
+            )
 
 
 def dqn_target(

@@ -189,7 +189,7 @@ class PPO:
         steps = 0
         for _ in range(cfg.epochs):
             order = torch.randperm(obs.shape[1], generator=generator, device=generator.device)
-            for index in order.to(self.device).chunk(cfg.minibatches):
+            for index in order.to(self.device).tensor_split(cfg.minibatches):
                 self._step(*(x[:, index] for x in data))
                 steps += 1
         return steps
@@ -230,7 +230,8 @@ class PPO:
 
     def state_dict(self) -> dict:
         return {
-            **self.policy_state(),
+            "actor": self.actor.params.detach().clone(),
+            "log_std": self.log_std.detach().clone(),
             "critic": self.critic.params.detach().clone(),
             "optimizer": self.optimizer.state_dict(),
         }

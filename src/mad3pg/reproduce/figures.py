@@ -51,13 +51,18 @@ def _save(figure: Figure, path: Path) -> Path:
 
 def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
     """Each Table 3 cell at (mean training seconds, mean tracking reward), CI bars; the
-    paper's numbers hollow. Log time axis: the paper's runs took 30× ours."""
+    paper's numbers hollow, the consensus law (which does not train) as a dashed level. Log
+    time axis: the paper's runs took 30× ours; symlog reward axis."""
     figure = _figure(7, 4.5)
     ax = figure.add_subplot()
     for method, cells in table.items():
         colour = METHOD_COLOURS[method]
         for reward in rewards:
             cell = cells[reward]
+            if method == "consensus":  # no training time: a reference level
+                if cell["reward"].n:
+                    ax.axhline(cell["reward"].mean, color=colour, ls="--", lw=0.8)
+                continue
             if cell["reward"].n:
                 ax.errorbar(
                     cell["seconds"].mean,
@@ -80,10 +85,12 @@ def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
                     ms=7,
                 )
     ax.set_xscale("log")
+    ax.set_yscale("symlog", linthresh=0.01)
     ax.set_xlabel("training time (s), log scale")
     ax.set_ylabel("evaluation tracking reward")
     for method in table:
-        ax.plot([], [], "o", color=METHOD_COLOURS[method], label=LABELS[method])
+        style = "--" if method == "consensus" else "o"
+        ax.plot([], [], style, color=METHOD_COLOURS[method], label=LABELS[method])
     for reward in rewards:
         ax.plot([], [], REWARD_MARKERS[reward], color="0.4", label=REWARDS[reward])
     ax.plot([], [], "o", mfc="none", color="0.4", label="paper (hollow)")
@@ -97,7 +104,7 @@ def fig4_training_time(table: dict, rewards, path: Path) -> Path:
     """Mean training seconds per method and reward scheme (ours), with CI bars."""
     figure = _figure(7, 4)
     ax = figure.add_subplot()
-    methods = list(table)
+    methods = [m for m in table if m != "consensus"]  # it does not train
     width = 0.8 / max(len(rewards), 1)
     for k, reward in enumerate(rewards):
         means = [table[m][reward]["seconds"].mean for m in methods]
@@ -190,14 +197,13 @@ def fig6_trajectories(run: Run, path: Path) -> Path | None:
 
 def fig7_trajectories(runs: list[Run], path: Path) -> Path | None:
     """The final policies of the N = 5 runs given, one evaluation episode each."""
-    runs = [r for r in runs if _trajectories(r)]
-    if not runs:
+    drawn = [(r, d) for r in runs if (d := _trajectories(r)) and d["episodes"]]
+    if not drawn:
         return None
-    columns = min(len(runs), 2)
-    rows = (len(runs) + columns - 1) // columns
+    columns = min(len(drawn), 2)
+    rows = (len(drawn) + columns - 1) // columns
     figure = _figure(6 * columns, 5.5 * rows)
-    for k, run in enumerate(runs):
-        data = _trajectories(run)
+    for k, (run, data) in enumerate(drawn):
         ax = figure.add_subplot(rows, columns, k + 1)
         last = str(data["episodes"][-1])
         draw_world(

@@ -62,7 +62,7 @@ def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
             cells += [
                 cell["reward"].format(4),
                 f"{paper[0]:.3f}" if paper else "",
-                cell["seconds"].format(0),
+                "–" if method == YARDSTICK else cell["seconds"].format(0),
                 f"{paper[1]}" if paper else "",
             ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -229,7 +229,7 @@ def write_report(out: str | Path) -> Path:
         "the training reward; time: the run's training wall seconds (the final evaluation "
         "included)",
         "- the consensus law does not learn; it is run once per cell as a control-theory "
-        "yardstick (its time is only the episodes' stepping)",
+        "yardstick, and has no training time",
         "",
     ]
     if rewards:

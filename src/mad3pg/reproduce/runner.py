@@ -21,8 +21,8 @@ import torch
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, train
 from mad3pg.training.config import config_from_options
+from mad3pg.training.loop import atomic_write_text
 
-TRAJECTORY_SEED = 1_000_000  # the first evaluation start of every run
 # rough relative cost per agent of a run, to start the longest runs first
 RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
 
@@ -69,15 +69,33 @@ def run_state(run_dir: Path, config: TrainConfig) -> str:
     saved = run_dir / "config.json"
     if not saved.exists():
         return "new"
-    if TrainConfig.load(saved).to_dict() != config.to_dict():
+    before, now = _flat(TrainConfig.load(saved).to_dict()), _flat(config.to_dict())
+    differences = [
+        f"{key}: {before.get(key)!r} (saved) vs {now.get(key)!r}"
+        for key in sorted(set(before) | set(now))
+        if key != "device" and before.get(key) != now.get(key)  # a run may move device
+    ]
+    if differences:
         raise ValueError(
-            f"{run_dir} holds a run with another config; move it away or use another --out"
+            f"{run_dir} holds a run with another config ({'; '.join(differences)}); "
+            "move it away or use another --out"
         )
     if (run_dir / "eval.json").exists() and (run_dir / "trajectories.json").exists():
         return "finished"
     if (run_dir / "eval.json").exists() or (run_dir / "checkpoint.pt").exists():
         return "unfinished"
     return "new"
+
+
+def _flat(data: dict, prefix: str = "") -> dict:
+    """Nested config dict -> {"env.reward": ..., "learner.lr": ...}."""
+    flat = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and key != "topology":
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
 
 
 def _execute(run_dir: str, config_dict: dict, state: str, threads: int) -> dict:
@@ -97,8 +115,9 @@ def _execute(run_dir: str, config_dict: dict, state: str, threads: int) -> dict:
 
 @torch.no_grad()
 def write_trajectories(run_dir: Path) -> Path:
-    """Positions [T+1][N+1][2] of evaluation episode 0 under the saved policies nearest to
-    Fig. 6's points of training, as ``{"episodes": [...], "positions": {episode: ...}}``."""
+    """Positions [T+1][N+1][2] of the run's first evaluation episode (``eval_seed``) under the
+    saved policies nearest to Fig. 6's points of training, as ``{"episodes": [...],
+    "positions": {episode: ...}}``."""
     from mad3pg.env.tracking import TrackingEnv
 
     config = TrainConfig.load(run_dir / "config.json")
@@ -108,7 +127,7 @@ def write_trajectories(run_dir: Path) -> Path:
     for episode in chosen:
         policy = load_policy(run_dir, episode)
         env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
-        obs = env.reset(seed=TRAJECTORY_SEED)
+        obs = env.reset(seed=config.eval_seed)
         trail = [env.pos[0].cpu().clone()]
         for _ in range(env.episode_length):
             obs, *_ = env.step(policy(obs))
@@ -116,14 +135,12 @@ def write_trajectories(run_dir: Path) -> Path:
         positions[str(episode)] = torch.stack(trail).round(decimals=4).tolist()
     data = {
         "graph": config.graph.to_json(),
-        "seed": TRAJECTORY_SEED,
+        "seed": config.eval_seed,
         "episodes": chosen,
         "positions": positions,
     }
     path = run_dir / "trajectories.json"
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(json.dumps(data) + "\n")
-    os.replace(temporary, path)
+    atomic_write_text(path, json.dumps(data) + "\n")
     return path
 
 

@@ -83,6 +83,13 @@ class TrainConfig:
                 f"{self.algo} acts in the {algorithm.actions} action mode, "
                 f"got actions={self.env.actions!r}"
             )
+        minibatches = getattr(self.learner, "minibatches", None)  # on-policy learners
+        rollout = self.num_envs * self.env.episode_length
+        if minibatches is not None and 2 * minibatches > rollout:
+            raise ValueError(
+                f"option minibatches ({minibatches}) must leave at least 2 transitions per "
+                f"minibatch of a rollout of num_envs × episode_length = {rollout}"
+            )
         resolve_topology(self.topology)  # refuse a bad graph before anything is written
 
     @property

@@ -224,7 +224,7 @@ class _Trainer:
             policy_episode=self.episode,
             wall_seconds=self.wall_seconds(),
         )
-        _atomic_write_text(self.run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
+        atomic_write_text(self.run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
         return self.run_dir
 
     def _train_round(self, round_index: int) -> list[list]:
@@ -243,7 +243,7 @@ class _Trainer:
             if self.training == registry.OFF_POLICY:
                 self.buffer.add(step)
             elif self.training == registry.ON_POLICY:
-                rollout.append(Transitions(*(x.clone() for x in step)))  # obs are env views
+                rollout.append(step)  # fresh tensors every step; stacked at the end
             reward_sum += info["private_reward"]
             distance_sum += info["distance"]
             self.transitions += env.num_envs
@@ -377,7 +377,7 @@ def _atomic_save(state: dict, path: Path) -> None:
     os.replace(temporary, path)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
     temporary = path.with_name(path.name + ".tmp")
     temporary.write_text(text)
     os.replace(temporary, path)
@@ -390,12 +390,17 @@ class TrainedPolicy:
     def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
         run_dir = Path(run_dir)
         self.config = _load_run_config(run_dir)
-        snapshots = sorted((run_dir / "policies").glob("episode_*.pt"))
+        saved = sorted((run_dir / "policies").glob("episode_*.pt"))
+        snapshots = saved
         if episode is not None:
-            snapshots = [s for s in snapshots if s.name == f"episode_{episode:06d}.pt"]
+            snapshots = [s for s in saved if s.name == f"episode_{episode:06d}.pt"]
         if not snapshots:
+            episodes = ", ".join(str(int(s.stem.split("_")[1])) for s in saved) or "none"
             which = "any" if episode is None else f"episode {episode}'s"
-            raise RunFolderError(f"{run_dir} has no saved policy ({which} snapshot is missing)")
+            raise RunFolderError(
+                f"{run_dir} has no saved policy ({which} snapshot is missing; saved after "
+                f"episodes: {episodes})"
+            )
         state = torch.load(snapshots[-1], map_location=self.config.device)
         self.episode = state["episode"]
         self.learner = build_learner(self.config)
@@ -444,5 +449,5 @@ def evaluate_run(
     result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
     kept = {k: v for k, v in (previous or {}).items() if k not in result}
     result = {**result, **kept, "policy_episode": policy.episode}
-    _atomic_write_text(path, json.dumps(result, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(result, indent=2) + "\n")
     return result, path
