@@ -227,7 +227,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         rewards, graphs, table4_methods = tuple(REWARDS), TABLE4_GRAPHS, METHODS
         seeds = 3 if args.seeds is None else args.seeds
         episodes = 25_000 if args.episodes is None else args.episodes
-        budget = "the full grid"
+        budget = "no preset"
     for name, value in (
         ("--seeds", seeds),
         ("--episodes", episodes),

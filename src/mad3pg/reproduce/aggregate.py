@@ -138,6 +138,11 @@ def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+def _short(values: list[float]) -> list[float]:
+    """Six significant digits: the file stays small, the statistics do not change."""
+    return [float(f"{v:.6g}") for v in values]
+
+
 def marl_eval_json(runs: list[Run]) -> dict:
     """Per-run evaluation results in the ``marl-eval`` layout, environment -> task -> algorithm
     -> run -> step: ``{"step_count", "tracking_reward": [one value per evaluation episode]}``,
@@ -153,8 +158,9 @@ def marl_eval_json(runs: list[Run]) -> dict:
                 record = json.loads(line)
                 entry[f"step_{k}"] = {
                     "step_count": record["transitions"],
-                    "tracking_reward": record["episode_rewards"],
+                    "tracking_reward": _short(record["episode_rewards"]),
                 }
-        entry["absolute_metrics"] = {"tracking_reward": run.result.get("episode_rewards", [])}
+        final = _short(run.result.get("episode_rewards", []))
+        entry["absolute_metrics"] = {"tracking_reward": final}
         task.setdefault(run.algo, {})[f"run_{run.seed}"] = entry
     return data

@@ -52,7 +52,7 @@ def _save(figure: Figure, path: Path) -> Path:
 def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
     """Each Table 3 cell at (mean training seconds, mean tracking reward), CI bars; the
     paper's numbers hollow, the consensus law (which does not train) as a dashed level. Log
-    time axis: the paper's runs took 30× ours; symlog reward axis."""
+    time axis: the paper's runs took 30× ours. Intervals are clipped at 0."""
     figure = _figure(7, 4.5)
     ax = figure.add_subplot()
     for method, cells in table.items():
@@ -64,10 +64,11 @@ def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
                     ax.axhline(cell["reward"].mean, color=colour, ls="--", lw=0.8)
                 continue
             if cell["reward"].n:
+                mean, half = cell["reward"].mean, np.nan_to_num(cell["reward"].half_width)
                 ax.errorbar(
                     cell["seconds"].mean,
-                    cell["reward"].mean,
-                    yerr=np.nan_to_num(cell["reward"].half_width),
+                    mean,
+                    yerr=[[half], [min(half, -mean)]],  # clipped at 0: no reward is positive
                     xerr=np.nan_to_num(cell["seconds"].half_width),
                     fmt=REWARD_MARKERS[reward],
                     color=colour,
@@ -85,7 +86,6 @@ def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
                     ms=7,
                 )
     ax.set_xscale("log")
-    ax.set_yscale("symlog", linthresh=0.01)
     ax.set_xlabel("training time (s), log scale")
     ax.set_ylabel("evaluation tracking reward")
     for method in table:
