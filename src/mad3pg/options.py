@@ -31,3 +31,24 @@ def require_non_negative(config: object, names: Iterable[str]) -> None:
     for name in names:
         if not getattr(config, name) >= 0:
             raise ValueError(f"option {name} must be non-negative, got {getattr(config, name)!r}")
+
+
+def require_unit_interval(config: object, names: Iterable[str]) -> None:
+    """Each option in [0, 1] (discounts, λ, probabilities)."""
+    for name in names:
+        if not 0 <= getattr(config, name) <= 1:
+            raise ValueError(f"option {name} must be in [0, 1], got {getattr(config, name)!r}")
+
+
+def require_rate(config: object, names: Iterable[str]) -> None:
+    """Each option in (0, 1] (Polyak rates)."""
+    for name in names:
+        if not 0 < getattr(config, name) <= 1:
+            raise ValueError(f"option {name} must be in (0, 1], got {getattr(config, name)!r}")
+
+
+def require_positive_or_none(config: object, names: Iterable[str]) -> None:
+    for name in names:
+        value = getattr(config, name)
+        if value is not None and value < 1:
+            raise ValueError(f"option {name} must be positive or None, got {value!r}")

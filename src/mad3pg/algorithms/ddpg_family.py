@@ -23,7 +23,15 @@ import torch
 
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
-from mad3pg.options import require_choice, require_integers, require_non_negative, require_positive
+from mad3pg.options import (
+    require_choice,
+    require_integers,
+    require_non_negative,
+    require_positive,
+    require_positive_or_none,
+    require_rate,
+    require_unit_interval,
+)
 from mad3pg.topology import Topology
 
 CRITIC_VIEWS = ("neighbours", "all", "self")
@@ -70,17 +78,12 @@ class DDPGConfig:
         require_choice(self, "other_actions", OTHER_ACTIONS)
         require_integers(self, ("batch_size", "buffer_size", "hidden", "update_every"))
         require_positive(self, ("lr_actor", "lr_critic", "grad_clip"))
-        if not 0 <= self.gamma <= 1:
-            raise ValueError(f"option gamma must be in [0, 1], got {self.gamma!r}")
-        if not 0 < self.tau <= 1:
-            raise ValueError(f"option tau must be in (0, 1], got {self.tau!r}")
+        require_unit_interval(self, ("gamma",))
+        require_rate(self, ("tau",))
         require_non_negative(self, ("actor_reg", "noise_std"))
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
-        if self.learning_starts is not None and self.learning_starts < 1:
-            raise ValueError(
-                f"option learning_starts must be positive or None, got {self.learning_starts!r}"
-            )
+        require_positive_or_none(self, ("learning_starts",))
 
 
 def critic_view(topology: Topology, view: str) -> torch.Tensor:

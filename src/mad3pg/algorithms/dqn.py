@@ -17,7 +17,14 @@ import torch.nn.functional as F
 from mad3pg.buffers import Transitions
 from mad3pg.env.tracking import DISCRETE_MOVES
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
-from mad3pg.options import require_integers, require_non_negative, require_positive
+from mad3pg.options import (
+    require_integers,
+    require_non_negative,
+    require_positive,
+    require_positive_or_none,
+    require_rate,
+    require_unit_interval,
+)
 from mad3pg.topology import Topology
 
 NUM_ACTIONS = len(DISCRETE_MOVES)
@@ -64,15 +71,9 @@ class DQNConfig:
         require_integers(self, ("target_update_every",), minimum=0)
         require_positive(self, ("lr", "grad_clip"))
         require_non_negative(self, ("epsilon_fraction",))
-        for name in ("gamma", "epsilon_start", "epsilon_final"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"option {name} must be in [0, 1], got {getattr(self, name)!r}")
-        if not 0 < self.tau <= 1:
-            raise ValueError(f"option tau must be in (0, 1], got {self.tau!r}")
-        if self.learning_starts is not None and self.learning_starts < 1:
-            raise ValueError(
-                f"option learning_starts must be positive or None, got {self.learning_starts!r}"
-            )
+        require_unit_interval(self, ("gamma", "epsilon_start", "epsilon_final"))
+        require_rate(self, ("tau",))
+        require_positive_or_none(self, ("learning_starts",))
 
 
 def dqn_target(

@@ -20,7 +20,12 @@ import torch
 
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
-from mad3pg.options import require_integers, require_non_negative, require_positive
+from mad3pg.options import (
+    require_integers,
+    require_non_negative,
+    require_positive,
+    require_unit_interval,
+)
 from mad3pg.topology import Topology
 
 ACTION_SIZE = 2
@@ -62,9 +67,7 @@ class PPOConfig:
         require_integers(self, ("epochs", "minibatches", "hidden"))
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))
-        for name in ("gamma", "gae_lambda"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"option {name} must be in [0, 1], got {getattr(self, name)!r}")
+        require_unit_interval(self, ("gamma", "gae_lambda"))
 
 
 def gae(
