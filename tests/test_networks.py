@@ -80,3 +80,35 @@ def test_bad_masks_are_refused():
         prefix_mask([4, 5], 4)
     with pytest.raises(ValueError, match="at least one used input"):
         StackedMLP(torch.tensor([[1, 0], [0, 0]], dtype=torch.bool), 1)
+
+
+def test_glorot_initialisation_bounds_and_zero_biases():
+    net = StackedMLP(prefix_mask([4, 16], 16), 2, hidden=400, init="glorot", generator=generator())
+    fan_outs = [400, 400, 2]
+    for index, (weight, bias) in enumerate(net.layers()):
+        assert (bias == 0).all()
+        for i, fan_in in enumerate([4, 16] if index == 0 else [400, 400]):
+            bound = math.sqrt(6 / (fan_in + fan_outs[index]))
+            used = weight[i, :fan_in]
+            assert used.abs().max() <= bound and used.abs().max() > 0.95 * bound
+    assert (net.layers()[0][0][0, 4:] == 0).all()
+    with pytest.raises(ValueError, match="init must be one of torch, glorot"):
+        StackedMLP(prefix_mask([4], 4), 1, init="xavier")
+
+
+def test_per_tensor_clip_bounds_each_weight_and_bias_of_each_agent_apart():
+    from mad3pg.networks import per_tensor_clip_
+
+    net = StackedMLP(prefix_mask([3, 2], 3), 1, hidden=2, generator=generator())
+    # layout per agent: W1 (3×2) b1 (2) W2 (2×2) b2 (2) W3 (2×1) b3 (1)
+    assert net.tensor_index.tolist() == [0] * 6 + [1] * 2 + [2] * 4 + [3] * 2 + [4] * 2 + [5]
+    grad = torch.zeros(2, 17)
+    grad[0, 6:8] = torch.tensor([3.0, 4.0])  # agent 0's b1: norm 5, scaled to 0.5
+    grad[0, 16] = 0.2  # agent 0's b3: under the limit, untouched
+    grad[1, :6] = 1.0  # agent 1's W1: norm √6
+    norms = per_tensor_clip_(grad, net.tensor_index, 0.5)
+    torch.testing.assert_close(norms[0], torch.tensor([0, 5.0, 0, 0, 0, 0.2]))
+    torch.testing.assert_close(grad[0, 6:8], torch.tensor([0.3, 0.4]), atol=1e-6, rtol=0)
+    assert grad[0, 16] == pytest.approx(0.2)
+    torch.testing.assert_close(grad[1, :6], torch.full((6,), 0.5 / math.sqrt(6)), atol=1e-6, rtol=0)
+    assert (grad[1, 6:] == 0).all()

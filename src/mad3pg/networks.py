@@ -9,6 +9,10 @@ Which inputs an agent uses is data: ``input_mask  # [N, in]``. Unused inputs (an
 padding, the agents outside a critic's view) have zero weights whose gradient is masked out
 (so they stay zero), and each agent is initialised as if its first layer had its true fan-in,
 the number of inputs it uses.
+
+Two initialisations: ``torch`` (``nn.Linear``'s default, U(±1/√fan_in) for weights and biases)
+and ``glorot`` (Glorot-uniform weights and zero biases, the default of the TensorFlow layers the
+MADDPG reference code is built from).
 """
 
 from __future__ import annotations
@@ -33,9 +37,12 @@ class StackedMLP(nn.Module):
         *,
         hidden: int = 64,
         tanh_output: bool = False,
+        init: str = "torch",
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}, got {init!r}")
         input_mask = torch.as_tensor(input_mask, dtype=torch.bool).cpu()
         if input_mask.ndim != 2 or not input_mask.any(dim=1).all():
             raise ValueError(
@@ -49,10 +56,13 @@ class StackedMLP(nn.Module):
         blocks = []
         for index, (fan_in_max, fan_out) in enumerate(self.shapes):
             fan_in = input_mask.sum(dim=1) if index == 0 else torch.full((num_agents,), fan_in_max)
-            # nn.Linear's default init, U(−1/√fan_in, 1/√fan_in) for weights and biases
-            bound = fan_in.float().rsqrt()[:, None, None]  # [N, 1, 1]
+            fan_in = fan_in.float()[:, None, None]  # [N, 1, 1]
             unit = torch.rand(num_agents, fan_in_max + 1, fan_out, generator=generator)
-            values = (2 * unit - 1) * bound
+            if init == "torch":  # U(±1/√fan_in) for weights and biases
+                values = (2 * unit - 1) * fan_in.rsqrt()
+            else:  # glorot: U(±√(6 / (fan_in + fan_out))) weights, zero biases
+                values = (2 * unit - 1) * (6 / (fan_in + fan_out)).sqrt()
+                values[:, -1] = 0.0
             if index == 0:
                 values[:, :-1] *= input_mask[:, :, None]
             blocks.append(values.reshape(num_agents, -1))
@@ -64,6 +74,12 @@ class StackedMLP(nn.Module):
             input_mask[:, :, None].expand(-1, -1, hidden).reshape(num_agents, -1)
         )
         self.register_buffer("params_mask", params_mask.float())  # [N, P]
+        # which tensor (layer's weight or bias: 0..5) each entry of the [N, P] layout belongs to
+        segments = []
+        for index, (fan_in, fan_out) in enumerate(self.shapes):
+            segments.append(torch.full((fan_in * fan_out,), 2 * index))
+            segments.append(torch.full((fan_out,), 2 * index + 1))
+        self.register_buffer("tensor_index", torch.cat(segments))  # [P]
         self.params.register_hook(self._mask_gradient)
 
     def _mask_gradient(self, grad: torch.Tensor) -> torch.Tensor:
@@ -106,6 +122,24 @@ def prefix_mask(sizes: list[int], width: int) -> torch.Tensor:
     if not all(0 < size <= width for size in sizes):
         raise ValueError(f"input sizes must be in 1..{width}, got {sizes}")
     return torch.arange(width)[None, :] < torch.tensor(sizes)[:, None]
+
+
+INITS = ("torch", "glorot")
+CLIP_SCOPES = ("network", "tensor")
+
+
+def per_tensor_clip_(
+    grad: torch.Tensor, tensor_index: torch.Tensor, max_norm: float
+) -> torch.Tensor:
+    """Scale each agent's gradient of each weight matrix and bias (``tensor_index  # [P]``
+    names it) to norm ≤ max_norm, in place, as the MADDPG code's ``minimize_and_clip`` does
+    (``tf.clip_by_norm`` per variable); returns the norms before.  grad [N, P] -> [N, T]"""
+    count = int(tensor_index.max()) + 1
+    squares = grad.new_zeros(grad.shape[0], count).index_add_(1, tensor_index, grad.square())
+    norms = squares.sqrt_()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N, T]
+    grad.mul_(scale.index_select(1, tensor_index))
+    return norms
 
 
 def per_agent_clip_(grad: torch.Tensor, max_norm: float) -> torch.Tensor:

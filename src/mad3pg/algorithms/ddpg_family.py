@@ -22,7 +22,14 @@ from dataclasses import dataclass
 import torch
 
 from mad3pg.buffers import Transitions
-from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
+from mad3pg.networks import (
+    CLIP_SCOPES,
+    INITS,
+    StackedMLP,
+    per_agent_clip_,
+    per_tensor_clip_,
+    prefix_mask,
+)
 from mad3pg.options import (
     require_choice,
     require_integers,
@@ -64,6 +71,12 @@ class DDPGConfig:
     """Transitions collected before the first update; None: batch_size × episode_length."""
     grad_clip: float = 0.5
     """Gradient norm limit, per agent and per network (actor, critic)."""
+    grad_clip_scope: str = "network"
+    """What grad_clip bounds: each agent's whole ``network`` gradient, or each of its weight
+    matrices and biases apart (``tensor``, as the MADDPG code's minimize_and_clip does)."""
+    init: str = "torch"
+    """Initial weights: ``torch`` (nn.Linear's default, U(±1/√fan_in) weights and biases) or
+    ``glorot`` (Glorot-uniform weights, zero biases: the MADDPG code's TensorFlow layers)."""
     actor_reg: float = 1e-3
     """Weight of mean(pre-activation²) of the actor's tanh in its loss (MADDPG code)."""
     noise_std: float = 0.1
@@ -76,6 +89,8 @@ class DDPGConfig:
 
     def __post_init__(self) -> None:
         require_choice(self, "other_actions", OTHER_ACTIONS)
+        require_choice(self, "grad_clip_scope", CLIP_SCOPES)
+        require_choice(self, "init", INITS)
         require_integers(self, ("batch_size", "buffer_size", "hidden", "update_every"))
         require_positive(self, ("lr_actor", "lr_critic", "grad_clip"))
         require_unit_interval(self, ("gamma",))
@@ -149,10 +164,15 @@ class DDPGFamily:
             ACTION_SIZE,
             hidden=hidden,
             tanh_output=True,
+            init=self.config.init,
             generator=generator,
         ).to(self.device)
         self.critic = StackedMLP(
-            critic_input_mask(self.view, obs_sizes, obs_dim), 1, hidden=hidden, generator=generator
+            critic_input_mask(self.view, obs_sizes, obs_dim),
+            1,
+            hidden=hidden,
+            init=self.config.init,
+            generator=generator,
         ).to(self.device)
         self.actor_target = self.actor.params.detach().clone()  # [N, P_actor]
         self.critic_target = self.critic.params.detach().clone()  # [N, P_critic]
@@ -200,7 +220,7 @@ class DDPGFamily:
         # line 15: L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
         q = self.critic(joint_input(batch.obs, batch.actions)).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
-        self._descend(self.critic.params, self.critic_optimizer, critic_loss.sum())
+        self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
 
         # line 16: actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
@@ -216,7 +236,7 @@ class DDPGFamily:
         q_policy = self.critic(critic_input).squeeze(-1)  # [N, B]
         actor_loss = -q_policy.mean(dim=1) + cfg.actor_reg * pre.square().mean(dim=(1, 2))
         # gradients of the actor loss go to the actors only, never into the critics
-        self._descend(self.actor.params, self.actor_optimizer, actor_loss.sum())
+        self._descend(self.actor, self.actor_optimizer, actor_loss.sum())
 
         # θ' ← (1 − τ)·θ' + τ·θ, every agent at once
         self.actor_target.lerp_(self.actor.params.detach(), cfg.tau)
@@ -227,12 +247,15 @@ class DDPGFamily:
             "q": q.detach().mean(dim=1),
         }
 
-    def _descend(self, params: torch.Tensor, optimizer: torch.optim.Optimizer, loss) -> None:
-        """One clipped Adam step of ``params`` alone: the sum of the agents' losses has agent
-        i's gradient in row i, clipped to grad_clip per agent as one network's would be."""
-        (grad,) = torch.autograd.grad(loss, params)
-        per_agent_clip_(grad, self.config.grad_clip)
-        params.grad = grad
+    def _descend(self, net: StackedMLP, optimizer: torch.optim.Optimizer, loss) -> None:
+        """One clipped Adam step of ``net`` alone: the sum of the agents' losses has agent i's
+        gradient in row i, clipped per agent (as one network's, or per weight and bias)."""
+        (grad,) = torch.autograd.grad(loss, net.params)
+        if self.config.grad_clip_scope == "tensor":
+            per_tensor_clip_(grad, net.tensor_index, self.config.grad_clip)
+        else:
+            per_agent_clip_(grad, self.config.grad_clip)
+        net.params.grad = grad
         optimizer.step()
 
     def policy_state(self) -> dict:
