@@ -97,12 +97,15 @@ def agent_mlp(params_row, net, x, agent, with_preactivation=False):
     return (out, pre) if with_preactivation else out
 
 
-def assert_first_adam_step(loss, row, after, lr: float = 0.01, eps: float = 1e-8) -> None:
+def assert_first_adam_step(loss, row, after, net, lr: float = 0.01, eps: float = 1e-8) -> None:
     """``after`` is ``row`` after one clipped Adam step on ``loss``, computed here by hand:
-    clip to norm 0.5 (one agent, one network), then, from zero moments (m̂ = g, v̂ = g²),
-    θ moves by lr·g/(|g| + ε)."""
+    clip every weight matrix and bias of ``net``'s layout apart to norm 0.5 (the default,
+    MADDPG code's minimize_and_clip), then, from zero moments (m̂ = g, v̂ = g²), θ moves by
+    lr·g/(|g| + ε)."""
     (grad,) = torch.autograd.grad(loss, row)
-    grad = grad * min(1.0, 0.5 / (grad.norm() + 1e-6))
+    for tensor in net.tensor_index.unique():
+        part = net.tensor_index == tensor
+        grad[part] *= min(1.0, 0.5 / (grad[part].norm().item() + 1e-6))
     assert (grad.abs() > 1e-4).sum() > 100
     step = row.detach() - after.detach()
     torch.testing.assert_close(step, lr * grad / (grad.abs() + eps), atol=1e-5, rtol=0)
@@ -139,7 +142,9 @@ def test_critic_target_terminal_and_truncation_by_hand():
         critic_row = before.critic.params[i].detach().clone().requires_grad_()
         xa = torch.cat([batch.obs.reshape(6, -1), batch.actions.reshape(6, -1)], dim=1)
         q = agent_mlp(critic_row, before.critic, xa, i).squeeze(-1)
-        assert_first_adam_step((q - y).square().mean(), critic_row, learner.critic.params[i])
+        assert_first_adam_step(
+            (q - y).square().mean(), critic_row, learner.critic.params[i], before.critic
+        )
 
 
 def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
@@ -158,7 +163,7 @@ def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
         # the actor steps through the critic as updated in this same update (MADDPG code)
         q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
-        assert_first_adam_step(loss, row, learner.actor.params[i])
+        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor)
 
 
 def test_actor_step_leaves_the_critics_alone():

@@ -48,8 +48,9 @@ ACTION_SIZE = 2
 
 @dataclass(frozen=True)
 class DDPGConfig:
-    """Hyperparameters of the DDPG family. Defaults are the paper's Table 2 and the MADDPG
-    reference code's schedule that the paper follows (SPEC §5)."""
+    """Hyperparameters of the DDPG family. Defaults are the paper's Table 2 and, where it is
+    silent, the MADDPG reference code it follows (SPEC §5): its update schedule, its weight
+    initialisation and its gradient clipping."""
 
     lr_actor: float = 0.01
     """Adam learning rate of the actors."""
@@ -70,11 +71,11 @@ class DDPGConfig:
     learning_starts: int | None = None
     """Transitions collected before the first update; None: batch_size × episode_length."""
     grad_clip: float = 0.5
-    """Gradient norm limit, per agent and per network (actor, critic)."""
-    grad_clip_scope: str = "network"
+    """Gradient norm limit, per agent and network (actor, critic); see grad_clip_scope."""
+    grad_clip_scope: str = "tensor"
     """What grad_clip bounds: each agent's whole ``network`` gradient, or each of its weight
     matrices and biases apart (``tensor``, as the MADDPG code's minimize_and_clip does)."""
-    init: str = "torch"
+    init: str = "glorot"
     """Initial weights: ``torch`` (nn.Linear's default, U(±1/√fan_in) weights and biases) or
     ``glorot`` (Glorot-uniform weights, zero biases: the MADDPG code's TensorFlow layers)."""
     actor_reg: float = 1e-3
