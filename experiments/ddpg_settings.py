@@ -31,8 +31,8 @@ VARIANTS: dict[str, tuple[str, dict, str]] = {
     "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "Glorot init, zero biases"),
     "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "both of the above"),
     "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "exploration σ = 0.2"),
-    "maddpg_mc": ("maddpg", {**TENSOR, "init": "glorot"}, "Glorot init + per-tensor clip"),
-    "ddpg_mc": ("ddpg", {**TENSOR, "init": "glorot"}, "Glorot init + per-tensor clip"),
+    "maddpg_ct": ("maddpg", TENSOR, "gradients clipped per weight and bias"),
+    "ddpg_ct": ("ddpg", TENSOR, "gradients clipped per weight and bias"),
 }
 
 

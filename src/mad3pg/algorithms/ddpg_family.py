@@ -49,8 +49,8 @@ ACTION_SIZE = 2
 @dataclass(frozen=True)
 class DDPGConfig:
     """Hyperparameters of the DDPG family. Defaults are the paper's Table 2 and, where it is
-    silent, the MADDPG reference code it follows (SPEC §5): its update schedule, its weight
-    initialisation and its gradient clipping."""
+    silent, the MADDPG reference code it follows (SPEC §5): its update schedule and its
+    gradient clipping. The comparison behind them: results/ddpg_settings.md."""
 
     lr_actor: float = 0.01
     """Adam learning rate of the actors."""
@@ -75,7 +75,7 @@ class DDPGConfig:
     grad_clip_scope: str = "tensor"
     """What grad_clip bounds: each agent's whole ``network`` gradient, or each of its weight
     matrices and biases apart (``tensor``, as the MADDPG code's minimize_and_clip does)."""
-    init: str = "glorot"
+    init: str = "torch"
     """Initial weights: ``torch`` (nn.Linear's default, U(±1/√fan_in) weights and biases) or
     ``glorot`` (Glorot-uniform weights, zero biases: the MADDPG code's TensorFlow layers)."""
     actor_reg: float = 1e-3
