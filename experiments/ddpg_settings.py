@@ -1,13 +1,12 @@
 """Which DDPG-family settings the defaults use: full paper-n3 POSG runs, several seeds each.
 
     python experiments/ddpg_settings.py [--seeds 0 1 2] [--jobs 2] [--runs DIR]
-        [--reproduction DIR] [--out FILE.md]
+        [--only VARIANT ...] [--report-only] [--out FILE.md]
 
 Each variant is a full default run (25,000 episodes, E = 50) of ``mad3pg train`` with a few
 options changed, one CPU thread per run, ``jobs`` runs at a time. A variant's run folder
 ``RUNS/VARIANT__sSEED`` that holds an ``eval.json`` is not run again, so the script resumes
-where it stopped. ``--reproduction`` adds rows read from a ``mad3pg reproduce`` folder (the
-Table 3 POSG runs, made with the defaults of the time: gradients clipped per network).
+where it stopped; ``--report-only`` tabulates the folders there without running anything.
 """
 
 from __future__ import annotations
@@ -22,17 +21,23 @@ from pathlib import Path
 
 import torch
 
+from mad3pg.algorithms.ddpg_family import joint_input
 from mad3pg.reproduce.aggregate import mean_ci
+from mad3pg.training import build_learner
+from mad3pg.training.config import TrainConfig
 
 NETWORK = {"grad_clip_scope": "network", "init": "torch"}
-TENSOR = {"grad_clip_scope": "tensor", "init": "torch"}
+TENSOR = {"grad_clip_scope": "tensor", "init": "torch"}  # the defaults
 VARIANTS: dict[str, tuple[str, dict, str]] = {
-    "cliptensor": ("mad3pg", TENSOR, "gradients clipped per weight and bias (MADDPG code)"),
-    "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "Glorot init, zero biases"),
-    "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "both of the above"),
-    "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "exploration σ = 0.2"),
-    "maddpg_ct": ("maddpg", TENSOR, "gradients clipped per weight and bias"),
-    "ddpg_ct": ("ddpg", TENSOR, "gradients clipped per weight and bias"),
+    "network": ("mad3pg", NETWORK, "gradients clipped per network"),
+    "cliptensor": ("mad3pg", TENSOR, "gradients clipped per weight and bias (default)"),
+    "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "per network, Glorot init, zero biases"),
+    "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "per weight and bias, Glorot init"),
+    "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "per network, exploration σ = 0.2"),
+    "maddpg_network": ("maddpg", NETWORK, "gradients clipped per network"),
+    "maddpg_ct": ("maddpg", TENSOR, "gradients clipped per weight and bias (default)"),
+    "ddpg_network": ("ddpg", NETWORK, "gradients clipped per network"),
+    "ddpg_ct": ("ddpg", TENSOR, "gradients clipped per weight and bias (default)"),
 }
 
 
@@ -54,20 +59,38 @@ def run(name: str, seed: int, runs: Path) -> None:
     print(f"{name} seed {seed}: done", flush=True)
 
 
-def result(folder: Path) -> tuple[float, float] | None:
-    """(tracking reward, wall seconds) of a finished run folder, None if unfinished."""
+def tracking_reward(folder: Path) -> float | None:
+    """The final evaluation's tracking reward of a finished run folder, None if unfinished."""
     path = folder / "eval.json"
+    return json.loads(path.read_text())["tracking_reward"] if path.exists() else None
+
+
+@torch.no_grad()
+def alive_units(folder: Path, samples: int = 10_000) -> list[float] | None:
+    """Share of the critics' ReLU units (per hidden layer, mean over agents) active on at
+    least one of ``samples`` replay transitions, from the run's final checkpoint."""
+    path = folder / "checkpoint.pt"
     if not path.exists():
         return None
-    data = json.loads(path.read_text())
-    return data["tracking_reward"], data["wall_seconds"]
+    state = torch.load(path, map_location="cpu")
+    learner = build_learner(TrainConfig.load(folder / "config.json"))
+    buffer = state["buffer"]
+    index = torch.randint(buffer["size"], (samples,), generator=torch.Generator().manual_seed(0))
+    h = joint_input(buffer["obs"][index], buffer["actions"][index])
+    shares = []
+    for weight, bias in learner.critic.layers(state["learner"]["critic"])[:-1]:
+        h = torch.baddbmm(bias, h, weight).relu_()  # [N, samples, hidden]
+        shares.append((h > 0).any(dim=1).float().mean().item())
+    return shares
 
 
-def row(label: str, algo: str, results: list[tuple[int, tuple[float, float]]]) -> str:
-    rewards = [reward for _, (reward, _) in results]
-    seconds = sum(wall for _, (_, wall) in results) / len(results)
-    per_seed = ", ".join(f"{seed}: {reward:.4f}" for seed, (reward, _) in results)
-    return f"| {algo} | {label} | {mean_ci(rewards).format()} | {per_seed} | {seconds:.0f} |"
+def row(name: str, runs: Path, results: list[tuple[int, float]]) -> str:
+    algo, _, label = VARIANTS[name]
+    summary = mean_ci([reward for _, reward in results]).format()
+    per_seed = ", ".join(f"{seed}: {reward:.4f}" for seed, reward in results)
+    alive = [a for seed, _ in results if (a := alive_units(runs / f"{name}__s{seed}"))]
+    units = " / ".join(f"{sum(layer) / len(alive):.0%}" for layer in zip(*alive)) or "–"
+    return f"| {algo} | {label} | {summary} | {per_seed} | {units} |"
 
 
 def main() -> None:
@@ -75,7 +98,6 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--runs", type=Path, default=Path("runs/ddpg-settings"))
-    parser.add_argument("--reproduction", type=Path, help="a `mad3pg reproduce` output folder")
     parser.add_argument("--only", nargs="+", choices=sorted(VARIANTS), help="variants to run")
     parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
     parser.add_argument("--out", type=Path, default=Path("results/ddpg_settings.md"))
@@ -92,21 +114,18 @@ def main() -> None:
         f"`python experiments/ddpg_settings.py --seeds {' '.join(map(str, args.seeds))}` on "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{args.jobs} runs at a time, 1 thread each. Tracking reward: the final evaluation "
-        "(1000 fixed starts), mean ± 95% CI over seeds (Student t). Wall: mean seconds per run.",
+        "(1000 fixed starts), mean ± 95% CI over seeds (Student t). Options not named are the "
+        "defaults (Table 2; E = 50; exploration σ = 0.1). Critic units alive: the share of the "
+        "critics' ReLU units (hidden layer 1 / 2) active on at least one of 10,000 replay "
+        "transitions at the end of the run, mean over agents and seeds.",
         "",
-        "| algo | variant | tracking reward | per seed | wall s |",
+        "| algo | variant | tracking reward | per seed | critic units alive |",
         "| --- | --- | --- | --- | --- |",
     ]
-    if args.reproduction:
-        for algo in ("mad3pg", "maddpg", "ddpg"):
-            folder = args.reproduction / "runs" / f"paper-n3__private__{algo}__seed"
-            found = [(s, r) for s in args.seeds if (r := result(Path(f"{folder}{s}")))]
-            if found:
-                lines.append(row("gradients clipped per network (reproduction runs)", algo, found))
     for name in VARIANTS:
-        found = [(s, r) for s in args.seeds if (r := result(args.runs / f"{name}__s{s}"))]
+        found = [(s, r) for s in args.seeds if (r := tracking_reward(args.runs / f"{name}__s{s}"))]
         if found:
-            lines.append(row(VARIANTS[name][2], VARIANTS[name][0], found))
+            lines.append(row(name, args.runs, found))
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

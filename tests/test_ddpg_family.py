@@ -97,14 +97,17 @@ def agent_mlp(params_row, net, x, agent, with_preactivation=False):
     return (out, pre) if with_preactivation else out
 
 
-def assert_first_adam_step(loss, row, after, net, lr: float = 0.01, eps: float = 1e-8) -> None:
+def assert_first_adam_step(
+    loss, row, after, net, scope: str = "tensor", lr: float = 0.01, eps: float = 1e-8
+) -> None:
     """``after`` is ``row`` after one clipped Adam step on ``loss``, computed here by hand:
-    clip every weight matrix and bias of ``net``'s layout apart to norm 0.5 (the default,
-    MADDPG code's minimize_and_clip), then, from zero moments (m̂ = g, v̂ = g²), θ moves by
-    lr·g/(|g| + ε)."""
+    clip to norm 0.5 every weight matrix and bias of ``net``'s layout apart (scope
+    ``tensor``, the default, as the MADDPG code's minimize_and_clip) or the whole row
+    (``network``), then, from zero moments (m̂ = g, v̂ = g²), θ moves by lr·g/(|g| + ε)."""
     (grad,) = torch.autograd.grad(loss, row)
-    for tensor in net.tensor_index.unique():
-        part = net.tensor_index == tensor
+    parts = net.tensor_index.unique() if scope == "tensor" else [None]
+    for tensor in parts:
+        part = net.tensor_index == tensor if scope == "tensor" else slice(None)
         grad[part] *= min(1.0, 0.5 / (grad[part].norm().item() + 1e-6))
     assert (grad.abs() > 1e-4).sum() > 100
     step = row.detach() - after.detach()
@@ -147,9 +150,10 @@ def test_critic_target_terminal_and_truncation_by_hand():
         )
 
 
-def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
+@pytest.mark.parametrize("scope", ["tensor", "network"])
+def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors(scope):
     top = resolve_topology("paper-n3")
-    learner = make_learner("all", top)
+    learner = make_learner("all", top, grad_clip_scope=scope)
     batch = random_batch(learner, batch=8)
     before = copy.deepcopy(learner)
     learner.update(batch)
@@ -163,7 +167,7 @@ def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors():
         # the actor steps through the critic as updated in this same update (MADDPG code)
         q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
-        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor)
+        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor, scope)
 
 
 def test_actor_step_leaves_the_critics_alone():
@@ -224,3 +228,7 @@ def test_bad_options_are_refused():
         DDPGConfig(other_actions="mine")
     with pytest.raises(ValueError, match="tau"):
         DDPGConfig(tau=0.0)
+    with pytest.raises(ValueError, match="option grad_clip_scope must be one of network, tensor"):
+        DDPGConfig(grad_clip_scope="layer")
+    with pytest.raises(ValueError, match="option init must be one of torch, glorot"):
+        DDPGConfig(init="he")
