@@ -34,6 +34,7 @@ VARIANTS: dict[str, tuple[str, dict, str]] = {
     "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "per network, Glorot init, zero biases"),
     "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "per weight and bias, Glorot init"),
     "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "per network, exploration σ = 0.2"),
+    "e250": ("mad3pg", {**TENSOR, "num_envs": 250}, "per weight and bias, E = 250 copies"),
     "maddpg_network": ("maddpg", NETWORK, "gradients clipped per network"),
     "maddpg_ct": ("maddpg", TENSOR, "gradients clipped per weight and bias (default)"),
     "ddpg_network": ("ddpg", NETWORK, "gradients clipped per network"),
@@ -109,15 +110,17 @@ def main() -> None:
             future.result()
 
     lines = [
-        "# DDPG-family settings: paper-n3, POSG, 25,000 episodes, E = 50",
+        "# DDPG-family settings: paper-n3, POSG, 25,000 episodes",
         "",
         f"`python experiments/ddpg_settings.py --seeds {' '.join(map(str, args.seeds))}` on "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{args.jobs} runs at a time, 1 thread each. Tracking reward: the final evaluation "
         "(1000 fixed starts), mean ± 95% CI over seeds (Student t). Options not named are the "
-        "defaults (Table 2; E = 50; exploration σ = 0.1). Critic units alive: the share of the "
-        "critics' ReLU units (hidden layer 1 / 2) active on at least one of 10,000 replay "
-        "transitions at the end of the run, mean over agents and seeds.",
+        "defaults (Table 2; E = 50 copies; exploration σ = 0.1). Critic units alive: the share "
+        "of the critics' ReLU units (hidden layer 1 / 2) active on at least one of 10,000 replay "
+        "transitions at the end of the run, mean over agents and seeds. A run's numbers do "
+        "not depend on its thread count or checkpoint period (checked bit for bit), so runs "
+        "made alone with 2 threads (the per-network rows, before the options existed) compare.",
         "",
         "| algo | variant | tracking reward | per seed | critic units alive |",
         "| --- | --- | --- | --- | --- |",

@@ -79,10 +79,7 @@ class StackedMLP(nn.Module):
         for index, (fan_in, fan_out) in enumerate(self.shapes):
             segments.append(torch.full((fan_in * fan_out,), 2 * index))
             segments.append(torch.full((fan_out,), 2 * index + 1))
-        tensor_index = torch.cat(segments)  # [P]
-        self.register_buffer("tensor_index", tensor_index)
-        membership = nn.functional.one_hot(tensor_index).float()  # [P, T]: sums per tensor
-        self.register_buffer("tensor_membership", membership)
+        self.register_buffer("tensor_index", torch.cat(segments))  # [P]
         self.params.register_hook(self._mask_gradient)
 
     def _mask_gradient(self, grad: torch.Tensor) -> torch.Tensor:
@@ -131,15 +128,22 @@ INITS = ("torch", "glorot")
 CLIP_SCOPES = ("network", "tensor")
 
 
-def per_tensor_clip_(grad: torch.Tensor, membership: torch.Tensor, max_norm: float) -> torch.Tensor:
-    """Scale each agent's gradient of each weight matrix and bias to norm ≤ max_norm, in
-    place, as the MADDPG code's ``minimize_and_clip`` does (``tf.clip_by_norm`` per variable);
-    ``membership  # [P, T]`` is 1 where entry p belongs to tensor t (``StackedMLP``'s
-    ``tensor_membership``), so the per-tensor sums are one small matmul. Returns the norms
-    before.  grad [N, P] -> [N, T]"""
-    norms = (grad.square() @ membership).sqrt_()  # [N, T]
-    scale = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
-    grad.mul_(scale @ membership.T)
+def per_tensor_clip_(
+    grad: torch.Tensor, tensor_index: torch.Tensor, max_norm: float
+) -> torch.Tensor:
+    """Scale each agent's gradient of each weight matrix and bias (``tensor_index  # [P]``
+    names it) to norm ≤ max_norm, in place, as the MADDPG code's ``minimize_and_clip`` does
+    (``tf.clip_by_norm`` per variable); returns the norms before.  grad [N, P] -> [N, T]
+
+    The sums run in index order: a one-hot matmul doing the same is twice as fast (40 against
+    90 µs a call) but rounds differently, and one rounding apart a 25,000-episode run ends
+    elsewhere (seed 0: −0.0080 against −0.0228), so that change waits for a rerun of
+    results/ddpg_settings.md."""
+    count = int(tensor_index.max()) + 1
+    squares = grad.new_zeros(grad.shape[0], count).index_add_(1, tensor_index, grad.square())
+    norms = squares.sqrt_()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N, T]
+    grad.mul_(scale.index_select(1, tensor_index))
     return norms
 
 
