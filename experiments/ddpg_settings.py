@@ -26,19 +26,22 @@ from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training import build_learner
 from mad3pg.training.config import TrainConfig
 
-NETWORK = {"grad_clip_scope": "network", "init": "torch"}
-TENSOR = {"grad_clip_scope": "tensor", "init": "torch"}  # the defaults
+NETWORK = {"grad_clip_scope": "network", "init": "torch", "num_envs": 50}
+TENSOR = {"grad_clip_scope": "tensor", "init": "torch", "num_envs": 50}
+DEFAULT = {**TENSOR, "num_envs": 250}
 VARIANTS: dict[str, tuple[str, dict, str]] = {
-    "network": ("mad3pg", NETWORK, "gradients clipped per network"),
-    "cliptensor": ("mad3pg", TENSOR, "gradients clipped per weight and bias (default)"),
-    "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "per network, Glorot init, zero biases"),
-    "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "per weight and bias, Glorot init"),
-    "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "per network, exploration σ = 0.2"),
-    "e250": ("mad3pg", {**TENSOR, "num_envs": 250}, "per weight and bias, E = 250 copies"),
-    "maddpg_network": ("maddpg", NETWORK, "gradients clipped per network"),
-    "maddpg_ct": ("maddpg", TENSOR, "gradients clipped per weight and bias (default)"),
-    "ddpg_network": ("ddpg", NETWORK, "gradients clipped per network"),
-    "ddpg_ct": ("ddpg", TENSOR, "gradients clipped per weight and bias (default)"),
+    "network": ("mad3pg", NETWORK, "per network, E = 50 (the first defaults)"),
+    "cliptensor": ("mad3pg", TENSOR, "per weight and bias, E = 50"),
+    "glorot": ("mad3pg", {**NETWORK, "init": "glorot"}, "per network, Glorot init, E = 50"),
+    "maddpgcode": ("mad3pg", {**TENSOR, "init": "glorot"}, "per weight and bias, Glorot, E = 50"),
+    "sigma02": ("mad3pg", {**NETWORK, "noise_std": 0.2}, "per network, σ = 0.2, E = 50"),
+    "e250": ("mad3pg", DEFAULT, "per weight and bias, E = 250 (the defaults)"),
+    "maddpg_network": ("maddpg", NETWORK, "per network, E = 50 (the first defaults)"),
+    "maddpg_ct": ("maddpg", TENSOR, "per weight and bias, E = 50"),
+    "maddpg_e250": ("maddpg", DEFAULT, "per weight and bias, E = 250 (the defaults)"),
+    "ddpg_network": ("ddpg", NETWORK, "per network, E = 50 (the first defaults)"),
+    "ddpg_ct": ("ddpg", TENSOR, "per weight and bias, E = 50"),
+    "ddpg_e250": ("ddpg", DEFAULT, "per weight and bias, E = 250 (the defaults)"),
 }
 
 
@@ -115,14 +118,16 @@ def main() -> None:
         f"`python experiments/ddpg_settings.py --seeds {' '.join(map(str, args.seeds))}` on "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{args.jobs} runs at a time, 1 thread each. Tracking reward: the final evaluation "
-        "(1000 fixed starts), mean ± 95% CI over seeds (Student t). Options not named are the "
-        "defaults (Table 2; E = 50 copies; exploration σ = 0.1). Critic units alive: the share "
-        "of the critics' ReLU units (hidden layer 1 / 2) active on at least one of 10,000 replay "
-        "transitions at the end of the run, mean over agents and seeds. A run's numbers do "
-        "not depend on its thread count or checkpoint period (checked bit for bit), so runs "
-        "made alone with 2 threads (the per-network rows, before the options existed) compare.",
+        "(1000 fixed starts), mean ± 95% CI over seeds (Student t). Variant: the gradient "
+        "clipping (grad_clip_scope), E (num_envs) and any other change; options not named "
+        "are the defaults (Table 2; exploration σ = 0.1; nn.Linear init). Critic units "
+        "alive: the share of the critics' ReLU units (hidden layer 1 / 2) active on at least "
+        "one of 10,000 replay transitions at the end of the run, mean over agents and seeds. "
+        "A run's numbers do not depend on its thread count or checkpoint period (checked bit "
+        "for bit), so the per-network runs, made alone with 2 threads before the options "
+        "existed, compare.",
         "",
-        "| algo | variant | tracking reward | per seed | critic units alive |",
+        "| algo | variant: gradients clipped | tracking reward | per seed | critic units alive |",
         "| --- | --- | --- | --- | --- |",
     ]
     for name in VARIANTS:

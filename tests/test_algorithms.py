@@ -148,3 +148,12 @@ def test_ppo_and_dqn_beat_a_random_policy_on_paper_n3(tmp_path, options):
     learned = json.loads((run / "eval.json").read_text())["tracking_reward"]
     random = _random_reward(config.env.actions)
     assert learned > random / 10, (learned, random)
+
+
+def test_default_env_copies_per_algorithm_and_on_a_change_of_algorithm():
+    assert [TrainConfig(algo=a).num_envs for a in ("mad3pg", "maddpg", "ddpg")] == [250] * 3
+    assert [TrainConfig(algo=a).num_envs for a in ("ppo", "dqn", "consensus")] == [50] * 3
+    assert TrainConfig(algo="ppo", num_envs=10).num_envs == 10
+    assert config_from_options({"algo": "ppo"}).num_envs == 50  # the base's default followed
+    chosen = config_from_options({"num_envs": 25})
+    assert config_from_options({"algo": "ppo"}, base=chosen).num_envs == 25  # a choice kept

@@ -34,6 +34,7 @@ class Algorithm:
     critic_view: str | None  # which agents a critic sees: neighbours, all, self; None: no critic
     config_class: type
     build: Callable[..., object]  # (topology, obs_sizes, obs_dim, config, device, generator)
+    num_envs: int = 50  # default parallel env copies E (results/ddpg_settings.md for 250)
 
     @property
     def learns(self) -> bool:
@@ -63,16 +64,19 @@ ALGORITHMS: dict[str, Algorithm] = {
             "mad3pg",
             "MAD3PG: distributed critics over self + graph neighbours (the paper)",
             OFF_POLICY, "continuous", "neighbours", DDPGConfig, _ddpg_family("neighbours"),
+            num_envs=250,
         ),
         Algorithm(
             "maddpg",
             "MADDPG: centralised critics over all agents",
             OFF_POLICY, "continuous", "all", DDPGConfig, _ddpg_family("all"),
+            num_envs=250,
         ),
         Algorithm(
             "ddpg",
             "DDPG: independent critics over self only",
             OFF_POLICY, "continuous", "self", DDPGConfig, _ddpg_family("self"),
+            num_envs=250,
         ),
         Algorithm(
             "ppo",

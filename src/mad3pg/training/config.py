@@ -31,10 +31,12 @@ class TrainConfig:
     """Training episodes (paper: 25,000), summed over all parallel copies."""
     seed: int = 0
     """Drives everything: initial weights, exploration noise, replay sampling, episode starts."""
-    num_envs: int = 50
-    """Parallel environment copies E; episodes must be a multiple of it. The update schedule
-    counts transitions, so E changes how often the policy that collects data changes, not the
-    number of updates."""
+    num_envs: int | None = None
+    """Parallel environment copies E; episodes must be a multiple of it. None: the algorithm's
+    default, 250 for MAD3PG, MADDPG and DDPG (as good as 50 or better, and faster:
+    results/ddpg_settings.md), 50 for the others. The DDPG family's update schedule counts
+    transitions, so E changes how often the policy that collects data changes, not the
+    number of updates; PPO's rollout is E episodes."""
     device: str = "cpu"
     """Torch device of the envs, the networks and the replay buffer (``cpu``, ``cuda``...)."""
     eval_every: int = 1000
@@ -62,6 +64,8 @@ class TrainConfig:
             object.__setattr__(self, "env", TrackingConfig(actions=algorithm.actions))
         if self.learner is None:
             object.__setattr__(self, "learner", algorithm.config_class())
+        if self.num_envs is None:
+            object.__setattr__(self, "num_envs", algorithm.num_envs)
         if not isinstance(self.learner, algorithm.config_class):
             raise ValueError(
                 f"{self.algo} takes a {algorithm.config_class.__name__} as learner, "
@@ -147,8 +151,9 @@ def config_from_options(
     """``base`` (or the defaults) with flat ``options`` routed to the run, the task
     (``TrackingConfig``) or the learner by name; unknown names, and learner options the chosen
     algorithm does not have, are refused. A change of algorithm starts from its own learner
-    defaults and action mode. ``paper_hparams``: the paper's Table 2 values (``PAPER_HPARAMS``)
-    where the learner has them, before ``options``."""
+    defaults, action mode and (unless ``base`` set another) number of env copies.
+    ``paper_hparams``: the paper's Table 2 values (``PAPER_HPARAMS``) where the learner has
+    them, before ``options``."""
     base = base or TrainConfig()
     algorithm = get_algorithm(options.get("algo", base.algo))
     learner_owners = learner_option_owners()
@@ -172,6 +177,8 @@ def config_from_options(
             known = sorted(run_fields | env_fields | set(learner_owners))
             raise ValueError(f"unknown option {name!r}; the options are: {', '.join(known)}")
     same = algorithm.name == base.algo
+    if not same and "num_envs" not in options and base.num_envs == base.algorithm.num_envs:
+        groups["run"]["num_envs"] = None  # base had its algorithm's default E: take the new one's
     learner = base.learner if same else algorithm.config_class()
     env = base.env if same else dataclasses.replace(base.env, actions=algorithm.actions)
     if paper_hparams:
