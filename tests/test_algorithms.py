@@ -157,3 +157,10 @@ def test_default_env_copies_per_algorithm_and_on_a_change_of_algorithm():
     assert config_from_options({"algo": "ppo"}).num_envs == 50  # the base's default followed
     chosen = config_from_options({"num_envs": 25})
     assert config_from_options({"algo": "ppo"}, base=chosen).num_envs == 25  # a choice kept
+
+
+def test_a_config_saved_before_the_clipping_option_resumes_with_the_old_clipping():
+    saved = TrainConfig(algo="mad3pg").to_dict()
+    assert TrainConfig.from_dict(saved).learner.grad_clip_scope == "tensor"
+    del saved["learner"]["grad_clip_scope"]  # as in run folders made before the option
+    assert TrainConfig.from_dict(saved).learner.grad_clip_scope == "network"

@@ -18,6 +18,7 @@ K = N·(D + A) joint input size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -87,6 +88,9 @@ class DDPGConfig:
     other_actions: str = "buffer"
     """Actor step: the other viewed agents' actions from the ``buffer`` (the paper), or from
     their ``current`` policies (detached, so no gradient reaches the other actors)."""
+
+    # what a config saved before an option existed did, so an old run resumes as it began
+    LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
 
     def __post_init__(self) -> None:
         require_choice(self, "other_actions", OTHER_ACTIONS)

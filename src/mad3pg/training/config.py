@@ -125,7 +125,8 @@ class TrainConfig:
             data["topology"] = Topology(graph["A"], graph["B"], name=graph.get("name", "custom"))
         data["env"] = TrackingConfig(**data.get("env", {}))
         learner_class = get_algorithm(data.get("algo", cls.algo)).config_class
-        data["learner"] = learner_class(**(data.get("learner") or {}))
+        saved = getattr(learner_class, "LEGACY_DEFAULTS", {}) | (data.get("learner") or {})
+        data["learner"] = learner_class(**saved)
         return cls(**data)
 
     def save(self, path: Path) -> None:
