@@ -106,7 +106,7 @@ def test_per_tensor_clip_bounds_each_weight_and_bias_of_each_agent_apart():
     grad[0, 6:8] = torch.tensor([3.0, 4.0])  # agent 0's b1: norm 5, scaled to 0.5
     grad[0, 16] = 0.2  # agent 0's b3: under the limit, untouched
     grad[1, :6] = 1.0  # agent 1's W1: norm √6
-    norms = per_tensor_clip_(grad, net.tensor_index, 0.5)
+    norms = per_tensor_clip_(grad, net.tensor_index, net.num_tensors, 0.5)
     torch.testing.assert_close(norms[0], torch.tensor([0, 5.0, 0, 0, 0, 0.2]))
     torch.testing.assert_close(grad[0, 6:8], torch.tensor([0.3, 0.4]), atol=1e-6, rtol=0)
     assert grad[0, 16] == pytest.approx(0.2)

@@ -80,6 +80,7 @@ class StackedMLP(nn.Module):
             segments.append(torch.full((fan_in * fan_out,), 2 * index))
             segments.append(torch.full((fan_out,), 2 * index + 1))
         self.register_buffer("tensor_index", torch.cat(segments))  # [P]
+        self.num_tensors = 2 * len(self.shapes)
         self.params.register_hook(self._mask_gradient)
 
     def _mask_gradient(self, grad: torch.Tensor) -> torch.Tensor:
@@ -129,18 +130,19 @@ CLIP_SCOPES = ("network", "tensor")
 
 
 def per_tensor_clip_(
-    grad: torch.Tensor, tensor_index: torch.Tensor, max_norm: float
+    grad: torch.Tensor, tensor_index: torch.Tensor, num_tensors: int, max_norm: float
 ) -> torch.Tensor:
     """Scale each agent's gradient of each weight matrix and bias (``tensor_index  # [P]``
-    names it) to norm ≤ max_norm, in place, as the MADDPG code's ``minimize_and_clip`` does
-    (``tf.clip_by_norm`` per variable); returns the norms before.  grad [N, P] -> [N, T]
+    names it, one of ``num_tensors``: given, not read off the index, so a GPU update never
+    waits for the host) to norm ≤ max_norm, in place, as the MADDPG code's
+    ``minimize_and_clip`` does (``tf.clip_by_norm`` per variable); returns the norms before.
+    grad [N, P] -> [N, T]
 
     The sums run in index order: a one-hot matmul doing the same is twice as fast (40 against
     90 µs a call) but rounds differently, and one rounding apart a 25,000-episode run ends
     elsewhere (seed 0: −0.0080 against −0.0228), so that change waits for a rerun of
     results/ddpg_settings.md."""
-    count = int(tensor_index.max()) + 1
-    squares = grad.new_zeros(grad.shape[0], count).index_add_(1, tensor_index, grad.square())
+    squares = grad.new_zeros(grad.shape[0], num_tensors).index_add_(1, tensor_index, grad.square())
     norms = squares.sqrt_()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N, T]
     grad.mul_(scale.index_select(1, tensor_index))

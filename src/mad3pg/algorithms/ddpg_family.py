@@ -257,7 +257,7 @@ class DDPGFamily:
         gradient in row i, clipped per agent (as one network's, or per weight and bias)."""
         (grad,) = torch.autograd.grad(loss, net.params)
         if self.config.grad_clip_scope == "tensor":
-            per_tensor_clip_(grad, net.tensor_index, self.config.grad_clip)
+            per_tensor_clip_(grad, net.tensor_index, net.num_tensors, self.config.grad_clip)
         else:
             per_agent_clip_(grad, self.config.grad_clip)
         net.params.grad = grad
