@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.algorithms.ddpg_family import joint_input
+from mad3pg.env.tracking import TrackingEnv
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training import build_learner
 from mad3pg.training.config import TrainConfig
@@ -77,10 +77,14 @@ def alive_units(folder: Path, samples: int = 10_000) -> list[float] | None:
     if not path.exists():
         return None
     state = torch.load(path, map_location="cpu")
-    learner = build_learner(TrainConfig.load(folder / "config.json"))
+    config = TrainConfig.load(folder / "config.json")
+    learner = build_learner(config)
     buffer = state["buffer"]
     index = torch.randint(buffer["size"], (samples,), generator=torch.Generator().manual_seed(0))
-    h = joint_input(buffer["obs"][index], buffer["actions"][index])
+    obs = buffer["obs"][index]
+    if obs.shape[1] == config.graph.num_agents + 1:  # env states (issue 11): rebuild eq. (8)
+        obs = TrackingEnv(config.graph, config=config.env).observe_states(obs)
+    h = learner.critic_input(obs, buffer["actions"][index])
     shares = []
     for weight, bias in learner.critic.layers(state["learner"]["critic"])[:-1]:
         h = torch.baddbmm(bias, h, weight).relu_()  # [N, samples, hidden]

@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from mad3pg.buffers import ReplayBuffer, Transitions
+from mad3pg.env.tracking import TrackingEnv
 
 
 def batch(start: int, count: int, n: int = 2, d: int = 3) -> Transitions:
@@ -18,7 +19,7 @@ def batch(start: int, count: int, n: int = 2, d: int = 3) -> Transitions:
 
 
 def test_fifo_wrap_around_overwrites_the_oldest_first():
-    buffer = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    buffer = ReplayBuffer(5, num_agents=2, obs_shape=(2, 3))
     buffer.add(batch(0, 3))
     assert len(buffer) == 3 and buffer.position == 3
     buffer.add(batch(3, 4))  # 3, 4 fill the end; 5, 6 overwrite 0, 1
@@ -29,7 +30,7 @@ def test_fifo_wrap_around_overwrites_the_oldest_first():
 
 
 def test_samples_share_indices_across_fields_and_agents():
-    buffer = ReplayBuffer(100, num_agents=2, obs_dim=3)
+    buffer = ReplayBuffer(100, num_agents=2, obs_shape=(2, 3))
     buffer.add(batch(0, 40))
     sample = buffer.sample(256, torch.Generator().manual_seed(0))
     assert sample.obs.shape == (256, 2, 3) and sample.actions.shape == (256, 2, 2)
@@ -44,7 +45,7 @@ def test_samples_share_indices_across_fields_and_agents():
 
 
 def test_sampling_is_reproducible_from_the_generator_seed():
-    buffer = ReplayBuffer(50, num_agents=2, obs_dim=3)
+    buffer = ReplayBuffer(50, num_agents=2, obs_shape=(2, 3))
     buffer.add(batch(0, 50))
     a = buffer.sample(32, torch.Generator().manual_seed(7)).obs
     b = buffer.sample(32, torch.Generator().manual_seed(7)).obs
@@ -53,10 +54,10 @@ def test_sampling_is_reproducible_from_the_generator_seed():
 
 
 def test_state_dict_round_trip_resumes_the_write_position():
-    buffer = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    buffer = ReplayBuffer(5, num_agents=2, obs_shape=(2, 3))
     buffer.add(batch(0, 3))
     buffer.add(batch(3, 4))
-    restored = ReplayBuffer(5, num_agents=2, obs_dim=3)
+    restored = ReplayBuffer(5, num_agents=2, obs_shape=(2, 3))
     restored.load_state_dict(buffer.state_dict())
     restored.add(batch(7, 1))
     buffer.add(batch(7, 1))
@@ -65,7 +66,7 @@ def test_state_dict_round_trip_resumes_the_write_position():
 
 
 def test_bad_input_is_refused():
-    buffer = ReplayBuffer(4, num_agents=2, obs_dim=3)
+    buffer = ReplayBuffer(4, num_agents=2, obs_shape=(2, 3))
     with pytest.raises(ValueError, match="empty"):
         buffer.sample(1, torch.Generator())
     with pytest.raises(ValueError, match="obs must have shape"):
@@ -74,4 +75,45 @@ def test_bad_input_is_refused():
         buffer.add(batch(0, 5))
     assert len(buffer) == 0
     with pytest.raises(ValueError, match="capacity"):
-        ReplayBuffer(0, num_agents=2, obs_dim=3)
+        ReplayBuffer(0, num_agents=2, obs_shape=(2, 3))
+
+
+def test_state_replay_at_n100_returns_exactly_what_the_env_returned_across_the_wrap():
+    """The training loop's layout: env states stored, eq. (8) rebuilt on sampling. After the
+    FIFO wrapped, every sampled obs and next_obs is bit for bit the env's own output for that
+    transition (found by its action, unique per transition)."""
+    env = TrackingEnv("grid-10x10", num_envs=4)
+    buffer = ReplayBuffer(
+        10, env.num_agents, (env.num_agents + 1, 4), decode=env.observe_states
+    )  # 10 = 2.5 steps of 4 copies: the ring wraps every few steps
+    assert buffer.bytes_per_transition == 2 * 101 * 4 * 4 + 100 * 2 * 4 + 100 * 4 + 2  # 4,434
+    generator = torch.Generator().manual_seed(0)
+    obs, state, expected = env.reset(seed=3), env.physical_state(), {}
+    for _ in range(7):
+        actions = torch.rand(4, 100, 2, generator=generator) * 2 - 1
+        next_obs, rewards, terminated, truncated, _ = env.step(actions)
+        next_state = env.physical_state()
+        buffer.add(Transitions(state, actions, rewards, next_state, terminated, truncated))
+        for e in range(4):
+            expected[actions[e, 0, 0].item()] = (obs[e].clone(), next_obs[e].clone())
+        obs, state = next_obs, next_state
+    assert buffer.position != 0 and len(buffer) == 10
+    sample = buffer.sample(64, torch.Generator().manual_seed(1))
+    assert sample.obs.shape == (64, 100, 20)
+    for b in range(64):
+        stored_obs, stored_next = expected[sample.actions[b, 0, 0].item()]
+        assert torch.equal(sample.obs[b], stored_obs) and torch.equal(
+            sample.next_obs[b], stored_next
+        )
+
+
+def test_a_buffer_larger_than_memory_is_refused_before_allocating():
+    with pytest.raises(MemoryError, match=r"10,000,000,000 transitions × 4,434 bytes"):
+        ReplayBuffer(10**10, 100, (101, 4))
+
+
+def test_a_checkpoint_of_another_layout_is_refused_by_name():
+    old = ReplayBuffer(5, num_agents=2, obs_shape=(2, 3))
+    old.add(batch(0, 3))
+    with pytest.raises(ValueError, match="obs has entries of shape \\(2, 3\\).*\\(3, 4\\)"):
+        ReplayBuffer(5, num_agents=2, obs_shape=(3, 4)).load_state_dict(old.state_dict())

@@ -6,10 +6,10 @@ import copy
 import pytest
 import torch
 
-from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily, critic_view, joint_input
+from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily, critic_view
 from mad3pg.buffers import Transitions
 from mad3pg.env.tracking import TrackingEnv
-from mad3pg.topology import resolve_topology
+from mad3pg.topology import Topology, resolve_topology
 
 N5 = resolve_topology("paper-n5-a2")  # 1 ← 3, 2 ← 3 ← 4 ← 5 ← T (0-based: 0←2, 1←2, 2←3, 3←4)
 
@@ -46,8 +46,25 @@ def random_batch(learner: DDPGFamily, batch: int = 16, seed: int = 1) -> Transit
     )
 
 
-def q_values(learner: DDPGFamily, obs, actions) -> torch.Tensor:
-    return learner.critic(joint_input(obs, actions)).squeeze(-1)  # [N, B]
+def q_values(learner: DDPGFamily, obs, actions, params=None) -> torch.Tensor:
+    return learner.critic(learner.critic_input(obs, actions), params).squeeze(-1)  # [N, B]
+
+
+def viewed_agents(topology, view: str, i: int) -> list[int]:
+    """Whom critic i reads, from the graph: itself, then the others it views in index order."""
+    if view == "self":
+        return [i]
+    others = range(topology.num_agents) if view == "all" else topology.neighbours(i)
+    return [i, *(j for j in others if j != i)]
+
+
+def critic_input_by_hand(learner, topology, view, i, obs, actions) -> torch.Tensor:
+    """Critic i's input [o_j, a_j] over its agents, zero-padded to the critic's width.  # [B, ·]"""
+    x = torch.cat(
+        [torch.cat([obs[:, j], actions[:, j]], dim=1) for j in viewed_agents(topology, view, i)],
+        dim=1,
+    )
+    return torch.nn.functional.pad(x, (0, learner.critic.in_features - x.shape[1]))
 
 
 @pytest.mark.parametrize("view", ["neighbours", "all", "self"])
@@ -134,7 +151,7 @@ def test_critic_target_terminal_and_truncation_by_hand():
             ],
             dim=1,
         )
-        x = torch.cat([batch.next_obs.reshape(6, -1), next_actions.reshape(6, -1)], dim=1)
+        x = critic_input_by_hand(before, top, "neighbours", i, batch.next_obs, next_actions)
         q_next = agent_mlp(before.critic_target[i], before.critic, x, i).squeeze(-1)
         y = batch.rewards[:, i] + 0.9 * (~terminated).float() * q_next
         # truncated rows bootstrap (they equal the formula with q_next), terminated ones do not
@@ -143,7 +160,7 @@ def test_critic_target_terminal_and_truncation_by_hand():
 
         # the critic's gradient at the old weights is that of mean_b (Q_i − y_i)², one agent
         critic_row = before.critic.params[i].detach().clone().requires_grad_()
-        xa = torch.cat([batch.obs.reshape(6, -1), batch.actions.reshape(6, -1)], dim=1)
+        xa = critic_input_by_hand(before, top, "neighbours", i, batch.obs, batch.actions)
         q = agent_mlp(critic_row, before.critic, xa, i).squeeze(-1)
         assert_first_adam_step(
             (q - y).square().mean(), critic_row, learner.critic.params[i], before.critic
@@ -163,7 +180,7 @@ def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors(scope):
         own, pre = agent_mlp(row, before.actor, batch.obs[:, i], i, with_preactivation=True)
         actions = batch.actions.clone()
         actions[:, i] = own  # every other action from the buffer
-        x = torch.cat([batch.obs.reshape(8, -1), actions.reshape(8, -1)], dim=1)
+        x = critic_input_by_hand(learner, top, "all", i, batch.obs, actions)
         # the actor steps through the critic as updated in this same update (MADDPG code)
         q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
@@ -188,19 +205,27 @@ def test_targets_move_by_polyak_tau():
     torch.testing.assert_close(learner.actor_target, expected)
 
 
-def test_current_policy_option_uses_the_other_actors_without_their_gradients():
-    learner = make_learner("all", other_actions="current")
-    batch = random_batch(learner)
-    learner.update(batch)  # runs; the gradient isolation is checked below by hand
-    obs = batch.obs.transpose(0, 1)
-    actions, _ = learner.actor.forward_with_preactivation(obs)
-    others = actions.detach()
-    x = joint_input(batch.obs, others.transpose(0, 1)) + torch.bmm(
-        actions - others, learner.own_action_slots
-    )
-    q = learner.critic(x).squeeze(-1)
-    (grad,) = torch.autograd.grad(q[0].sum(), learner.actor.params)
-    assert grad[0].abs().sum() > 0 and (grad[1:] == 0).all()
+@pytest.mark.parametrize("view", ["neighbours", "all"])
+def test_current_policy_option_by_hand(view):
+    """other_actions="current": actor i's step sees the others' current policies (from before
+    the update, as the actor step runs before the targets move), with a_i = μ_i(o_i)."""
+    learner = make_learner(view, other_actions="current")
+    batch = random_batch(learner, batch=8)
+    before = copy.deepcopy(learner)
+    learner.update(batch)
+    current = torch.stack(
+        [agent_mlp(before.actor.params[j], before.actor, batch.obs[:, j], j) for j in range(5)],
+        dim=1,
+    ).detach()  # [B, N, A]
+    for i in range(5):
+        row = before.actor.params[i].detach().clone().requires_grad_()
+        own, pre = agent_mlp(row, before.actor, batch.obs[:, i], i, with_preactivation=True)
+        actions = current.clone()
+        actions[:, i] = own
+        x = critic_input_by_hand(learner, N5, view, i, batch.obs, actions)
+        q = agent_mlp(learner.critic.params[i].detach(), learner.critic, x, i).squeeze(-1)
+        loss = -q.mean() + 1e-3 * pre.square().mean()
+        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor)
 
 
 def test_gradient_clip_is_per_agent():
@@ -232,3 +257,57 @@ def test_bad_options_are_refused():
         DDPGConfig(grad_clip_scope="layer")
     with pytest.raises(ValueError, match="option init must be one of torch, glorot"):
         DDPGConfig(init="he")
+
+
+WEIGHTED_N5 = Topology(
+    [[0, 0, 0.5, 0, 0], [0, 0, 2.0, 0, 0], [0, 0, 0, 1.5, 0], [0, 0, 0, 0, 0.25], [0] * 5],
+    [0, 0, 0, 0, 3.0],
+)
+
+
+@pytest.mark.parametrize("topology", [WEIGHTED_N5, resolve_topology("grid-3x3")])
+@pytest.mark.parametrize("view", ["neighbours", "all", "self"])
+def test_gathered_critic_equals_the_masked_joint_critic(topology, view):
+    """The masked form (every critic over the joint input [o_1..o_N, a_1..a_N], zero weights
+    outside its view) with the gathered critic's weights moved to their joint positions gives
+    the same Q: the gather drops exactly what the mask zeroed."""
+    learner = make_learner(view, topology)
+    batch = random_batch(learner, batch=32)
+    n, d, a = topology.num_agents, learner.obs_dim, 2
+    (w0, b0), *rest = learner.critic.layers()
+    joint = torch.cat([batch.obs.reshape(32, -1), batch.actions.reshape(32, -1)], dim=1)
+    for i in range(n):
+        w_joint = torch.zeros(n * (d + a), w0.shape[2])
+        for slot, j in enumerate(viewed_agents(topology, view, i)):
+            rows = (
+                w0[i, slot * (d + a) : (slot + 1) * (d + a)]
+                * learner.critic.input_mask[i, slot * (d + a) : (slot + 1) * (d + a)]
+            )
+            w_joint[j * d : (j + 1) * d] = rows[:d]  # o_j's place in the joint input
+            w_joint[n * d + j * a : n * d + (j + 1) * a] = rows[d:]  # a_j's place
+        h = torch.relu(joint @ w_joint + b0[i])
+        (w1, b1), (w2, b2) = [(w[i], b[i]) for w, b in rest]
+        q_masked = (torch.relu(h @ w1 + b1) @ w2 + b2).squeeze(-1)
+        q = q_values(learner, batch.obs, batch.actions)[i]
+        torch.testing.assert_close(q, q_masked, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("view", ["neighbours", "all", "self"])
+def test_after_training_unseen_agents_still_leave_q_and_target_q_unchanged(view):
+    """K updates move every weight a critic has; an agent outside critic i's view still has no
+    way into Q_i or Q'_i (exactly), and every agent inside it does."""
+    learner = make_learner(view, WEIGHTED_N5)
+    for k in range(5):
+        learner.update(random_batch(learner, batch=64, seed=10 + k))
+    batch = random_batch(learner, batch=16, seed=99)
+    for params in (None, learner.critic_target):
+        base = q_values(learner, batch.obs, batch.actions, params)
+        for j in range(5):
+            obs, actions = batch.obs.clone(), batch.actions.clone()
+            obs[:, j, :4] += 0.5
+            actions[:, j] = -actions[:, j]
+            for changed in (q_values(learner, obs, batch.actions, params),
+                            q_values(learner, batch.obs, actions, params)):  # fmt: skip
+                for i in range(5):
+                    sees = j in viewed_agents(WEIGHTED_N5, view, i)
+                    assert torch.equal(changed[i], base[i]) != sees, (view, i, j)

@@ -98,3 +98,42 @@ def test_unknown_names_are_refused():
         resolve_topology("paper-n4")
     with pytest.raises(TopologyError, match="positive number of trackers"):
         resolve_topology("ring-0")
+
+
+@pytest.mark.parametrize(
+    "name, n, degrees",
+    [
+        ("grid-3x3", 9, (2, 4)),
+        ("grid-1x5", 5, (1, 2)),
+        ("grid-10x10", 100, (2, 4)),
+        ("geometric-50", 50, (3, 6)),
+        ("geometric-100", 100, (3, 7)),
+        ("geometric-100-s5", 100, (3, 6)),
+    ],
+)
+def test_large_families_validate_with_their_documented_degrees(name, n, degrees):
+    graph = resolve_topology(name)  # the constructor validates (a path to the target, ...)
+    degree = [len(graph.neighbours(i)) for i in range(n)]
+    assert graph.num_agents == n and graph.name == name
+    assert (min(degree), max(degree)) == degrees
+    assert graph.B[0] > 0 and sum(b > 0 for b in graph.B) == 1  # tracker 0 sees the target
+    assert all(graph.A[i][j] == graph.A[j][i] for i in range(n) for j in range(n))  # undirected
+
+
+def test_grid_is_the_4_neighbour_lattice():
+    grid = resolve_topology("grid-2x3")  # 0 1 2 / 3 4 5
+    assert [grid.neighbours(i) for i in range(6)] == [
+        [1, 3],
+        [0, 2, 4],
+        [1, 5],
+        [0, 4],
+        [1, 3, 5],
+        [2, 4],
+    ]
+
+
+def test_geometric_graphs_are_fixed_by_size_and_seed():
+    assert resolve_topology("geometric-30").A == resolve_topology("geometric-30").A
+    assert resolve_topology("geometric-30").A != resolve_topology("geometric-30-s1").A
+    with pytest.raises(TopologyError, match="grid-RxC"):
+        resolve_topology("grid-3")

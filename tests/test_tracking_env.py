@@ -8,7 +8,8 @@ import torch
 
 from mad3pg import Topology, TrackingEnv
 from mad3pg.env.target import TARGET_MOTIONS
-from mad3pg.env.tracking import DISCRETE_MOVES
+from mad3pg.env.tracking import DISCRETE_MOVES, Readouts, observations_rewards_distances
+from mad3pg.topology import resolve_topology
 
 # A hand-worked paper-n3 state: 0 ← T, 1 ← 0, 2 ← 1.
 POS = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 2.0]]
@@ -230,3 +231,73 @@ def test_cuda_matches_cpu():
     gpu = rollout(TrackingEnv("paper-n3", num_envs=8, device="cuda"), 4, 0, 50)
     for x, y in zip(cpu, gpu):
         torch.testing.assert_close(x, y.cpu(), rtol=1e-4, atol=1e-4)
+
+
+def lattice_neighbours(i: int, rows: int = 3, columns: int = 3) -> list[int]:
+    """Up, down, left, right of cell i on the lattice, worked out from its (row, column)."""
+    r, c = divmod(i, columns)
+    cells = [(r + dr, c + dc) for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))]
+    return sorted(a * columns + b for a, b in cells if 0 <= a < rows and 0 <= b < columns)
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_eq8_eq9_by_hand_on_a_weighted_grid_3x3(dense):
+    """grid-3x3 (2 to 4 neighbours each) with a distinct weight per link, α_ij = 1 + i/10 +
+    j/100, and β_0 = 2: every slot's place, weight and reward term, by hand, in both forms."""
+    grid = resolve_topology("grid-3x3")
+    assert [grid.neighbours(i) for i in range(9)] == [lattice_neighbours(i) for i in range(9)]
+    alpha = [[(1 + i / 10 + j / 100) * grid.A[i][j] for j in range(9)] for i in range(9)]
+    topology = Topology(alpha, [2.0] + [0.0] * 8)
+    k, m = 0.1, 0.3
+    readouts = Readouts.build(topology, k, m, torch.device("cpu"), dense=dense)
+    assert readouts.obs_dim == 4 + 4 * 4  # agent 4 has four neighbours
+    pos = [(0.5 * e, 0.1 * e * e - 1) for e in range(9)] + [(2.0, -1.5)]
+    vel = [(0.1 * e, -0.2 * e) for e in range(9)] + [(0.3, 0.2)]
+    state = torch.tensor([[*p, *v] for p, v in zip(pos, vel)])[:, :, None]  # [10, 4, 1]
+    obs, rewards, distance = observations_rewards_distances(state, readouts)
+
+    def minus(a, b):
+        return [a[0] - b[0], a[1] - b[1]]
+
+    for i in range(9):
+        expected, reward = [*pos[i], *vel[i]], 0.0
+        for j in lattice_neighbours(i):
+            a = alpha[i][j]
+            expected += [a * x for x in minus(pos[j], pos[i]) + minus(vel[j], vel[i])]
+            reward -= k * a * sum(x * x for x in minus(pos[i], pos[j]))
+        if i == 0:
+            expected += [2.0 * x for x in minus(pos[9], pos[0]) + minus(vel[9], vel[0])]
+            reward -= m * 2.0 * sum(x * x for x in minus(pos[0], pos[9]))
+        expected += [0.0] * (20 - len(expected))
+        assert obs[0, i].tolist() == pytest.approx(expected, abs=1e-6), i
+        assert rewards[0, i].item() == pytest.approx(reward, rel=1e-5), i
+        assert distance[0, i].item() == pytest.approx(math.dist(pos[i], pos[9]), rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["paper-n5-a2", "complete-4", "grid-4x4", "geometric-20"])
+def test_dense_and_gathered_readouts_agree(name):
+    topology = resolve_topology(name)
+    n = topology.num_agents
+    weights = torch.rand(n, n, generator=torch.Generator().manual_seed(1)) + 0.5
+    weighted = Topology((topology.adjacency() * weights).tolist(), topology.B)
+    state = torch.randn(n + 1, 4, 64, generator=torch.Generator().manual_seed(2))
+    for graph, exact in ((topology, True), (weighted, False)):
+        dense, gathered = (
+            observations_rewards_distances(state, Readouts.build(graph, 0.1, 0.1, "cpu", form))
+            for form in (True, False)
+        )
+        if exact:  # unit weights: p_j − p_i either way, bit for bit
+            assert torch.equal(dense[0], gathered[0])
+        for a, b in zip(dense, gathered):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_large_teams_step_and_too_large_batches_are_refused_with_sizes():
+    env = TrackingEnv("grid-10x10", num_envs=3)
+    obs = env.reset(seed=0)
+    assert obs.shape == (3, 100, 20) and env.readouts.step_map is None  # gathered at N = 100
+    obs, rewards, *_ = env.step(torch.zeros(3, 100, 2))
+    assert torch.isfinite(obs).all() and rewards.shape == (3, 100)
+    assert not hasattr(TrackingEnv("chain-200", contacts=False), "_pairs")
+    with pytest.raises(MemoryError, match=r"1000 trackers needs about .* GiB .*contacts=False"):
+        TrackingEnv("chain-1000", num_envs=100_000)

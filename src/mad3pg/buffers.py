@@ -1,10 +1,21 @@
-"""The replay buffer shared by the off-policy learners (SPEC §5, paper §3.3: FIFO, 10⁶)."""
+"""The replay buffer shared by the off-policy learners (SPEC §5, paper §3.3: FIFO, 10⁶).
+
+What it stores for ``obs`` and ``next_obs`` need not be the observations themselves: the
+training loop stores the env's physical state, ``[N+1, 4]`` per transition, and the buffer
+rebuilds eq. (8) with the env's own readout when it samples (``decode``). At N = 100 on a
+grid that is 4.4 kB a transition instead of 17.2 kB, so 10⁶ transitions take 4.4 GB, not
+17 GB (issue 11); the rebuilt observations are the very numbers the env returned.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
+
+from mad3pg.memory import available_memory
 
 
 class Transitions(NamedTuple):
@@ -18,33 +29,47 @@ class Transitions(NamedTuple):
     truncated: torch.Tensor  # [B] bool: time limit; learning targets still bootstrap
 
 
+Decode = Callable[[torch.Tensor], torch.Tensor]  # stored [B, *obs_shape] -> obs [B, N, D]
+
+
 class ReplayBuffer:
     """Preallocated tensors on one device; the oldest transitions are overwritten first once
     ``capacity`` is reached; ``sample`` draws uniformly with a caller-given generator and uses
-    the same indices for every field (and so for every agent)."""
+    the same indices for every field (and so for every agent).
+
+    ``obs_shape``: what one transition stores for ``obs`` (and ``next_obs``), ``[N, D]``
+    observations or, with ``decode``, anything ``decode`` turns into them (an env state)."""
 
     def __init__(
         self,
         capacity: int,
         num_agents: int,
-        obs_dim: int,
+        obs_shape: tuple[int, ...],
         action_shape: tuple[int, ...] = (2,),
         action_dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
+        decode: Decode | None = None,
     ) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
         self.capacity = capacity
         self.device = torch.device(device)
+        self.decode = decode
+        action_bytes = torch.empty(0, dtype=action_dtype).element_size()
+        self.bytes_per_transition = (
+            4 * 2 * math.prod(obs_shape) + action_bytes * num_agents * math.prod(action_shape)
+            + 4 * num_agents + 2
+        )  # fmt: skip
+        _check_fits(capacity, self.bytes_per_transition, self.device)
 
         def storage(*shape: int, dtype=torch.float32) -> torch.Tensor:
             return torch.zeros(capacity, *shape, dtype=dtype, device=self.device)
 
         self.storage = Transitions(
-            obs=storage(num_agents, obs_dim),
+            obs=storage(*obs_shape),
             actions=storage(num_agents, *action_shape, dtype=action_dtype),
             rewards=storage(num_agents),
-            next_obs=storage(num_agents, obs_dim),
+            next_obs=storage(*obs_shape),
             terminated=storage(dtype=torch.bool),
             truncated=storage(dtype=torch.bool),
         )
@@ -79,7 +104,10 @@ class ReplayBuffer:
         index = torch.randint(
             self.size, (batch_size,), generator=generator, device=generator.device
         ).to(self.device)
-        return Transitions(*(stored[index] for stored in self.storage))
+        sample = Transitions(*(stored[index] for stored in self.storage))
+        if self.decode is None:
+            return sample
+        return sample._replace(obs=self.decode(sample.obs), next_obs=self.decode(sample.next_obs))
 
     def state_dict(self) -> dict:
         """Everything needed to resume: the filled part of the storage and the write position.
@@ -99,5 +127,26 @@ class ReplayBuffer:
         if size > self.capacity:
             raise ValueError(f"a saved buffer of {size} does not fit a capacity of {self.capacity}")
         for name, stored in self.storage._asdict().items():
-            stored[:size] = state[name].to(self.device)
+            saved = state[name]
+            if tuple(saved.shape[1:]) != tuple(stored.shape[1:]):
+                raise ValueError(
+                    f"the saved buffer's {name} has entries of shape {tuple(saved.shape[1:])}, "
+                    f"this buffer's {tuple(stored.shape[1:])}: the checkpoint was written by "
+                    "another layout (before the replay stored env states, issue 11, it stored "
+                    "observations) and cannot be resumed by this version"
+                )
+            stored[:size] = saved.to(self.device)
         self.position, self.size = state["position"], size
+
+
+def _check_fits(capacity: int, bytes_per_transition: int, device: torch.device) -> None:
+    """Refuse a CPU buffer larger than the memory available, naming the sizes, instead of
+    letting the allocator (or, with overcommit, the out-of-memory killer) fail later."""
+    needed = capacity * bytes_per_transition
+    available = available_memory() if device.type == "cpu" else None
+    if available is not None and needed > available:
+        raise MemoryError(
+            f"a replay buffer of {capacity:,} transitions × {bytes_per_transition:,} bytes "
+            f"needs {needed / 2**30:.1f} GiB, more than the {available / 2**30:.1f} GiB "
+            "available: lower buffer_size"
+        )

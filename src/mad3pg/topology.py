@@ -216,6 +216,63 @@ def family(kind: str, n: int) -> Topology:
     return _from_listeners(n, listens, [0], name=f"{kind}-{n}")
 
 
+def grid(rows: int, columns: int) -> Topology:
+    """A 2-D lattice ``grid-RxC``: tracker ``r·C + c`` listens to its 4 lattice neighbours
+    (up, down, left, right; 2 to 4 of them), and tracker 0, a corner, sees the target."""
+    if not all(isinstance(k, int) and k >= 1 for k in (rows, columns)):
+        raise TopologyError(f"a grid needs positive rows and columns, got {rows}x{columns}")
+    listens = {}
+    for r in range(rows):
+        for c in range(columns):
+            cells = [(r - 1, c), (r, c - 1), (r, c + 1), (r + 1, c)]
+            listens[r * columns + c] = sorted(
+                a * columns + b for a, b in cells if 0 <= a < rows and 0 <= b < columns
+            )
+    return _from_listeners(rows * columns, listens, [0], name=f"grid-{rows}x{columns}")
+
+
+GEOMETRIC_NEIGHBOURS = 3
+
+
+def geometric(n: int, seed: int = 0, k: int = GEOMETRIC_NEIGHBOURS) -> Topology:
+    """A seeded random geometric graph ``geometric-N`` (``geometric-N-sS`` for seed S): N points
+    uniform in the unit square; i and j are linked both ways when either is among the other's
+    k = 3 nearest; while the graph is in pieces, the closest pair of points between the piece
+    holding tracker 0 and the rest is linked. Tracker 0 sees the target. The graph depends on
+    (N, seed) alone, so it is fixed for a run; degrees are at least min(k, N − 1) and stay
+    small as N grows (tests/test_topology.py states them for N = 50 and 100)."""
+    if not isinstance(n, int) or n < 1:
+        raise TopologyError(f"a geometric graph needs a positive number of trackers, got {n!r}")
+    points = torch.rand(n, 2, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    distance = torch.cdist(points, points)  # [N, N]
+    distance.fill_diagonal_(math.inf)
+    nearest = distance.topk(min(k, n - 1), dim=1, largest=False).indices  # [N, k]
+    linked = torch.zeros(n, n, dtype=torch.bool)
+    linked[torch.arange(n)[:, None], nearest] = True
+    linked |= linked.T.clone()
+    while True:
+        reached = _reachable(linked, 0)  # [N] bool
+        if reached.all():
+            break
+        gap = distance[reached][:, ~reached]  # closest pair across the cut
+        a, b = divmod(int(gap.argmin()), gap.shape[1])
+        i, j = int(reached.nonzero()[a]), int((~reached).nonzero()[b])
+        linked[i, j] = linked[j, i] = True
+    listens = {i: linked[i].nonzero().flatten().tolist() for i in range(n)}
+    name = f"geometric-{n}" if seed == 0 else f"geometric-{n}-s{seed}"
+    return _from_listeners(n, listens, [0], name=name)
+
+
+def _reachable(linked: torch.Tensor, start: int) -> torch.Tensor:
+    reached = torch.zeros(linked.shape[0], dtype=torch.bool)
+    reached[start] = True
+    while True:
+        grown = reached | linked[reached].any(dim=0)
+        if torch.equal(grown, reached):
+            return reached
+        reached = grown
+
+
 def preset(name: str) -> Topology:
     if name not in PRESETS:
         raise TopologyError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
@@ -236,7 +293,12 @@ def resolve_topology(spec: str | Path | Topology) -> Topology:
     match = re.fullmatch(r"([a-z]+)-(\d+)", spec)
     if match and match.group(1) in FAMILIES:
         return family(match.group(1), int(match.group(2)))
+    if match := re.fullmatch(r"grid-(\d+)x(\d+)", spec):
+        return grid(int(match.group(1)), int(match.group(2)))
+    if match := re.fullmatch(r"geometric-(\d+)(?:-s(\d+))?", spec):
+        return geometric(int(match.group(1)), int(match.group(2) or 0))
+    families = [f + "-N" for f in FAMILIES] + ["grid-RxC", "geometric-N", "geometric-N-sS"]
     raise TopologyError(
         f"unknown topology {spec!r}: use a preset ({', '.join(PRESETS)}), "
-        f"a family with a size ({', '.join(f + '-N' for f in FAMILIES)}) or a .json file"
+        f"a family with a size ({', '.join(families)}) or a .json file"
     )

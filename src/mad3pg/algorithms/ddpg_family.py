@@ -6,13 +6,14 @@ The three methods differ only in which agents critic i sees:
 - ``all`` (MADDPG): every agent, the centralised critic;
 - ``self`` (DDPG): agent i alone, the independent learner.
 
-That choice is data: a boolean ``view  # [N, N]`` (``view[i, j]``: critic i sees agent j)
-turned into the critic's input mask over the joint input ``[o_1..o_N, a_1..a_N]``. Every
-critic reads the same joint vector and its zero weights drop what it must not see, so one
-batched network and one update serve all three methods.
+That choice is data: a boolean ``view  # [N, N]`` (``view[i, j]``: critic i sees agent j),
+turned into slots: critic i reads ``[o_j, a_j]`` for j in its view, itself first, padded to
+the largest view size V. One gather builds every critic's input, one batched network and one
+update serve all three methods, and a critic costs what its view holds (issue 11).
 
 Shapes: B transitions in a batch, N agents, D padded observation size, A = 2 action size,
-K = N·(D + A) joint input size.
+F = D + A per slot, V slots per critic (1 + the largest number of agents a critic views
+besides itself).
 """
 
 from __future__ import annotations
@@ -118,30 +119,50 @@ def critic_view(topology: Topology, view: str) -> torch.Tensor:
     raise ValueError(f"critic view must be one of {', '.join(CRITIC_VIEWS)}, got {view!r}")
 
 
-def critic_input_mask(view: torch.Tensor, obs_sizes: list[int], obs_dim: int) -> torch.Tensor:
-    """Which entries of the joint input ``[o_1..o_N, a_1..a_N]`` critic i uses.  # [N, K]"""
-    used_obs = prefix_mask(obs_sizes, obs_dim)  # [N, D]: agent j's real (unpadded) entries
-    obs_part = view[:, :, None] & used_obs[None]  # [N, N, D]
-    action_part = view[:, :, None].expand(-1, -1, ACTION_SIZE)  # [N, N, A]
+def critic_slots(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The agents critic i reads, slot by slot: itself first, then the agents it views in
+    increasing index order, padded to the largest view size V (a padded slot repeats i, and its
+    weights are zero).  -> (index  # [N, V] long, valid  # [N, V] bool)"""
     n = view.shape[0]
-    return torch.cat([obs_part.reshape(n, -1), action_part.reshape(n, -1)], dim=1)
+    others = view & ~torch.eye(n, dtype=torch.bool, device=view.device)
+    width = 1 + int(others.sum(dim=1).max())
+    index = torch.arange(n, device=view.device)[:, None].repeat(1, width)  # [N, V]
+    valid = torch.zeros(n, width, dtype=torch.bool, device=view.device)
+    valid[:, 0] = True
+    for i in range(n):  # once, at construction
+        viewed = others[i].nonzero().flatten()
+        index[i, 1 : 1 + len(viewed)] = viewed
+        valid[i, 1 : 1 + len(viewed)] = True
+    return index, valid
 
 
-def joint_input(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """obs [B, N, D], actions [B, N, A] -> the joint critic input ``[o_1..o_N, a_1..a_N]``
-    shared by every critic.  # [N, B, K] (an expanded view)"""
-    batch, n = obs.shape[:2]
-    joint = torch.cat([obs.reshape(batch, -1), actions.reshape(batch, -1)], dim=1)
-    return joint.expand(n, -1, -1)
+def critic_input_mask(
+    index: torch.Tensor, valid: torch.Tensor, obs_sizes: list[int], obs_dim: int
+) -> torch.Tensor:
+    """Which entries of critic i's gathered input ``[o_j, a_j]`` (j over its slots) are real:
+    the agent's unpadded observation entries and its action, in the valid slots.  # [N, V·F]"""
+    used_obs = prefix_mask(obs_sizes, obs_dim)[index.cpu()]  # [N, V, D]
+    used_action = torch.ones(*index.shape, ACTION_SIZE, dtype=torch.bool)  # [N, V, A]
+    used = torch.cat([used_obs, used_action], dim=2) & valid.cpu()[:, :, None]
+    return used.reshape(index.shape[0], -1)
 
 
-def own_action_slots(n: int, obs_dim: int, device: torch.device) -> torch.Tensor:
-    """``slots[i] @ x`` writes agent i's action into its place in the joint input.  # [N, A, K]"""
-    slots = torch.zeros(n, ACTION_SIZE, n * (obs_dim + ACTION_SIZE), device=device)
-    for i in range(n):
-        start = n * obs_dim + i * ACTION_SIZE
-        slots[i, :, start : start + ACTION_SIZE] = torch.eye(ACTION_SIZE)
-    return slots
+def gathered_input(obs: torch.Tensor, actions: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """obs [B, N, D], actions [B, N, A] -> critic i's input ``[o_j, a_j]`` for j over its slots
+    ``index  # [N, V]``, one gather for all critics.  # [N, B, V·F], F = D + A (a strided view)
+
+    Critic i multiplies over its V slots only, so a critic costs what its view holds: N·V for
+    MAD3PG and DDPG, N² only for MADDPG, whose view is everyone (issue 11)."""
+    batch, n = obs.shape[0], index.shape[0]
+    per_agent = torch.cat([obs, actions], dim=2)  # [B, N, F]
+    gathered = per_agent.index_select(1, index.flatten())  # [B, N·V, F]
+    return gathered.view(batch, n, -1).transpose(0, 1)
+
+
+def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> torch.Tensor:
+    """``inputs  # [N, B, V·F]`` with a_i, in critic i's own (first) slot, replaced by
+    ``own  # [N, B, A]``; gradients reach ``own`` through the critic."""
+    return torch.cat([inputs[..., :obs_dim], own, inputs[..., obs_dim + ACTION_SIZE :]], dim=2)
 
 
 class DDPGFamily:
@@ -162,7 +183,7 @@ class DDPGFamily:
         self.device = torch.device(device)
         self.view_name = view
         self.view = critic_view(topology, view)  # [N, N]
-        n, hidden = topology.num_agents, self.config.hidden
+        hidden = self.config.hidden
         # weights drawn on the CPU so a seed gives the same networks on every device
         self.actor = StackedMLP(
             prefix_mask(obs_sizes, obs_dim),
@@ -172,8 +193,9 @@ class DDPGFamily:
             init=self.config.init,
             generator=generator,
         ).to(self.device)
+        self.critic_index, valid = critic_slots(self.view)  # [N, V]
         self.critic = StackedMLP(
-            critic_input_mask(self.view, obs_sizes, obs_dim),
+            critic_input_mask(self.critic_index, valid, obs_sizes, obs_dim),
             1,
             hidden=hidden,
             init=self.config.init,
@@ -183,7 +205,8 @@ class DDPGFamily:
         self.critic_target = self.critic.params.detach().clone()  # [N, P_critic]
         self.actor_optimizer = torch.optim.Adam([self.actor.params], lr=self.config.lr_actor)
         self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=self.config.lr_critic)
-        self.own_action_slots = own_action_slots(n, obs_dim, self.device)
+        self.critic_index = self.critic_index.to(self.device)
+        self.obs_dim = obs_dim
 
     def exploration(self, progress: float) -> float:
         """σ of the exploration noise after ``progress`` (0..1) of the training episodes."""
@@ -218,12 +241,13 @@ class DDPGFamily:
             # Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i}))
             # next actions from the *target* actors; a time-limit truncation still bootstraps
             next_actions = self.actor(batch.next_obs.transpose(0, 1), self.actor_target)
-            next_input = joint_input(batch.next_obs, next_actions.transpose(0, 1))
+            next_input = self.critic_input(batch.next_obs, next_actions.transpose(0, 1))
             q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
             target = batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
 
         # line 15: L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
-        q = self.critic(joint_input(batch.obs, batch.actions)).squeeze(-1)  # [N, B]
+        replayed = self.critic_input(batch.obs, batch.actions)  # [N, B, V·F]
+        q = self.critic(replayed).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
         self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
 
@@ -231,13 +255,9 @@ class DDPGFamily:
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
         # out of saturation (MADDPG code)
         actions, pre = self.actor.forward_with_preactivation(obs)  # [N, B, A]
-        if cfg.other_actions == "buffer":
-            others = batch.actions.transpose(0, 1)  # [N, B, A]
-        else:
-            others = actions.detach()
-        critic_input = joint_input(batch.obs, others.transpose(0, 1)) + torch.bmm(
-            actions - others, self.own_action_slots
-        )  # [N, B, K]: critic i's input with a_i replaced by μ_i(o_i)
+        if cfg.other_actions == "current":
+            replayed = self.critic_input(batch.obs, actions.detach().transpose(0, 1))
+        critic_input = with_own_action(replayed, actions, self.obs_dim)  # a_i ← μ_i(o_i)
         q_policy = self.critic(critic_input).squeeze(-1)  # [N, B]
         actor_loss = -q_policy.mean(dim=1) + cfg.actor_reg * pre.square().mean(dim=(1, 2))
         # gradients of the actor loss go to the actors only, never into the critics
@@ -251,6 +271,10 @@ class DDPGFamily:
             "actor_loss": actor_loss.detach(),
             "q": q.detach().mean(dim=1),
         }
+
+    def critic_input(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """obs [B, N, D], actions [B, N, A] -> every critic's gathered input.  # [N, B, V·F]"""
+        return gathered_input(obs, actions, self.critic_index)
 
     def _descend(self, net: StackedMLP, optimizer: torch.optim.Optimizer, loss) -> None:
         """One clipped Adam step of ``net`` alone: the sum of the agents' losses has agent i's

@@ -13,31 +13,22 @@ import torch
 
 @dataclass(frozen=True)
 class ContactPairs:
-    """The tracker pairs (a, b), a < b, as matrices on the flat state ``[4(N+1), E]``
-    (entity k's x, y, vx, vy in rows 4k..4k+3; the target, entity N, has no contacts).
+    """The tracker pairs (a, b), a < b, all N(N−1)/2 of them (the target has no contacts).
 
-    Pairwise differences and the sum of pair forces per tracker are linear maps; as matrix
-    products they avoid slow reductions over the size-2 vector dimension on the CPU.
+    Kept as two index vectors: the pair tensors of a step are then ``[P, 2, E]`` (2.5M numbers
+    at N = 100, E = 250), where matrices over the flat state would grow as N⁴ (issue 11).
     """
 
-    difference: torch.Tensor  # [2P, 4(N+1)]: row 2p + c gives (p_a − p_b)_c
-    norm_sum: torch.Tensor  # [2P, 2P]: ‖·‖² of each pair, written to both of its rows
-    incidence: torch.Tensor  # [2N, 2P]: +1 onto a, −1 onto b (Newton's third law)
+    first: torch.Tensor  # [P] long: a
+    second: torch.Tensor  # [P] long: b
 
     @classmethod
     def build(cls, num_agents: int, device: torch.device | str = "cpu") -> ContactPairs:
-        pairs = [(a, b) for a in range(num_agents) for b in range(a + 1, num_agents)]
-        difference = torch.zeros(2 * len(pairs), 4 * (num_agents + 1))
-        norm_sum = torch.zeros(2 * len(pairs), 2 * len(pairs))
-        incidence = torch.zeros(2 * num_agents, 2 * len(pairs))
-        for p, (a, b) in enumerate(pairs):
-            for c in range(2):
-                difference[2 * p + c, 4 * a + c] = 1.0
-                difference[2 * p + c, 4 * b + c] = -1.0
-                incidence[2 * a + c, 2 * p + c] = 1.0
-                incidence[2 * b + c, 2 * p + c] = -1.0
-            norm_sum[2 * p : 2 * p + 2, 2 * p : 2 * p + 2] = 1.0
-        return cls(difference.to(device), norm_sum.to(device), incidence.to(device))
+        first, second = torch.triu_indices(num_agents, num_agents, offset=1, device=device)
+        return cls(first, second)
+
+    def __len__(self) -> int:
+        return self.first.numel()
 
 
 def contact_force(
@@ -50,8 +41,9 @@ def contact_force(
 
     state  # [N+1, 4, E]  ->  force  # [N, 2, E]
     """
-    delta = pairs.difference @ state.view(-1, state.shape[-1])  # [2P, E]
-    dist = pairs.norm_sum.mm(delta * delta).sqrt_()  # [2P, E], each pair's d twice
+    pos = state[:-1, :2]  # [N, 2, E]
+    delta = pos.index_select(0, pairs.first) - pos.index_select(0, pairs.second)  # [P, 2, E]
+    dist = (delta[:, 0].square() + delta[:, 1].square()).sqrt_()  # [P, E]
     overlap = torch.rsub(dist, 2.0 * size)  # 2·size − d
     # margin·softplus(overlap/margin) in its overflow-free form relu(x) + m·log1p(exp(−|x|/m));
     # torch's own softplus takes ~10× longer here (no vectorised CPU kernel). The exponent is
@@ -60,8 +52,11 @@ def contact_force(
     penetration = overlap.abs().mul_(-1.0 / margin).clamp_min_(-20.0).exp_().log1p_()
     penetration.mul_(margin)
     penetration += overlap.relu_()
-    pair_force = delta.mul_(penetration.div_(dist.clamp_min_(1e-12))).mul_(strength)  # [2P, E]
-    return (pairs.incidence @ pair_force).view(-1, 2, state.shape[-1])
+    scale = penetration.div_(dist.clamp_min_(1e-12)).mul_(strength)  # [P, E]
+    pair_force = delta.mul_(scale[:, None])  # [P, 2, E]: on a; b gets the opposite
+    force = torch.zeros_like(pos)
+    force.index_add_(0, pairs.first, pair_force)
+    return force.index_add_(0, pairs.second, pair_force, alpha=-1.0)
 
 
 def integrate(

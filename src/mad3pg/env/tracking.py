@@ -23,6 +23,7 @@ import torch
 from mad3pg.env import physics
 from mad3pg.env.rng import StreamRNG, fold_in, seed_keys
 from mad3pg.env.target import TARGET_MOTIONS, TargetParams
+from mad3pg.memory import available_memory
 from mad3pg.options import require_choice, require_integers, require_non_negative, require_positive
 from mad3pg.topology import Topology, resolve_topology
 
@@ -153,60 +154,95 @@ def observation_slots(topology: Topology) -> list[list[tuple[int, float]]]:
     return slots
 
 
+# Up to this many trackers eq. (8)/(9) are one matrix product with a dense map, above it a
+# gather of each agent's slots: the map grows as N²·D, the gather as N·K, and the gather wins
+# from about N = 15 on (benchmarks/results/scaling.md, "readouts").
+DENSE_READOUT_MAX_AGENTS = 15
+
+
 @dataclass(frozen=True)
 class Readouts:
-    """Eq. (8) and eq. (9) as matrices on the flattened state.
+    """Eq. (8) and eq. (9) on the state, in one of two equivalent forms.
 
-    Observations and the relative positions in the rewards are linear in the state, so both
-    come from one matrix product with the flat state ``state.view(4(N+1), E).T``
-    (``[E, 4(N+1)]``), where entity k's component c (x, y, vx, vy) sits in column 4k + c.
-    On small tensors one product is several times faster than gathering the slots.
+    Slots (every N): agent i's slot s holds entity ``slot_index[i, s]`` with weight
+    ``slot_weight[i, s]`` (α_ij, or β_i for the target, entity N; a padded slot repeats i with
+    weight 0), and eq. (9)'s term of that slot has weight ``reward_weight[i, s]`` (−k·α_ij or
+    −m·β_i). Dense (small N, ``step_map`` set): observations and the relative positions in the
+    rewards are linear in the state, so both come from one matrix product with the flat state
+    ``state.view(4(N+1), E).T``, where entity k's component c (x, y, vx, vy) sits in column
+    4k + c; on small tensors that is a few times faster than gathering the slots.
     """
 
-    reward_sum: torch.Tensor  # [2(L+N), N]: squared differences -> r_i
-    distance_sum: torch.Tensor  # [2(L+N), N]: squared differences -> ‖p_i − p_T‖²
-    step_map: torch.Tensor  # [4(N+1), N·D + 2(L+N)]: first o_i = [X_i, α_ij·X̃_j, β_i·X̃_T,
-    # 0-padding] per agent, then p_j − p_i per term of eq. (9) and p_T − p_i per agent, so that
-    # one product gives observations and rewards
+    slot_index: torch.Tensor  # [N, K] long
+    slot_weight: torch.Tensor  # [N, K]
+    reward_weight: torch.Tensor  # [N, K]
     sizes: tuple[int, ...]  # true observation size of each agent, 4 + 4·(|N_i| + [β_i > 0])
-    obs_dim: int  # D = 4 + 4·max_i(|N_i| + [β_i > 0]); shorter observations are zero-padded
+    obs_dim: int  # D = 4 + 4K, K = max_i(|N_i| + [β_i > 0]); shorter observations are padded
+    step_map: torch.Tensor | None = None  # [4(N+1), N·D + 2(L+N)]: first o_i = [X_i, α_ij·X̃_j,
+    # β_i·X̃_T, 0-padding] per agent, then p_j − p_i per term of eq. (9) and p_T − p_i per
+    # agent, so that one product gives observations and rewards (L terms in all)
+    reward_sum: torch.Tensor | None = None  # [2(L+N), N]: squared differences -> r_i
+    distance_sum: torch.Tensor | None = None  # [2(L+N), N]: squared differences -> ‖p_i − p_T‖²
 
     @classmethod
-    def build(cls, topology: Topology, k: float, m: float, device: torch.device) -> Readouts:
+    def build(
+        cls, topology: Topology, k: float, m: float, device: torch.device, dense: bool | None = None
+    ) -> Readouts:
+        """``dense``: None chooses by size (``DENSE_READOUT_MAX_AGENTS``)."""
         n = topology.num_agents
         slots = observation_slots(topology)
-        obs_dim = 4 + 4 * max(len(row) for row in slots)
-        observation = torch.zeros(4 * (n + 1), n * obs_dim)
-        links = []  # (i, j, −k·α_ij or −m·β_i) for every term of eq. (9)
+        width = max(len(row) for row in slots)
+        slot_index = torch.arange(n)[:, None].repeat(1, width)
+        slot_weight, reward_weight = torch.zeros(n, width), torch.zeros(n, width)
         for i, row in enumerate(slots):
-            base = i * obs_dim
-            for c in range(4):
-                observation[4 * i + c, base + c] = 1.0
             for s, (j, weight) in enumerate(row):
-                for c in range(4):
-                    observation[4 * j + c, base + 4 + 4 * s + c] += weight
-                    observation[4 * i + c, base + 4 + 4 * s + c] -= weight
-                links.append((i, j, -(m if j == n else k) * weight))
-        pairs = [(i, j) for i, j, _ in links] + [(i, n) for i in range(n)]
-        relative_position = torch.zeros(4 * (n + 1), 2 * len(pairs))
-        for p, (i, j) in enumerate(pairs):
-            for c in range(2):
-                relative_position[4 * j + c, 2 * p + c] = 1.0
-                relative_position[4 * i + c, 2 * p + c] = -1.0
-        reward_sum = torch.zeros(2 * len(pairs), n)
-        for p, (i, _, weight) in enumerate(links):
-            reward_sum[2 * p : 2 * p + 2, i] = weight
-        distance_sum = torch.zeros(2 * len(pairs), n)
-        for i in range(n):
-            p = len(links) + i
-            distance_sum[2 * p : 2 * p + 2, i] = 1.0
-        return cls(
-            reward_sum=reward_sum.to(device),
-            distance_sum=distance_sum.to(device),
-            step_map=torch.cat((observation, relative_position), dim=1).to(device),
+                slot_index[i, s], slot_weight[i, s] = j, weight
+                reward_weight[i, s] = -(m if j == n else k) * weight
+        gathered = dict(
+            slot_index=slot_index.to(device),
+            slot_weight=slot_weight.to(device),
+            reward_weight=reward_weight.to(device),
             sizes=tuple(4 + 4 * len(row) for row in slots),
-            obs_dim=obs_dim,
+            obs_dim=4 + 4 * width,
         )
+        if dense is None:
+            dense = n <= DENSE_READOUT_MAX_AGENTS
+        if not dense:
+            return cls(**gathered)
+        return cls(**gathered, **_dense_maps(slots, n, 4 + 4 * width, k, m, device))
+
+
+def _dense_maps(slots, n: int, obs_dim: int, k: float, m: float, device) -> dict:
+    """``step_map``, ``reward_sum`` and ``distance_sum`` of the dense form (see Readouts)."""
+    observation = torch.zeros(4 * (n + 1), n * obs_dim)
+    links = []  # (i, j, −k·α_ij or −m·β_i) for every term of eq. (9)
+    for i, row in enumerate(slots):
+        base = i * obs_dim
+        for c in range(4):
+            observation[4 * i + c, base + c] = 1.0
+        for s, (j, weight) in enumerate(row):
+            for c in range(4):
+                observation[4 * j + c, base + 4 + 4 * s + c] += weight
+                observation[4 * i + c, base + 4 + 4 * s + c] -= weight
+            links.append((i, j, -(m if j == n else k) * weight))
+    pairs = [(i, j) for i, j, _ in links] + [(i, n) for i in range(n)]
+    relative_position = torch.zeros(4 * (n + 1), 2 * len(pairs))
+    for p, (i, j) in enumerate(pairs):
+        for c in range(2):
+            relative_position[4 * j + c, 2 * p + c] = 1.0
+            relative_position[4 * i + c, 2 * p + c] = -1.0
+    reward_sum = torch.zeros(2 * len(pairs), n)
+    for p, (i, _, weight) in enumerate(links):
+        reward_sum[2 * p : 2 * p + 2, i] = weight
+    distance_sum = torch.zeros(2 * len(pairs), n)
+    for i in range(n):
+        p = len(links) + i
+        distance_sum[2 * p : 2 * p + 2, i] = 1.0
+    return dict(
+        step_map=torch.cat((observation, relative_position), dim=1).to(device),
+        reward_sum=reward_sum.to(device),
+        distance_sum=distance_sum.to(device),
+    )
 
 
 def _flat(state: torch.Tensor) -> torch.Tensor:
@@ -220,12 +256,44 @@ def observations_rewards_distances(state: torch.Tensor, readouts: Readouts):
 
     state  # [N+1, 4, E]  ->  obs  # [E, N, D] (a strided view), rewards, distances  # [E, N]
     """
+    if readouts.step_map is None:
+        return _gathered_readouts(state, readouts)
     n, num_envs = state.shape[0] - 1, state.shape[-1]
     width = n * readouts.obs_dim
     both = _flat(state) @ readouts.step_map  # [E, N·D + 2(L+N)]
     obs = both[:, :width].view(num_envs, n, readouts.obs_dim)
     squared = both[:, width:].square()  # [E, 2(L+N)]
     return obs, squared @ readouts.reward_sum, (squared @ readouts.distance_sum).sqrt_()
+
+
+def _gathered_readouts(state: torch.Tensor, readouts: Readouts):
+    """The slot form of ``observations_rewards_distances``: cost ∝ N·K, not N²·D."""
+    n, num_envs = state.shape[0] - 1, state.shape[-1]
+    index = readouts.slot_index  # [N, K]
+    own = state[:n]  # [N, 4, E]: X_i
+    relative = state.index_select(0, index.flatten()).view(*index.shape, 4, num_envs)
+    relative -= own[:, None]  # [N, K, 4, E]: X̃_j = X_j − X_i
+    squared = relative[:, :, 0].square() + relative[:, :, 1].square()  # [N, K, E]
+    rewards = (squared * readouts.reward_weight[:, :, None]).sum(dim=1).T  # [E, N]
+    relative *= readouts.slot_weight[:, :, None, None]  # α_ij·X̃_j, β_i·X̃_T; padding 0
+    obs = torch.cat([own[:, None], relative], dim=1)  # [N, 1+K, 4, E]
+    to_target = state[n, :2] - state[:n, :2]  # [N, 2, E]
+    distance = (to_target[:, 0].square() + to_target[:, 1].square()).sqrt_().T  # [E, N]
+    return obs.view(-1, num_envs).T.view(num_envs, n, readouts.obs_dim), rewards, distance
+
+
+def _check_step_memory(num_agents: int, num_pairs: int, num_envs: int) -> None:
+    """Refuse, with the numbers, a batch whose step would not fit in memory (instead of an
+    allocator traceback mid-step). A step's largest tensors are the pair tensors of the
+    contacts (a few ``[P, 2, E]``) and the slot tensors of eq. (8)."""
+    needed = 4 * num_envs * (4 * 2 * num_pairs + 3 * 4 * num_agents * (num_agents + 1))
+    available = available_memory()
+    if available is not None and needed > available:
+        raise MemoryError(
+            f"a step of {num_envs} copies with {num_agents} trackers needs about "
+            f"{needed / 2**30:.1f} GiB ({num_pairs} contact pairs), more than the "
+            f"{available / 2**30:.1f} GiB available: use fewer copies (num_envs) or contacts=False"
+        )
 
 
 class TrackingEnv:
@@ -259,8 +327,10 @@ class TrackingEnv:
         )
         self.obs_sizes = self.readouts.sizes
         self.obs_dim = self.readouts.obs_dim
-        self._pairs = physics.ContactPairs.build(self.num_agents, self.device)
         self._contacts = self.config.contacts and self.num_agents > 1
+        if self._contacts:
+            self._pairs = physics.ContactPairs.build(self.num_agents, self.device)
+        _check_step_memory(self.num_agents, len(self._pairs) if self._contacts else 0, num_envs)
         self.episode_length = self.config.episode_length
         self.discrete = self.config.actions == "discrete"
         self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]
@@ -366,6 +436,17 @@ class TrackingEnv:
     def observe(self) -> torch.Tensor:
         """Eq. (8) observations of the current state.  # [E, N, D]"""
         return observations_rewards_distances(self.state, self.readouts)[0]
+
+    def physical_state(self) -> torch.Tensor:
+        """A copy of the state, copies first: what the replay stores.  # [E, N+1, 4]"""
+        return self.state.permute(2, 0, 1).clone()
+
+    def observe_states(self, states: torch.Tensor) -> torch.Tensor:
+        """Eq. (8) observations of stored states, by the same readout as ``step``, so they are
+        the numbers ``step`` returned for them.  states [B, N+1, 4] -> [B, N, D]"""
+        return observations_rewards_distances(states.permute(1, 2, 0).contiguous(), self.readouts)[
+            0
+        ]
 
     # -- helpers -----------------------------------------------------------------------
     def _keys_for(self, seed: int | Sequence[int]) -> torch.Tensor:

@@ -164,13 +164,15 @@ class _Trainer:
         self.training = config.algorithm.training
         self.buffer = None
         if self.training == registry.OFF_POLICY:
+            # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py)
             self.buffer = ReplayBuffer(
                 config.learner.buffer_size,
                 self.env.num_agents,
-                self.env.obs_dim,
+                (self.env.num_agents + 1, 4),
                 self.env.action_shape[2:],
                 torch.long if self.env.discrete else torch.float32,
                 device=device,
+                decode=self.env.observe_states,
             )
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(mix32_int(config.seed))
@@ -232,6 +234,8 @@ class _Trainer:
         requires; on-policy: the round's transitions are one rollout, learnt at its end."""
         env, cfg = self.env, self.config
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
+        off_policy = self.training == registry.OFF_POLICY
+        state = env.physical_state() if off_policy else None  # [E, N+1, 4]
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
         exploration = self.learner.exploration(self.episode / cfg.episodes)
@@ -239,15 +243,19 @@ class _Trainer:
         for _ in range(env.episode_length):
             actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
-            step = Transitions(obs, actions, rewards, next_obs, terminated, truncated)
-            if self.training == registry.OFF_POLICY:
-                self.buffer.add(step)
+            if off_policy:
+                next_state = env.physical_state()
+                self.buffer.add(
+                    Transitions(state, actions, rewards, next_state, terminated, truncated)
+                )
+                state = next_state
             elif self.training == registry.ON_POLICY:
-                rollout.append(step)  # fresh tensors every step; stacked at the end
+                # fresh tensors every step; stacked at the end
+                rollout.append(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
             reward_sum += info["private_reward"]
             distance_sum += info["distance"]
             self.transitions += env.num_envs
-            if self.training == registry.OFF_POLICY:
+            if off_policy:
                 for _ in range(self.updates_due() - self.updates):
                     batch = self.buffer.sample(cfg.learner.batch_size, self.generator)
                     self.learner.update(batch)
