@@ -209,23 +209,22 @@ def update_cost(view: str, repeats: int = 200) -> dict:
     for _ in range(500):
         torch.bmm(x, w)
     rate = 2 * n * BATCH * HIDDEN * HIDDEN / ((time.perf_counter() - start) / 500)
-    return {"seconds": seconds, "flops": update_flops(n, d, a), "matmul_rate": rate}
+    flops = update_flops(n, d, a, learner.critic.in_features)
+    return {"seconds": seconds, "flops": flops, "matmul_rate": rate}
 
 
-def update_flops(n: int, d: int, a: int, b: int = BATCH, h: int = HIDDEN) -> int:
-    """Multiply-add FLOPs (×2) of the matmuls one update of N agents needs, all N critics
-    reading the joint input of size K = N·(D + A) (element-wise work not counted)."""
-    k = n * (d + a)
+def update_flops(n: int, d: int, a: int, k: int, b: int = BATCH, h: int = HIDDEN) -> int:
+    """Multiply-add FLOPs (×2) of the matmuls one update of N agents needs, each critic
+    reading its gathered input of size K = V·(D + A) (element-wise work not counted)."""
     actor = 2 * n * b * (d * h + h * h + h * a)  # one forward
     critic = 2 * n * b * (k * h + h * h + h)
     critic_inputs_but_first = 2 * n * b * (h * h + h)  # input grads of layers 2 and 3
     actor_inputs_but_first = 2 * n * b * (h * h + h * a)
-    own_action = 2 * n * b * a * k  # writing μ_i into critic i's joint input
     target = actor + critic
     critic_step = critic + critic + critic_inputs_but_first  # forward, weight and input grads
     actor_step = (
-        actor + critic + own_action  # forward through μ and Q
-        + critic_inputs_but_first + 2 * n * b * k * h + own_action  # dQ/da_i
+        actor + critic  # forward through μ and Q
+        + critic_inputs_but_first + 2 * n * b * k * h  # dQ/da_i
         + actor + actor_inputs_but_first  # actor weight grads
     )  # fmt: skip
     return target + critic_step + actor_step

@@ -40,3 +40,13 @@ def test_train_throughput_quick_run_writes_its_table(tmp_path):
     assert ("| reference (mpe2" in table) == has_reference
     assert "| mad3pg, E = 10 |" in table and "| mad3pg, E = 20 |" in table
     assert "| maddpg, E = 10 |" in table and "GFLOP" in table
+
+
+def test_scaling_quick_run_writes_its_table_and_figure(tmp_path):
+    out = tmp_path / "scaling.md"
+    command = [sys.executable, str(ROOT / "benchmarks" / "scaling.py"), "--quick"]
+    command += ["--sizes", "3", "--families", "chain", "--out", str(out)]
+    subprocess.run(command, check=True, capture_output=True)
+    table = out.read_text()
+    assert "| chain-3 | 3 | 8 |" in table and "| complete-3 | 3 | 16 |" in table
+    assert "bytes per transition" in table and (tmp_path / "scaling.png").exists()

@@ -107,7 +107,8 @@ class ReplayBuffer:
         sample = Transitions(*(stored[index] for stored in self.storage))
         if self.decode is None:
             return sample
-        return sample._replace(obs=self.decode(sample.obs), next_obs=self.decode(sample.next_obs))
+        both = self.decode(torch.cat([sample.obs, sample.next_obs]))  # one call for the two
+        return sample._replace(obs=both[:batch_size], next_obs=both[batch_size:])
 
     def state_dict(self) -> dict:
         """Everything needed to resume: the filled part of the storage and the write position.

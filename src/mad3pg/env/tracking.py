@@ -266,20 +266,38 @@ def observations_rewards_distances(state: torch.Tensor, readouts: Readouts):
     return obs, squared @ readouts.reward_sum, (squared @ readouts.distance_sum).sqrt_()
 
 
-def _gathered_readouts(state: torch.Tensor, readouts: Readouts):
-    """The slot form of ``observations_rewards_distances``: cost ∝ N·K, not N²·D."""
+def observations(state: torch.Tensor, readouts: Readouts) -> torch.Tensor:
+    """Eq. (8) alone, the same numbers as ``observations_rewards_distances`` gives.
+    state  # [N+1, 4, E]  ->  obs  # [E, N, D] (a strided view)"""
+    n, num_envs = state.shape[0] - 1, state.shape[-1]
+    if readouts.step_map is None:
+        return _gathered_observations(state, readouts)[0]
+    both = _flat(state) @ readouts.step_map  # the whole product: same kernel, same rounding
+    return both[:, : n * readouts.obs_dim].view(num_envs, n, readouts.obs_dim)
+
+
+def _gathered_observations(state: torch.Tensor, readouts: Readouts):
+    """Eq. (8) from gathered slots, and the unweighted squared distances of each slot.
+    -> obs  # [E, N, D] (a strided view), squared  # [N, K, E]"""
     n, num_envs = state.shape[0] - 1, state.shape[-1]
     index = readouts.slot_index  # [N, K]
     own = state[:n]  # [N, 4, E]: X_i
     relative = state.index_select(0, index.flatten()).view(*index.shape, 4, num_envs)
     relative -= own[:, None]  # [N, K, 4, E]: X̃_j = X_j − X_i
     squared = relative[:, :, 0].square() + relative[:, :, 1].square()  # [N, K, E]
-    rewards = (squared * readouts.reward_weight[:, :, None]).sum(dim=1).T  # [E, N]
     relative *= readouts.slot_weight[:, :, None, None]  # α_ij·X̃_j, β_i·X̃_T; padding 0
     obs = torch.cat([own[:, None], relative], dim=1)  # [N, 1+K, 4, E]
+    return obs.view(-1, num_envs).T.view(num_envs, n, readouts.obs_dim), squared
+
+
+def _gathered_readouts(state: torch.Tensor, readouts: Readouts):
+    """The slot form of ``observations_rewards_distances``: cost ∝ N·K, not N²·D."""
+    n = state.shape[0] - 1
+    obs, squared = _gathered_observations(state, readouts)
+    rewards = (squared * readouts.reward_weight[:, :, None]).sum(dim=1).T  # [E, N]
     to_target = state[n, :2] - state[:n, :2]  # [N, 2, E]
     distance = (to_target[:, 0].square() + to_target[:, 1].square()).sqrt_().T  # [E, N]
-    return obs.view(-1, num_envs).T.view(num_envs, n, readouts.obs_dim), rewards, distance
+    return obs, rewards, distance
 
 
 def _check_step_memory(num_agents: int, num_pairs: int, num_envs: int) -> None:
@@ -435,7 +453,7 @@ class TrackingEnv:
 
     def observe(self) -> torch.Tensor:
         """Eq. (8) observations of the current state.  # [E, N, D]"""
-        return observations_rewards_distances(self.state, self.readouts)[0]
+        return observations(self.state, self.readouts)
 
     def physical_state(self) -> torch.Tensor:
         """A copy of the state, copies first: what the replay stores.  # [E, N+1, 4]"""

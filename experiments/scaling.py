@@ -1,0 +1,226 @@
+"""Learning at scale (issue 11): does the neighbour critic beat the all-agent critic once the
+all-agent critic has 10 or 20 agents' inputs, and how much faster is it?
+
+    python experiments/scaling.py [--jobs 2] [--runs runs/scaling] [--report-only]
+
+The study: POSG (private rewards), the paper's 25,000 episodes, each algorithm's defaults,
+on ``tree-10`` and ``chain-20``: MAD3PG and MADDPG with seeds 0-2, DDPG, PPO and the
+consensus law with seed 0; and ``paper-n3`` beside them (MAD3PG with seeds 0-4, the check
+that the gathered critic still learns as before, the others with seed 0). Each run is an
+ordinary ``mad3pg train`` run in ``RUNS/GRAPH__ALGO__sSEED`` (checkpoints there, not
+committed), one CPU thread, ``jobs`` runs at a time, the smallest first, so that an
+interrupted study has finished as many runs as it could.
+
+As each run finishes, a compact record of it goes to ``results/scaling/runs/NAME/``:
+``eval.json``, ``evaluations.csv``, the training curve binned to 250 rows (``curve.csv``),
+the final actors (``actor.pt``) and ``config.json``; kilobytes, meant to be committed. A run
+with a record counts as done, so the study resumes from the repository alone, on any
+machine. ``results/scaling.md`` and ``results/scaling.png`` are drawn from the records alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from mad3pg.reproduce.aggregate import mean_ci
+
+ROOT = Path(__file__).parents[1]
+RECORDS = ROOT / "results" / "scaling" / "runs"
+REPORT = ROOT / "results" / "scaling.md"
+GRAPHS = ("paper-n3", "tree-10", "chain-20")
+SEEDS = {"mad3pg": (0, 1, 2), "maddpg": (0, 1, 2), "ddpg": (0,), "ppo": (0,), "consensus": (0,)}
+SEEDS_AT = {"paper-n3": {**SEEDS, "mad3pg": (0, 1, 2, 3, 4), "maddpg": (0,)}}
+EPISODES = 25_000
+CURVE_ROWS = 250
+# rough cost of a run relative to MAD3PG's
+COST = {"maddpg": 2.0, "mad3pg": 1.0, "ddpg": 0.9, "ppo": 0.8, "consensus": 0.05}
+
+
+@dataclass(frozen=True)
+class Run:
+    graph: str
+    algo: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.graph}__{self.algo}__s{self.seed}"
+
+    @property
+    def agents(self) -> int:
+        return agents(self.graph)
+
+
+def agents(graph: str) -> int:
+    return int(graph.split("-")[1].lstrip("n"))
+
+
+def seeds(graph: str, algo: str) -> tuple[int, ...]:
+    return SEEDS_AT.get(graph, SEEDS)[algo]
+
+
+def study() -> list[Run]:
+    return [Run(g, a, s) for g in GRAPHS for a in SEEDS for s in seeds(g, a)]
+
+
+def train_command(run: Run, runs: Path) -> list[str]:
+    mad3pg = Path(sys.executable).parent / "mad3pg"  # the CLI installed beside this Python
+    command = [str(mad3pg), "train", "--algo", run.algo, "--topology", run.graph]
+    command += ["--seed", str(run.seed), "--episodes", str(EPISODES), "--reward", "private"]
+    command += ["--threads", "1", "--no-progress", "--out", str(runs / run.name)]
+    return command
+
+
+def execute(run: Run, runs: Path) -> None:
+    """Train (or resume) the run, then write its compact record."""
+    folder = runs / run.name
+    if not (folder / "eval.json").exists():
+        command = train_command(run, runs)
+        if (folder / "checkpoint.pt").exists():
+            command += ["--resume"]
+        elif folder.exists():
+            command += ["--overwrite"]  # a start that died before its first checkpoint
+        subprocess.run(command, check=True, capture_output=True)
+    write_record(folder, RECORDS / run.name)
+    print(f"{run.name}: done", flush=True)
+
+
+def write_record(folder: Path, record: Path) -> None:
+    record.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "evaluations.csv"):
+        shutil.copyfile(folder / name, record / name)
+    policies = sorted((folder / "policies").glob("episode_*.pt"))
+    shutil.copyfile(policies[-1], record / "actor.pt")
+    (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", CURVE_ROWS))
+    # written last: its presence marks the record complete
+    shutil.copyfile(folder / "eval.json", record / "eval.json")
+
+
+def binned_curve(metrics: Path, rows: int) -> str:
+    """metrics.csv averaged over consecutive episodes into at most ``rows`` rows (episode:
+    the bin's last; reward and distance: the bin's means; wall_seconds: the bin's last)."""
+    with open(metrics, newline="") as file:
+        table = list(csv.DictReader(file))
+    size = max(1, -(-len(table) // rows))
+    lines = ["episode,reward_mean,distance_mean,wall_seconds"]
+    for start in range(0, len(table), size):
+        chunk = table[start : start + size]
+        reward = sum(float(r["reward_mean"]) for r in chunk) / len(chunk)
+        distance = sum(float(r["distance_mean"]) for r in chunk) / len(chunk)
+        lines.append(
+            f"{chunk[-1]['episode']},{reward:.6g},{distance:.6g},{chunk[-1]['wall_seconds']}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def finished(run: Run) -> dict | None:
+    path = RECORDS / run.name / "eval.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+# -- the report -------------------------------------------------------------------------------
+def report() -> str:
+    lines = [
+        "# Learning at scale: paper-n3, tree-10 and chain-20 (issue 11)",
+        "",
+        "`python experiments/scaling.py` (records in `results/scaling/runs/`). POSG, the "
+        f"paper's {EPISODES:,} episodes, each algorithm's defaults (the DDPG family with "
+        "E = 250 env copies), one CPU thread per run, two runs at a time on "
+        f"{platform.processor() or platform.machine()} with torch {torch.__version__}. "
+        "Tracking reward: the final evaluation (1000 fixed starts), mean ± 95% CI over seeds "
+        "(Student t). Wall time: the training run's own seconds, mean over seeds; runs shared "
+        "the 2-core machine with one other run, so compare times within this table.",
+        "",
+        "| graph | N | method | critic sees | seeds | tracking reward | per seed "
+        "| wall s per run |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    sees = {"mad3pg": "self + neighbours", "maddpg": "all N", "ddpg": "self", "ppo": "self"}
+    for graph in GRAPHS:
+        for algo in SEEDS:
+            results = [(r.seed, e) for r in study() if (r.graph, r.algo) == (graph, algo)
+                       if (e := finished(r))]  # fmt: skip
+            if not results:
+                continue
+            reward = mean_ci(e["tracking_reward"] for _, e in results)
+            seconds = mean_ci(e["wall_seconds"] for _, e in results)
+            per_seed = ", ".join(f"{s}: {e['tracking_reward']:.4f}" for s, e in results)
+            lines.append(
+                f"| {graph} | {agents(graph)} | {algo} | {sees.get(algo, '–')} | "
+                f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | {per_seed} | "
+                f"{seconds.mean:,.0f} |"
+            )
+    missing = [r.name for r in study() if not finished(r)]
+    lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
+    lines.append("Figure: [scaling.png](scaling.png), tracking reward and wall time against N.")
+    return "\n".join(lines) + "\n"
+
+
+def figure(path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))
+    for algo in SEEDS:
+        points = []
+        for graph in GRAPHS:
+            results = [e for r in study() if (r.graph, r.algo) == (graph, algo)
+                       if (e := finished(r))]  # fmt: skip
+            if results:
+                n = agents(graph)
+                reward = mean_ci(e["tracking_reward"] for e in results)
+                seconds = mean_ci(e["wall_seconds"] for e in results)
+                points.append((n, reward, seconds))
+        if not points:
+            continue
+        ns = [p[0] for p in points]
+        left.errorbar(ns, [p[1].mean for p in points],
+                      yerr=[0 if p[1].half_width != p[1].half_width else p[1].half_width
+                            for p in points], marker="o", capsize=3, label=algo)  # fmt: skip
+        right.plot(ns, [p[2].mean for p in points], "o-", label=algo)
+    left.set(xlabel="trackers N", ylabel="tracking reward", title="final evaluation")
+    right.set(xlabel="trackers N", ylabel="wall seconds per run", yscale="log",
+              title="training time")  # fmt: skip
+    for ax in (left, right):
+        ax.set_xticks([agents(g) for g in GRAPHS])
+        ax.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "scaling")
+    parser.add_argument("--only", nargs="+", help="run names (GRAPH__ALGO__sSEED) to run")
+    parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
+    args = parser.parse_args()
+    todo = [] if args.report_only else [r for r in study() if not finished(r)]
+    if args.only:
+        todo = [r for r in todo if r.name in args.only]
+    todo.sort(key=lambda r: (r.agents, COST[r.algo]))
+    args.runs.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
+        for future in [pool.submit(execute, run, args.runs) for run in todo]:
+            future.result()
+    REPORT.write_text(report())
+    figure(REPORT.with_suffix(".png"))
+    print(REPORT.read_text())
+
+
+if __name__ == "__main__":
+    main()
