@@ -310,7 +310,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--topology",
         default=None,
         help="without RUN_DIR: preset (paper-n3, paper-n5-a1..a4), family with size (chain-5, "
-        "ring-6, ...) or a JSON file {'A': [[...]], 'B': [...]} (default: paper-n3)",
+        "ring-6, grid-10x10, geometric-50, ...) or a JSON file {'A': [[...]], 'B': [...]} "
+        "(default: paper-n3)",
     )
     render.add_argument(
         "--seed", type=int, default=None, help="episode start (default: the run's eval_seed, or 0)"

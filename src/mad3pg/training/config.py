@@ -26,7 +26,8 @@ class TrainConfig:
     """``mad3pg`` (critic sees self + graph neighbours), ``maddpg`` (all), ``ddpg`` (self),
     ``ppo``, ``dqn`` (discrete moves) or ``consensus`` (the control law, no learning)."""
     topology: str | Topology = "paper-n3"
-    """Preset name, family like ``ring-6``, path to a graph JSON file, or a ``Topology``."""
+    """Preset name, family like ``ring-6``, ``grid-10x10`` or ``geometric-50``, path to a graph
+    JSON file, or a ``Topology``."""
     episodes: int = 25_000
     """Training episodes (paper: 25,000), summed over all parallel copies."""
     seed: int = 0
