@@ -8,8 +8,7 @@ on ``tree-10`` and ``chain-20``: MAD3PG and MADDPG with seeds 0-2, DDPG, PPO and
 consensus law with seed 0; and ``paper-n3`` beside them (MAD3PG with seeds 0-4, the check
 that the gathered critic still learns as before, the others with seed 0). Each run is an
 ordinary ``mad3pg train`` run in ``RUNS/GRAPH__ALGO__sSEED`` (checkpoints there, not
-committed), one CPU thread, ``jobs`` runs at a time, the smallest first, so that an
-interrupted study has finished as many runs as it could.
+committed), one CPU thread, ``jobs`` runs at a time, in the order of ``priority``.
 
 As each run finishes, a compact record of it goes to ``results/scaling/runs/NAME/``:
 ``eval.json``, ``evaluations.csv``, the training curve binned to 250 rows (``curve.csv``),
@@ -74,6 +73,13 @@ def study() -> list[Run]:
     return [Run(g, a, s) for g in GRAPHS for a in SEEDS for s in seeds(g, a)]
 
 
+def priority(run: Run) -> tuple:
+    """paper-n3 first (the 5-seed check), then every graph's seed 0, then the other seeds;
+    smaller and cheaper runs first within each, so an interrupted study has answered as much
+    as it could."""
+    return (run.graph != "paper-n3", run.seed > 0, run.agents, COST[run.algo])
+
+
 def train_command(run: Run, runs: Path) -> list[str]:
     mad3pg = Path(sys.executable).parent / "mad3pg"  # the CLI installed beside this Python
     command = [str(mad3pg), "train", "--algo", run.algo, "--topology", run.graph]
@@ -86,12 +92,16 @@ def execute(run: Run, runs: Path) -> None:
     """Train (or resume) the run, then write its compact record."""
     folder = runs / run.name
     if not (folder / "eval.json").exists():
-        command = train_command(run, runs)
-        if (folder / "checkpoint.pt").exists():
-            command += ["--resume"]
-        elif folder.exists():
-            command += ["--overwrite"]  # a start that died before its first checkpoint
-        subprocess.run(command, check=True, capture_output=True)
+        if (folder / "checkpoint.pt").exists():  # resume takes every option from the folder
+            command = [*train_command(run, runs)[:2], "--resume", "--out", str(folder)]
+            command += ["--threads", "1", "--no-progress"]
+        else:
+            command = train_command(run, runs)
+            if folder.exists():
+                command += ["--overwrite"]  # a start that died before its first checkpoint
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode:
+            raise RuntimeError(f"{run.name} failed:\n{done.stderr[-2000:]}")
     write_record(folder, RECORDS / run.name)
     print(f"{run.name}: done", flush=True)
 
@@ -212,14 +222,21 @@ def main() -> None:
     todo = [] if args.report_only else [r for r in study() if not finished(r)]
     if args.only:
         todo = [r for r in todo if r.name in args.only]
-    todo.sort(key=lambda r: (r.agents, COST[r.algo]))
+    todo.sort(key=priority)
     args.runs.mkdir(parents=True, exist_ok=True)
+    failed = []
     with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
         for future in [pool.submit(execute, run, args.runs) for run in todo]:
-            future.result()
+            try:
+                future.result()
+            except RuntimeError as error:  # the others go on; this one is left to a rerun
+                failed.append(str(error))
+                print(error, flush=True)
     REPORT.write_text(report())
     figure(REPORT.with_suffix(".png"))
     print(REPORT.read_text())
+    if failed:
+        raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")
 
 
 if __name__ == "__main__":
