@@ -29,3 +29,12 @@ def test_console_script_help():
         check=True,
     )
     assert "--topology" in result.stdout and "--overwrite" in result.stdout
+
+
+def test_a_replay_larger_than_memory_is_a_one_line_error(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--topology", "grid-10x10", "--buffer-size", str(10**10), "--out", str(out)]
+    assert main([*argv, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mad3pg train: error: a replay buffer of 10,000,000,000 transitions")
+    assert "lower buffer_size" in err and "\n" not in err

@@ -445,7 +445,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.command_line = " ".join(["mad3pg", *argv])
     try:
         return args.handler(args)
-    except (ValueError, TopologyError, FileNotFoundError) as error:
+    except (ValueError, TopologyError, FileNotFoundError, MemoryError) as error:
         print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
         return 2
 
