@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import platform
 import shutil
 import subprocess
 import sys
@@ -30,9 +29,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from mad3pg.reproduce.aggregate import mean_ci
+from mad3pg.reproduce.runner import machine_description
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"
@@ -147,7 +145,7 @@ def report() -> str:
         "`python experiments/scaling.py` (records in `results/scaling/runs/`). POSG, the "
         f"paper's {EPISODES:,} episodes, each algorithm's defaults (the DDPG family with "
         "E = 250 env copies), one CPU thread per run, two runs at a time on "
-        f"{platform.processor() or platform.machine()} with torch {torch.__version__}. "
+        f"{machine_description()}. "
         "Tracking reward: the final evaluation (1000 fixed starts), mean ± 95% CI over seeds "
         "(Student t). Wall time: the training run's own seconds, mean over seeds; runs shared "
         "the 2-core machine with one other run, so compare times within this table.",
