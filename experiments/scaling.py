@@ -73,9 +73,10 @@ def study() -> list[Run]:
 
 def priority(run: Run) -> tuple:
     """paper-n3 first (the 5-seed check), then every graph's seed 0, then the other seeds;
-    smaller and cheaper runs first within each, so an interrupted study has answered as much
-    as it could."""
-    return (run.graph != "paper-n3", run.seed > 0, run.agents, COST[run.algo])
+    within each, smaller graphs first, MAD3PG and MADDPG (the comparison) before the others,
+    cheaper runs first, so an interrupted study has answered as much as it could."""
+    others = run.algo not in ("mad3pg", "maddpg")
+    return (run.graph != "paper-n3", run.seed > 0, run.agents, others, COST[run.algo])
 
 
 def train_command(run: Run, runs: Path) -> list[str]:
