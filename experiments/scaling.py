@@ -170,6 +170,24 @@ def report() -> str:
                 f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | {per_seed} | "
                 f"{seconds.mean:,.0f} |"
             )
+    lines += ["", "MAD3PG against MADDPG, read off the rows above:", ""]
+    for graph in GRAPHS:
+        mine, theirs = (
+            [e for r in study() if (r.graph, r.algo) == (graph, algo) if (e := finished(r))]
+            for algo in ("mad3pg", "maddpg")
+        )
+        if mine and theirs:
+            ours, other = (mean_ci(e["tracking_reward"] for e in x) for x in (mine, theirs))
+            speed = (
+                mean_ci(e["wall_seconds"] for e in theirs).mean
+                / mean_ci(e["wall_seconds"] for e in mine).mean
+            )
+            better = "better" if ours.mean > other.mean else "worse"
+            lines.append(
+                f"- {graph}: MAD3PG {ours.format()} against MADDPG {other.format()} "
+                f"({len(mine)} and {len(theirs)} seeds: {better} on the mean), and "
+                f"{speed:.2f}× faster per run"
+            )
     missing = [r.name for r in study() if not finished(r)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
     lines.append("Figure: [scaling.png](scaling.png), tracking reward and wall time against N.")
