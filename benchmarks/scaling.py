@@ -106,13 +106,7 @@ def measure(name: str, device: torch.device, budget: float) -> dict:
     # a replay of real states, as the training loop fills it (its size does not change the
     # cost of a sample)
     buffer = ReplayBuffer(20 * NUM_ENVS, n, (n + 1, 4), device=device, decode=env.observe_states)
-    obs, state = env.reset(seed=1), env.physical_state()
-    for _ in range(20):
-        actions = random_actions()
-        next_obs, rewards, terminated, truncated, _ = env.step(actions)
-        next_state = env.physical_state()
-        buffer.add(Transitions(state, actions, rewards, next_state, terminated, truncated))
-        obs, state = next_obs, next_state
+    obs = fill_replay(env, buffer, generator, steps=20)
     result = {
         "graph": name,
         "n": n,
@@ -133,6 +127,22 @@ def measure(name: str, device: torch.device, budget: float) -> dict:
         }
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return result
+
+
+def fill_replay(env, buffer, generator, steps: int) -> torch.Tensor:
+    """``steps`` env steps with random actions, stored as the training loop stores them (env
+    states before and after); returns the last observations."""
+    obs = env.reset(seed=1)
+    state = env.physical_state()
+    for _ in range(steps):
+        if env.t >= env.episode_length:
+            obs, state = env.reset(), env.physical_state()
+        actions = torch.rand(*env.action_shape, generator=generator, device=env.device) * 2 - 1
+        obs, rewards, terminated, truncated, _ = env.step(actions)
+        next_state = env.physical_state()
+        buffer.add(Transitions(state, actions, rewards, next_state, terminated, truncated))
+        state = next_state
+    return obs
 
 
 def time_view(env, view: str, buffer, obs, device, budget: float) -> tuple[float, float, int]:
@@ -169,17 +179,7 @@ def measure_full_replay(name: str, capacity: int, device: torch.device) -> dict:
     buffer = ReplayBuffer(capacity, n, (n + 1, 4), device=device, decode=env.observe_states)
     generator = torch.Generator(device).manual_seed(0)
     started = time.perf_counter()
-    env.reset(seed=0)
-    state = env.physical_state()
-    while len(buffer) < capacity:
-        if env.t >= env.episode_length:
-            env.reset()
-            state = env.physical_state()
-        actions = torch.rand(NUM_ENVS, n, 2, generator=generator, device=device) * 2 - 1
-        _, rewards, terminated, truncated, _ = env.step(actions)
-        next_state = env.physical_state()
-        buffer.add(Transitions(state, actions, rewards, next_state, terminated, truncated))
-        state = next_state
+    fill_replay(env, buffer, generator, steps=-(-capacity // NUM_ENVS))
     learner = DDPGFamily(env.topology, env.obs_sizes, env.obs_dim, "neighbours", DDPGConfig(),
                          device=device, generator=torch.Generator().manual_seed(0))  # fmt: skip
     learner.update(buffer.sample(BATCH, generator))

@@ -138,6 +138,12 @@ def finished(run: Run) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def results_of(graph: str, algo: str) -> list[tuple[int, dict]]:
+    """(seed, eval.json) of the finished runs of one method on one graph."""
+    return [(r.seed, e) for r in study() if (r.graph, r.algo) == (graph, algo)
+            if (e := finished(r))]  # fmt: skip
+
+
 # -- the report -------------------------------------------------------------------------------
 def report() -> str:
     lines = [
@@ -158,8 +164,7 @@ def report() -> str:
     sees = {"mad3pg": "self + neighbours", "maddpg": "all N", "ddpg": "self", "ppo": "self"}
     for graph in GRAPHS:
         for algo in SEEDS:
-            results = [(r.seed, e) for r in study() if (r.graph, r.algo) == (graph, algo)
-                       if (e := finished(r))]  # fmt: skip
+            results = results_of(graph, algo)
             if not results:
                 continue
             reward = mean_ci(e["tracking_reward"] for _, e in results)
@@ -172,10 +177,7 @@ def report() -> str:
             )
     lines += ["", "MAD3PG against MADDPG, read off the rows above:", ""]
     for graph in GRAPHS:
-        mine, theirs = (
-            [e for r in study() if (r.graph, r.algo) == (graph, algo) if (e := finished(r))]
-            for algo in ("mad3pg", "maddpg")
-        )
+        mine, theirs = ([e for _, e in results_of(graph, algo)] for algo in ("mad3pg", "maddpg"))
         if mine and theirs:
             ours, other = (mean_ci(e["tracking_reward"] for e in x) for x in (mine, theirs))
             speed = (
@@ -204,8 +206,7 @@ def figure(path: Path) -> None:
     for algo in SEEDS:
         points = []
         for graph in GRAPHS:
-            results = [e for r in study() if (r.graph, r.algo) == (graph, algo)
-                       if (e := finished(r))]  # fmt: skip
+            results = [e for _, e in results_of(graph, algo)]
             if results:
                 n = agents(graph)
                 reward = mean_ci(e["tracking_reward"] for e in results)
