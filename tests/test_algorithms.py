@@ -124,6 +124,7 @@ def _random_reward(actions: str) -> float:
 # CI-sized budgets on paper-n3 (POSG, maneuvering target). Measured on seeds 0-2:
 # PPO -0.018/-0.019/-0.016 (1.5 s), DQN -0.022/-0.018/-0.012 (6 s); random continuous -0.35,
 # random discrete moves -0.39. Required: 10x better than random.
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options",
     [

@@ -36,5 +36,6 @@ def test_a_replay_larger_than_memory_is_a_one_line_error(tmp_path, capsys):
     argv = ["train", "--topology", "grid-10x10", "--buffer-size", str(10**10), "--out", str(out)]
     assert main([*argv, "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("mad3pg train: error: a replay buffer of 10,000,000,000 transitions")
-    assert "lower buffer_size" in err and "\n" not in err
+    assert err.startswith("mad3pg train: error: the run needs about 41")  # 4,434 B × 10¹⁰
+    assert "replay 41" in err and "lower buffer_size" in err and "\n" not in err
+    assert not out.exists()  # refused before anything was written

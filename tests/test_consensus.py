@@ -39,8 +39,10 @@ def test_it_tracks_far_better_than_random():
     random = evaluate_policy(
         random_policy(torch.Generator().manual_seed(0)), "paper-n3", env_config, 200, seed=5
     )
-    # measured: about −0.005 against −0.36
-    assert ours["tracking_reward"] > 20 * random["tracking_reward"]
+    # rewards are negative distances: better is closer to zero. Measured: about −0.005
+    # against −0.36, so ours must lose at most a twentieth of what the random policy loses
+    assert random["tracking_reward"] < 0
+    assert ours["tracking_reward"] > random["tracking_reward"] / 20
     assert ours["final_distance_mean"] < 0.2
 
 

@@ -114,32 +114,66 @@ def agent_mlp(params_row, net, x, agent, with_preactivation=False):
     return (out, pre) if with_preactivation else out
 
 
-def assert_first_adam_step(
-    loss, row, after, net, scope: str = "tensor", lr: float = 0.01, eps: float = 1e-8
+def record_step_gradients(learner: DDPGFamily) -> dict[str, list[torch.Tensor]]:
+    """Wrap the actor's and the critic's optimiser ``step`` to record the gradient each one
+    is handed (after clipping), so a test sees what ``update()`` really descends."""
+    seen = {"actor": [], "critic": []}
+    for name, grads in seen.items():
+        net, optimizer = getattr(learner, name), getattr(learner, f"{name}_optimizer")
+
+        def step(*args, _step=optimizer.step, _net=net, _grads=grads, **kwargs):
+            _grads.append(_net.params.grad.detach().clone())
+            return _step(*args, **kwargs)
+
+        optimizer.step = step
+    return seen
+
+
+def clip_by_hand(grad, net, scope: str, max_norm: float) -> torch.Tensor:
+    """One agent's gradient row clipped by hand: as one vector (scope ``network``, like
+    clip_grad_norm_), or each weight matrix and bias apart (``tensor``, like the MADDPG code's
+    clip_by_norm per variable); a row holds each layer's weights, then its bias."""
+    if scope == "network":
+        pieces = [grad]
+    else:
+        sizes = [size for fan_in, fan_out in net.shapes for size in (fan_in * fan_out, fan_out)]
+        pieces = grad.split(sizes)
+    return torch.cat([g * min(1.0, max_norm / max(g.norm().item(), 1e-12)) for g in pieces])
+
+
+def assert_clipped_first_adam_step(
+    loss, row, seen, after, net, scope: str, max_norm: float, lr: float = 0.01, eps: float = 1e-8
 ) -> None:
-    """``after`` is ``row`` after one clipped Adam step on ``loss``, computed here by hand:
-    clip to norm 0.5 every weight matrix and bias of ``net``'s layout apart (scope
-    ``tensor``, the default, as the MADDPG code's minimize_and_clip) or the whole row
-    (``network``), then, from zero moments (m̂ = g, v̂ = g²), θ moves by lr·g/(|g| + ε)."""
+    """``seen`` (the gradient update() handed its optimiser for this agent) is the autograd
+    gradient of ``loss`` at ``row``, clipped by hand per ``scope``, and ``after`` is ``row``
+    after one Adam step on it: from zero moments (m̂ = g, v̂ = g²), θ moves by lr·g/(|g| + ε)."""
     (grad,) = torch.autograd.grad(loss, row)
-    parts = net.tensor_index.unique() if scope == "tensor" else [None]
-    for tensor in parts:
-        part = net.tensor_index == tensor if scope == "tensor" else slice(None)
-        grad[part] *= min(1.0, 0.5 / (grad[part].norm().item() + 1e-6))
     assert (grad.abs() > 1e-4).sum() > 100
+    clipped = clip_by_hand(grad, net, scope, max_norm)
+    assert clipped.norm() < 0.99 * grad.norm()  # the clip binds here ...
+    other = clip_by_hand(grad, net, {"tensor": "network", "network": "tensor"}[scope], max_norm)
+    assert not torch.allclose(clipped, other, rtol=1e-2)  # ... and the scopes differ
+    # rtol 1e-3: the code divides by norm + 1e-6, as clip_grad_norm_ does
+    torch.testing.assert_close(seen, clipped, rtol=1e-3, atol=1e-7)
     step = row.detach() - after.detach()
-    torch.testing.assert_close(step, lr * grad / (grad.abs() + eps), atol=1e-5, rtol=0)
+    torch.testing.assert_close(step, lr * clipped / (clipped.abs() + eps), atol=1e-5, rtol=0)
 
 
-def test_critic_target_terminal_and_truncation_by_hand():
+@pytest.mark.parametrize("scope", ["tensor", "network"])
+def test_critic_target_terminal_and_truncation_by_hand(scope):
+    """The critic loss update() reports and the clipped gradient its optimiser gets equal
+    mean_b (Q_i − y_i)² and its autograd gradient, with y_i built here by hand."""
     top = resolve_topology("paper-n3")
-    learner = make_learner("neighbours", top, gamma=0.9)
+    # a limit of 0.2 makes the clip bind for every critic in either scope
+    learner = make_learner("neighbours", top, gamma=0.9, grad_clip_scope=scope, grad_clip=0.2)
     batch = random_batch(learner, batch=6)
     terminated = torch.tensor([0, 1, 0, 0, 1, 0], dtype=torch.bool)
     truncated = torch.tensor([0, 0, 1, 0, 0, 1], dtype=torch.bool)
     batch = batch._replace(terminated=terminated, truncated=truncated)
     before = copy.deepcopy(learner)
-    learner.update(batch)
+    seen = record_step_gradients(learner)
+    info = learner.update(batch)
+    (critic_grad,) = seen["critic"]
 
     # independent target: target actors of every agent on o', then critic i's target net on
     # the joint (o', μ'(o')) with the agents outside its view having no weight
@@ -153,27 +187,39 @@ def test_critic_target_terminal_and_truncation_by_hand():
         )
         x = critic_input_by_hand(before, top, "neighbours", i, batch.next_obs, next_actions)
         q_next = agent_mlp(before.critic_target[i], before.critic, x, i).squeeze(-1)
-        y = batch.rewards[:, i] + 0.9 * (~terminated).float() * q_next
-        # truncated rows bootstrap (they equal the formula with q_next), terminated ones do not
-        assert torch.allclose(y[terminated], batch.rewards[terminated, i])
-        assert torch.allclose(y[truncated], batch.rewards[truncated, i] + 0.9 * q_next[truncated])
+        r = batch.rewards[:, i]
+        # rows 1 and 4 terminated: y = r; rows 2 and 5 truncated by the time limit: they
+        # still bootstrap, like the ordinary rows 0 and 3
+        y = r + 0.9 * torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0]) * q_next
 
-        # the critic's gradient at the old weights is that of mean_b (Q_i − y_i)², one agent
         critic_row = before.critic.params[i].detach().clone().requires_grad_()
         xa = critic_input_by_hand(before, top, "neighbours", i, batch.obs, batch.actions)
         q = agent_mlp(critic_row, before.critic, xa, i).squeeze(-1)
-        assert_first_adam_step(
-            (q - y).square().mean(), critic_row, learner.critic.params[i], before.critic
+        # the loss update() regressed onto is mean_b (Q_i − y_i)² with this y, and not with
+        # the targets of the two usual mistakes: bootstrapping everywhere, or stopping at
+        # truncations too
+        loss = (q - y).square().mean()
+        torch.testing.assert_close(info["critic_loss"][i], loss.detach())
+        for wrong in (r + 0.9 * q_next, r + 0.9 * (~(terminated | truncated)).float() * q_next):
+            assert (info["critic_loss"][i] - (q - wrong).square().mean()).abs() > 1e-4
+        # and its gradient at the old weights, clipped, is what the critic's optimiser got
+        assert_clipped_first_adam_step(
+            loss, critic_row, critic_grad[i], learner.critic.params[i], before.critic, scope, 0.2
         )
 
 
 @pytest.mark.parametrize("scope", ["tensor", "network"])
 def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors(scope):
+    """Actor i's clipped gradient in update() is that of −mean Q_i + 1e-3·mean(pre²) computed
+    here through the updated critic, with every other action from the buffer."""
     top = resolve_topology("paper-n3")
-    learner = make_learner("all", top, grad_clip_scope=scope)
+    # actor gradients are small here (norms 0.02 to 0.09): a limit of 0.01 makes the clip bind
+    learner = make_learner("all", top, grad_clip_scope=scope, grad_clip=0.01)
     batch = random_batch(learner, batch=8)
     before = copy.deepcopy(learner)
+    seen = record_step_gradients(learner)
     learner.update(batch)
+    (actor_grad,) = seen["actor"]
     critic_after_update = learner.critic.params.detach()
     for i in range(3):
         row = before.actor.params[i].detach().clone().requires_grad_()
@@ -184,7 +230,9 @@ def test_actor_loss_by_hand_and_no_leak_into_critic_or_other_actors(scope):
         # the actor steps through the critic as updated in this same update (MADDPG code)
         q = agent_mlp(critic_after_update[i], learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
-        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor, scope)
+        assert_clipped_first_adam_step(
+            loss, row, actor_grad[i], learner.actor.params[i], before.actor, scope, 0.01
+        )
 
 
 def test_actor_step_leaves_the_critics_alone():
@@ -198,21 +246,28 @@ def test_actor_step_leaves_the_critics_alone():
 
 
 def test_targets_move_by_polyak_tau():
+    """θ' ← 0.75·θ' + 0.25·θ (τ = 0.25) for the actor targets and the critic targets."""
     learner = make_learner("self", tau=0.25)
-    before_target = learner.actor_target.clone()
+    actor_target, critic_target = learner.actor_target.clone(), learner.critic_target.clone()
     learner.update(random_batch(learner))
-    expected = 0.75 * before_target + 0.25 * learner.actor.params.detach()
-    torch.testing.assert_close(learner.actor_target, expected)
+    actor, critic = learner.actor.params.detach(), learner.critic.params.detach()
+    assert not torch.allclose(critic, critic_target)  # the critics moved, so the test can see
+    torch.testing.assert_close(learner.actor_target, 0.75 * actor_target + 0.25 * actor)
+    torch.testing.assert_close(learner.critic_target, 0.75 * critic_target + 0.25 * critic)
 
 
 @pytest.mark.parametrize("view", ["neighbours", "all"])
 def test_current_policy_option_by_hand(view):
     """other_actions="current": actor i's step sees the others' current policies (from before
-    the update, as the actor step runs before the targets move), with a_i = μ_i(o_i)."""
-    learner = make_learner(view, other_actions="current")
+    the update, as the actor step runs before the targets move), with a_i = μ_i(o_i); the
+    others' actions are constants, so actor i's gradient comes from critic i alone."""
+    # actor gradients are small here (norms 0.01 to 0.1): a limit of 0.003 makes the clip bind
+    learner = make_learner(view, other_actions="current", grad_clip=0.003)
     batch = random_batch(learner, batch=8)
     before = copy.deepcopy(learner)
+    seen = record_step_gradients(learner)
     learner.update(batch)
+    (actor_grad,) = seen["actor"]
     current = torch.stack(
         [agent_mlp(before.actor.params[j], before.actor, batch.obs[:, j], j) for j in range(5)],
         dim=1,
@@ -225,7 +280,9 @@ def test_current_policy_option_by_hand(view):
         x = critic_input_by_hand(learner, N5, view, i, batch.obs, actions)
         q = agent_mlp(learner.critic.params[i].detach(), learner.critic, x, i).squeeze(-1)
         loss = -q.mean() + 1e-3 * pre.square().mean()
-        assert_first_adam_step(loss, row, learner.actor.params[i], before.actor)
+        assert_clipped_first_adam_step(
+            loss, row, actor_grad[i], learner.actor.params[i], before.actor, "tensor", 0.003
+        )
 
 
 def test_gradient_clip_is_per_agent():

@@ -70,10 +70,27 @@ def test_update_takes_a_huber_step_on_the_taken_moves_and_moves_the_targets(doub
     assert (other_picks > 0) == double  # the two targets really differ here
     error = (q_taken - y).abs()
     huber = torch.where(error < 1, 0.5 * error**2, error - 0.5).mean(dim=1)
+    handed = []  # the gradient the optimiser is handed, recorded at its step
+    step = dqn.optimizer.step
+    dqn.optimizer.step = lambda: (handed.append(dqn.q.params.grad.clone()), step())[1]
     info = dqn.update(batch)
     torch.testing.assert_close(info["loss"], huber)
-    assert not torch.equal(dqn.q.params.detach(), online)
     torch.testing.assert_close(dqn.q_target, 0.75 * target + 0.25 * dqn.q.params.detach())
+
+    # the step: g = autograd gradient of the Huber loss above at agent i's old weights,
+    # clipped to norm 0.5 per agent; Adam's first step (lr 1e-3, ε 1e-8, zero moments, so
+    # m̂ = g and v̂ = g²) moves each weight by exactly −lr·g/(|g| + ε): down the gradient
+    for i in range(3):
+        row = online[i].clone().requires_grad_()
+        params = torch.cat([online[:i], row[None], online[i + 1 :]])
+        q = dqn.q(batch.obs.transpose(0, 1), params)[i][torch.arange(16), batch.actions[:, i]]
+        e = (q - y[i]).abs()
+        (g,) = torch.autograd.grad(torch.where(e < 1, 0.5 * e**2, e - 0.5).mean(), row)
+        g = g * min(1.0, 0.5 / g.norm().item())
+        assert (g.abs() > 1e-5).sum() > 100
+        torch.testing.assert_close(handed[0][i], g, rtol=1e-3, atol=1e-7)
+        moved = dqn.q.params[i].detach() - online[i]
+        torch.testing.assert_close(moved, -1e-3 * g / (g.abs() + 1e-8), rtol=0, atol=1e-6)
 
 
 def test_hard_target_copy_every_k_updates():

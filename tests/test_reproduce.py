@@ -17,6 +17,7 @@ from mad3pg.reproduce.grid import grid, trajectory_episodes
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.runner import run_config, run_state
 from mad3pg.training import train
+from mad3pg.training.config import config_from_options
 
 
 def test_grid_counts_and_shared_runs():
@@ -122,6 +123,7 @@ def _reproduce(out, capsys):
     return capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     out = tmp_path / "repro"
     log = _reproduce(out, capsys)
@@ -138,7 +140,9 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     assert meta["runs_trained"] == 12
 
     # an interrupted reproduction: one run killed half-way (checkpoint at 10 episodes, rows
-    # written after it), another after its last checkpoint but before its evaluation
+    # written after it), another after its last checkpoint but before its evaluation (the
+    # tiny runs of the off-policy learners never reach learning_starts; resuming in the middle
+    # of learning is test_resume_while_learning_equals_an_uninterrupted_run)
     ppo = out / "runs" / "paper-n3__private__ppo__seed0"
     dqn = out / "runs" / "paper-n5-a1__private__dqn__seed0"
     expected = {run: json.loads((run / "eval.json").read_text()) for run in (ppo, dqn)}
@@ -185,6 +189,45 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     assert "--topology cannot be used with RUN_DIR" in capsys.readouterr().err
     assert main(["render", str(run), "--episode", "7", "--out", str(tmp_path / "e7.png")]) == 2
     assert "saved after episodes: 10, 20" in capsys.readouterr().err
+
+
+def _metrics_without_wall_time(run):
+    with open(run / "metrics.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in rows]
+
+
+@pytest.mark.parametrize("algo", ["mad3pg", "dqn"])
+def test_resume_while_learning_equals_an_uninterrupted_run(tmp_path, algo):
+    """A run killed half-way (after its checkpoint at episode 10) and resumed ends exactly as
+    the same run uninterrupted, with updates before and after the checkpoint: networks,
+    optimisers, replay (small, so it wraps) and RNG all come back."""
+    config = config_from_options(
+        {
+            "algo": algo,
+            "episodes": 20,
+            "num_envs": 5,
+            "batch_size": 32,
+            "buffer_size": 800,
+            "learning_starts": 300,  # the first update in the first round of 500 transitions
+            "update_every": 50,
+            "checkpoint_every": 10,
+            "eval_every": 0,
+            "final_eval_episodes": 10,
+        }
+    )
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    train(config, whole)
+    train(config, resumed, stop_after_episodes=15)
+    train(None, resumed, resume=True)
+    rows = _metrics_without_wall_time(whole)
+    # by hand: 1000 transitions by episode 10, 2000 by 20; one update per 50 from the 300th:
+    # 1000 // 50 − 299 // 50 = 15 updates before the checkpoint, 35 at the end
+    assert [int(rows[e - 1]["updates"]) for e in (10, 20)] == [15, 35]
+    assert _metrics_without_wall_time(resumed) == rows
+    a, b = (json.loads((run / "eval.json").read_text()) for run in (whole, resumed))
+    assert a["episode_rewards"] == b["episode_rewards"]
+    assert a["tracking_reward"] == b["tracking_reward"]
 
 
 def test_run_state_refuses_a_folder_with_another_config(tmp_path):

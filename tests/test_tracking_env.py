@@ -301,3 +301,93 @@ def test_large_teams_step_and_too_large_batches_are_refused_with_sizes():
     assert not hasattr(TrackingEnv("chain-200", contacts=False), "_pairs")
     with pytest.raises(MemoryError, match=r"1000 trackers needs about .* GiB .*contacts=False"):
         TrackingEnv("chain-1000", num_envs=100_000)
+
+
+# A weighted N = 5 graph (rows are receivers): 0 ← 1 (0.5), 3 (2.0), 4 (1.5) and T (0.5);
+# 1 ← 2 (0.25); 2 ← 0 (3.0), 4 (0.75); 3 ← T (2.5); 4 ← 3 (1.2) and T (0.4).
+WEIGHTED_N5_A = [
+    [0, 0.5, 0, 2.0, 1.5],
+    [0, 0, 0.25, 0, 0],
+    [3.0, 0, 0, 0, 0.75],
+    [0, 0, 0, 0, 0],
+    [0, 0, 0, 1.2, 0],
+]
+WEIGHTED_N5_B = [0.5, 0, 0, 2.5, 0.4]
+# trackers 0..4, then the target (static: it keeps its position, and the velocity set here)
+WEIGHTED_N5_POS = [[0.0, 0.0], [1.0, 0.0], [0.0, -1.0], [1.0, 1.0], [-1.0, 0.5], [0.5, 2.0]]
+WEIGHTED_N5_VEL = [[0.2, 0.0], [0.0, -0.4], [0.1, 0.1], [-0.2, 0.0], [0.0, 0.0], [0.3, -0.1]]
+
+
+@pytest.mark.parametrize("readout", ["dense", "gathered"])
+def test_eq8_eq9_by_value_on_a_weighted_n5_graph(readout, monkeypatch):
+    """Eq. (8) and (9) with non-0/1 weights and up to three neighbours, against numbers worked
+    out by hand; the gathered readout is forced on the same N = 5 graph."""
+    from mad3pg.env import tracking
+
+    if readout == "gathered":
+        monkeypatch.setattr(tracking, "DENSE_READOUT_MAX_AGENTS", 0)
+    topology = Topology(WEIGHTED_N5_A, WEIGHTED_N5_B, name="weighted-n5")
+    env = TrackingEnv(
+        topology, contacts=False, target="static", reward_k=0.3, reward_m=0.2, reward="shared"
+    )
+    assert (env.readouts.step_map is None) == (readout == "gathered")
+    assert env.obs_sizes == (20, 8, 12, 8, 12) and env.obs_dim == 20
+    env.reset(seed=0)
+    env.pos[0] = torch.tensor(WEIGHTED_N5_POS)
+    env.vel[0] = torch.tensor(WEIGHTED_N5_VEL)
+    z8, z12 = [0.0] * 8, [0.0] * 12
+    expected = [
+        # o_0 = [p_0, v_0, 0.5·X̃_1, 2·X̃_3, 1.5·X̃_4, 0.5·X̃_T]
+        # X̃_1 = (1, 0, −0.2, −0.4), X̃_3 = (1, 1, −0.4, 0), X̃_4 = (−1, 0.5, −0.2, 0),
+        # X̃_T = (0.5, 2, 0.1, −0.1)
+        [0, 0, 0.2, 0, *(0.5, 0, -0.1, -0.2), *(2, 2, -0.8, 0), *(-1.5, 0.75, -0.3, 0)]
+        + [0.25, 1, 0.05, -0.05],
+        # o_1 = [p_1, v_1, 0.25·X̃_2], X̃_2 = (−1, −1, 0.1, 0.5)
+        [1, 0, 0, -0.4, -0.25, -0.25, 0.025, 0.125, *z12],
+        # o_2 = [p_2, v_2, 3·X̃_0, 0.75·X̃_4], X̃_0 = (0, 1, 0.1, −0.1), X̃_4 = (−1, 1.5, −0.1, −0.1)
+        [0, -1, 0.1, 0.1, 0, 3, 0.3, -0.3, -0.75, 1.125, -0.075, -0.075, *z8],
+        # o_3 = [p_3, v_3, 2.5·X̃_T], X̃_T = (−0.5, 1, 0.5, −0.1)
+        [1, 1, -0.2, 0, -1.25, 2.5, 1.25, -0.25, *z12],
+        # o_4 = [p_4, v_4, 1.2·X̃_3, 0.4·X̃_T], X̃_3 = (2, 0.5, −0.2, 0), X̃_T = (1.5, 1.5, 0.3, −0.1)
+        [-1, 0.5, 0, 0, 2.4, 0.6, -0.24, 0, 0.6, 0.6, 0.12, -0.04, *z8],
+    ]
+    obs = env.observe()[0]
+    for i in range(5):
+        assert obs[i].tolist() == pytest.approx(expected[i], abs=1e-6), i
+    # the replay's decode of the stored state gives the same numbers
+    replayed = env.observe_states(env.physical_state())[0]
+    for i in range(5):
+        assert replayed[i].tolist() == pytest.approx(expected[i], abs=1e-6), i
+
+    obs, rewards, _, _, info = env.step(torch.zeros(1, 5, 2))
+    # zero action, no contacts: v' = 0.75·v, p' = p + 0.075·v; the static target stays at
+    # (0.5, 2). p'_0 = (0.015, 0), p'_1 = (1, −0.03), p'_2 = (0.0075, −0.9925),
+    # p'_3 = (0.985, 1), p'_4 = (−1, 0.5). Squared distances:
+    # ‖p0−p1‖² = 0.971125, ‖p0−p3‖² = 1.9409, ‖p0−p4‖² = 1.280225, ‖p0−pT‖² = 4.235225,
+    # ‖p1−p2‖² = 1.9114625, ‖p2−p0‖² = 0.9851125, ‖p2−p4‖² = 3.2426125,
+    # ‖p3−pT‖² = 1.235225, ‖p4−p3‖² = 4.190225, ‖p4−pT‖² = 4.5
+    private = [
+        -0.3 * (0.5 * 0.971125 + 2 * 1.9409 + 1.5 * 1.280225) - 0.2 * 0.5 * 4.235225,  # −2.3098325
+        -0.3 * 0.25 * 1.9114625,  # −0.1433596875
+        -0.3 * (3 * 0.9851125 + 0.75 * 3.2426125),  # −1.6161890625
+        -0.2 * 2.5 * 1.235225,  # −0.6176125
+        -0.3 * 1.2 * 4.190225 - 0.2 * 0.4 * 4.5,  # −1.868481
+    ]
+    assert private == pytest.approx(
+        [-2.3098325, -0.1433596875, -1.6161890625, -0.6176125, -1.868481]
+    )
+    assert info["private_reward"][0].tolist() == pytest.approx(private, rel=1e-5)
+    assert rewards[0].tolist() == pytest.approx([-1.31109495] * 5, rel=1e-5)  # shared: the mean
+    distances = [4.235225**0.5, 4.3709**0.5, 9.1976125**0.5, 1.235225**0.5, 4.5**0.5]
+    assert info["distance"][0].tolist() == pytest.approx(distances, rel=1e-6)
+    after = [
+        [0.015, 0, 0.15, 0, *(0.4925, -0.015, -0.075, -0.15), *(1.94, 2, -0.6, 0)]
+        + [-1.5225, 0.75, -0.225, 0, *(0.2425, 1, 0.075, -0.05)],
+        [1, -0.03, 0, -0.3, *(-0.248125, -0.240625, 0.01875, 0.09375), *z12],
+        [0.0075, -0.9925, 0.075, 0.075, *(0.0225, 2.9775, 0.225, -0.225)]
+        + [-0.755625, 1.119375, -0.05625, -0.05625, *z8],
+        [0.985, 1, -0.15, 0, *(-1.2125, 2.5, 1.125, -0.25), *z12],
+        [-1, 0.5, 0, 0, *(2.382, 0.6, -0.18, 0), *(0.6, 0.6, 0.12, -0.04), *z8],
+    ]
+    for i in range(5):
+        assert obs[0, i].tolist() == pytest.approx(after[i], abs=1e-6), i

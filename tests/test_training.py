@@ -1,6 +1,7 @@
 """The training loop, run folders, checkpoints, resume, evaluation and the CLI around them."""
 
 import csv
+import dataclasses
 import json
 
 import pytest
@@ -208,3 +209,142 @@ def test_learning_beats_random_and_untrained_policies(tmp_path):
     # (measured with seed 0: -0.024 against -0.178 for the random policy)
     assert reward > 0.25 * random_reward, (reward, random_reward)
     assert reward > 0.25 * untrained_reward, (reward, untrained_reward)
+
+
+def paper_n3_private_rewards(pos: torch.Tensor) -> torch.Tensor:
+    """Eq. (9) on paper-n3 (0 ← T, 1 ← 0, 2 ← 1, unit weights, k = m = 0.1) by hand.
+    pos [..., 4, 2] (trackers 0-2, then the target) -> [..., 3]"""
+
+    def sq(a, b):
+        return (pos[..., a, :] - pos[..., b, :]).square().sum(dim=-1)
+
+    return torch.stack([-0.1 * sq(0, 3), -0.1 * sq(1, 0), -0.1 * sq(2, 1)], dim=-1)
+
+
+SCHEME_LEARNERS = {
+    "mad3pg": dict(batch_size=32, learning_starts=200, buffer_size=2000, update_every=50),
+    "dqn": dict(batch_size=32, learning_starts=200, buffer_size=2000, update_every=50),
+    "ppo": dict(epochs=1, minibatches=2),
+}
+
+
+@pytest.mark.parametrize("algo", list(SCHEME_LEARNERS))
+@pytest.mark.parametrize("scheme", ["shared", "private"])
+def test_reward_scheme_reaches_the_learner_while_metrics_and_evaluation_stay_private(
+    tmp_path, monkeypatch, algo, scheme
+):
+    """Eq. (9) Dec-POMDP: the learner (replay buffer, or PPO's rollouts) gets the team mean of
+    the private rewards in every agent's slot; metrics.csv, evaluations.csv and eval.json keep
+    each agent's private reward (SPEC §4). Every reward is recomputed by hand from the
+    positions of the transitions the learner was given."""
+    from mad3pg.algorithms.ppo import PPO
+    from mad3pg.buffers import ReplayBuffer
+
+    steps, copies = 50, 10
+    config = config_from_options(
+        {
+            "algo": algo,
+            "reward": scheme,
+            "episode_length": steps,
+            "episodes": 20,
+            "num_envs": copies,
+            "eval_every": 10,
+            "eval_episodes": 4,
+            "final_eval_episodes": 4,
+            "snapshot_every": 10,
+            "checkpoint_every": 0,
+            **SCHEME_LEARNERS[algo],
+        }
+    )
+    learned = []  # per round: (rewards [T, E, N], next positions [T, E, N+1, 2])
+    sampled = []  # rewards of the replay samples handed to update()
+    if algo == "ppo":
+        learn = PPO.learn
+
+        def spy_learn(self, rollout, generator):
+            own = rollout.next_obs[..., :2]  # [T, E, N, 2]: p_i, eq. (8)'s X_i
+            target = own[..., 0, :] + rollout.next_obs[..., 0, 4:6]  # p_0 + β_0·(p_T − p_0)
+            learned.append((rollout.rewards.clone(), torch.cat([own, target[..., None, :]], -2)))
+            return learn(self, rollout, generator)
+
+        monkeypatch.setattr(PPO, "learn", spy_learn)
+    else:
+        add, sample, added = ReplayBuffer.add, ReplayBuffer.sample, []
+
+        def spy_add(self, batch):
+            added.append((batch.rewards.clone(), batch.next_obs[..., :2].clone()))  # states
+            return add(self, batch)
+
+        def spy_sample(self, batch_size, generator):
+            batch = sample(self, batch_size, generator)
+            sampled.append(batch.rewards.clone())
+            return batch
+
+        monkeypatch.setattr(ReplayBuffer, "add", spy_add)
+        monkeypatch.setattr(ReplayBuffer, "sample", spy_sample)
+    run = train(config, tmp_path / "run", progress=False)
+    if algo != "ppo":
+        learned = [
+            tuple(torch.stack(field) for field in zip(*added[r * steps : (r + 1) * steps]))
+            for r in range(len(added) // steps)
+        ]
+        assert sampled and all((s == s[:, :1]).all() for s in sampled) == (scheme == "shared")
+    assert len(learned) == 2  # two rounds of 10 episodes
+    metrics = rows(run / "metrics.csv")
+    for r, (rewards, pos) in enumerate(learned):
+        private = paper_n3_private_rewards(pos.double())  # [T, E, 3]
+        expected = private.mean(dim=-1, keepdim=True).expand_as(private)
+        if scheme == "private":
+            expected = private
+        torch.testing.assert_close(rewards.double(), expected, rtol=1e-5, atol=1e-7)
+        for e in range(copies):
+            row = metrics[r * copies + e]
+            per_agent = [float(row[f"reward_agent_{i}"]) for i in range(3)]
+            assert per_agent == pytest.approx(private[:, e].mean(dim=0).tolist(), rel=1e-5)
+            assert len(set(per_agent)) == 3  # the agents' own rewards, not the team's
+    # evaluations: those of the same policies under private rewards, number for number
+    private_env = dataclasses.replace(config.env, reward="private")
+
+    def private_evaluation(episode, episodes):
+        policy = load_policy(run, episode=episode)
+        return evaluate_policy(policy, config.graph, private_env, episodes, config.eval_seed)
+
+    periodic = rows(run / "evaluations.csv")
+    assert [int(r["episode"]) for r in periodic] == [10, 20]
+    for row in periodic:
+        expected = private_evaluation(int(row["episode"]), 4)
+        assert float(row["tracking_reward"]) == expected["tracking_reward"]
+        assert float(row["episode_reward_var"]) == expected["episode_reward_var"]
+    final = json.loads((run / "eval.json").read_text())
+    expected = private_evaluation(20, 4)
+    assert final["reward_scheme"] == scheme
+    assert final["per_agent"] == expected["per_agent"]
+    assert final["episode_rewards"] == expected["episode_rewards"]
+    assert len({a["tracking_reward"] for a in final["per_agent"]}) == 3
+
+
+@pytest.mark.parametrize("algo", ["mad3pg", "dqn"])
+def test_resume_after_the_replay_buffer_wrapped_gives_the_uninterrupted_run(tmp_path, algo):
+    """A replay of 777 transitions, 500 written per round of 10 × 50 steps: at the checkpoint
+    (episode 20, 1000 transitions) it has wrapped and its write position is mid-buffer
+    (1000 − 777 = 223); the resumed run must still be the uninterrupted one, bit for bit."""
+    config = tiny(algo=algo, episode_length=50, buffer_size=777, learning_starts=300)
+    whole = train(config, tmp_path / "whole", progress=False)
+    part = train(config, tmp_path / "part", progress=False, stop_after_episodes=30)
+    buffer = torch.load(part / "checkpoint.pt")["buffer"]
+    assert torch.load(part / "checkpoint.pt")["episode"] == 20
+    assert (buffer["size"], buffer["position"]) == (777, 1000 - 777)
+    assert len(rows(part / "metrics.csv")) == 30
+    train(None, part, resume=True, progress=False)
+    assert rows(part / "metrics.csv") == rows(whole / "metrics.csv")
+    assert rows(part / "evaluations.csv") == rows(whole / "evaluations.csv")
+    assert (part / "evaluations.jsonl").read_text() == (whole / "evaluations.jsonl").read_text()
+    done, expected = (json.loads((run / "eval.json").read_text()) for run in (part, whole))
+    done.pop("wall_seconds"), expected.pop("wall_seconds")
+    assert done == expected
+    # and the final replays are the same transitions in the same slots
+    replays = [torch.load(run / "checkpoint.pt")["buffer"] for run in (part, whole)]
+    assert replays[0].keys() == replays[1].keys()
+    for key in replays[0]:
+        value, other = replays[0][key], replays[1][key]
+        assert torch.equal(value, other) if torch.is_tensor(value) else value == other, key

@@ -55,11 +55,9 @@ class ReplayBuffer:
         self.capacity = capacity
         self.device = torch.device(device)
         self.decode = decode
-        action_bytes = torch.empty(0, dtype=action_dtype).element_size()
-        self.bytes_per_transition = (
-            4 * 2 * math.prod(obs_shape) + action_bytes * num_agents * math.prod(action_shape)
-            + 4 * num_agents + 2
-        )  # fmt: skip
+        self.bytes_per_transition = self.transition_bytes(
+            num_agents, obs_shape, action_shape, action_dtype
+        )
         _check_fits(capacity, self.bytes_per_transition, self.device)
 
         def storage(*shape: int, dtype=torch.float32) -> torch.Tensor:
@@ -78,6 +76,20 @@ class ReplayBuffer:
 
     def __len__(self) -> int:
         return self.size
+
+    @staticmethod
+    def transition_bytes(
+        num_agents: int,
+        obs_shape: tuple[int, ...],
+        action_shape: tuple[int, ...],
+        action_dtype: torch.dtype,
+    ) -> int:
+        """Bytes one stored transition takes: obs and next obs, actions, rewards, two flags."""
+        action_bytes = torch.empty(0, dtype=action_dtype).element_size()
+        return (
+            4 * 2 * math.prod(obs_shape) + action_bytes * num_agents * math.prod(action_shape)
+            + 4 * num_agents + 2
+        )  # fmt: skip
 
     def add(self, batch: Transitions) -> None:
         """Append B transitions (B ≤ capacity), wrapping around at the end."""

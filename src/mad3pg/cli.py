@@ -17,7 +17,8 @@ import torch
 
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import ACTION_MODES, TrackingEnv
-from mad3pg.topology import TopologyError
+from mad3pg.files import FolderLock, atomic_write_text
+from mad3pg.options import check_device
 
 # options of the config dataclasses that the train command does not expose as flags
 _HIDDEN_OPTIONS = {"actions"}  # the algorithm decides the action mode
@@ -168,6 +169,8 @@ def _train(args: argparse.Namespace) -> int:
     from mad3pg.training.config import config_from_options
 
     if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be a positive integer, got {args.threads}")
         torch.set_num_threads(args.threads)
     options = _config_options(args)
     if args.resume:
@@ -211,7 +214,6 @@ _COMMANDS = ("render", "train", "evaluate", "reproduce", "plot")
 def _reproduce(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.grid import PRESETS, TABLES, grid
     from mad3pg.reproduce.report import write_report
-    from mad3pg.reproduce.runner import machine_description, run_grid
 
     tables = TABLES if args.which == "all" else (args.which,)
     if args.preset is not None:
@@ -241,9 +243,20 @@ def _reproduce(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--episodes ({episodes}) must be a multiple of --num-envs ({args.num_envs})"
         )
+    check_device(args.device)
     specs = grid(tables, seeds, rewards, graphs, table4_methods)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out):
+        _run_reproduction(args, specs, out, tables, seeds, episodes, budget)
+    report = write_report(out)
+    print(f"wrote {report}")
+    return 0
+
+
+def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -> None:
+    from mad3pg.reproduce.runner import machine_description, run_grid
+
     meta_path = out / "reproduction.json"
     history = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
     started = time.perf_counter()
@@ -268,10 +281,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             "wall_seconds": round(time.perf_counter() - started, 1),
         }
     )
-    meta_path.write_text(json.dumps({"invocations": history}, indent=2) + "\n")
-    report = write_report(out)
-    print(f"wrote {report}")
-    return 0
+    atomic_write_text(meta_path, json.dumps({"invocations": history}, indent=2) + "\n")
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -445,7 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.command_line = " ".join(["mad3pg", *argv])
     try:
         return args.handler(args)
-    except (ValueError, TopologyError, FileNotFoundError, MemoryError) as error:
+    except (ValueError, OSError, MemoryError) as error:  # TopologyError, RunFileError too
         print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
         return 2
 

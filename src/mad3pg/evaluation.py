@@ -34,6 +34,8 @@ def evaluate_policy(
     distance to the target after the last step, averaged), ``per_agent``, the settings, and
     ``episode_rewards`` (each episode's tracking reward, for statistics tools).
     """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"evaluation episodes must be a positive integer, got {episodes!r}")
     env = TrackingEnv(topology, num_envs=episodes, device=device, config=env_config)
     obs = env.reset(seed=seed)
     reward_sum = torch.zeros(episodes, env.num_agents, device=env.device)  # [E, N]

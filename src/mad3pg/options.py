@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 
 
@@ -19,6 +20,15 @@ def require_integers(config: object, names: Iterable[str], minimum: int = 1) -> 
         value = getattr(config, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise ValueError(f"option {name} must be a {kind} integer, got {value!r}")
+
+
+def require_batch_fits(config: object) -> None:
+    """Off-policy learners: a minibatch is drawn from the replay, so it cannot be larger."""
+    if config.batch_size > config.buffer_size:
+        raise ValueError(
+            f"option batch_size ({config.batch_size}) must not exceed buffer_size "
+            f"({config.buffer_size}): minibatches are drawn from the replay buffer"
+        )
 
 
 def require_positive(config: object, names: Iterable[str]) -> None:
@@ -52,3 +62,57 @@ def require_positive_or_none(config: object, names: Iterable[str]) -> None:
         value = getattr(config, name)
         if value is not None and value < 1:
             raise ValueError(f"option {name} must be positive or None, got {value!r}")
+
+
+# Bound on every float option: far above any sensible value, far below float32's overflow, so
+# that an option like 1e300 is refused here rather than turning into inf or NaN mid-run.
+FLOAT_OPTION_BOUND = 1e12
+_KINDS = {
+    "int": (int,),
+    "float": (int, float),
+    "str": (str,),
+    "bool": (bool,),
+}
+
+
+def require_field_types(config: object) -> None:
+    """Each field of a config dataclass holds its annotated type (``int``, ``float``, ``str``,
+    ``bool``, or one of them ``| None``), and each float is finite and within
+    ``FLOAT_OPTION_BOUND``: configs also come from JSON files and command lines."""
+    for field in dataclasses.fields(config):
+        kinds = [kind.strip() for kind in str(field.type).split("|")]
+        if not set(kinds) <= {*_KINDS, "None"}:
+            continue  # nested configs and graphs are checked by their own classes
+        value = getattr(config, field.name)
+        if value is None and "None" in kinds:
+            continue
+        allowed = tuple(t for kind in kinds if kind != "None" for t in _KINDS[kind])
+        if isinstance(value, bool) != (bool in allowed) or not isinstance(value, allowed):
+            raise ValueError(f"option {field.name} must be {' or '.join(kinds)}, got {value!r}")
+        if isinstance(value, float) and not abs(value) <= FLOAT_OPTION_BOUND:
+            raise ValueError(
+                f"option {field.name} must be a finite number of magnitude at most "
+                f"{FLOAT_OPTION_BOUND:g}, got {value!r}"
+            )
+
+
+def check_device(name: str) -> None:
+    """Refuse a torch device that this machine does not have, before anything is written."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"unknown device {name!r}; use cpu, cuda or cuda:K") from None
+    if device.type == "cpu":
+        return
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(f"device {name!r}: no CUDA GPU is available on this machine")
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"device {name!r}: this machine has {count} CUDA GPU(s)")
+        return
+    if device.type == "mps" and torch.backends.mps.is_available():
+        return
+    raise ValueError(f"device {name!r} is not available on this machine")

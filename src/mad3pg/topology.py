@@ -16,6 +16,9 @@ from pathlib import Path
 
 import torch
 
+# Weights scale eq. (8)'s readouts in float32: far below overflow, far above any sensible graph.
+MAX_WEIGHT = 1e6
+
 
 class TopologyError(ValueError):
     """A graph that breaks one of the validity rules of SPEC §2."""
@@ -67,6 +70,8 @@ class Topology:
             data = json.loads(path.read_text())
         except FileNotFoundError:
             raise TopologyError(f"topology file {str(path)!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as error:  # a folder, unreadable, not text
+            raise TopologyError(f"topology file {str(path)!r} cannot be read: {error}") from None
         except json.JSONDecodeError as error:
             raise TopologyError(f"topology file {str(path)!r} is not valid JSON: {error}") from None
         if not isinstance(data, dict) or "A" not in data or "B" not in data:
@@ -92,9 +97,10 @@ def _validated(A: object, B: object) -> tuple[tuple[tuple[float, ...], ...], tup
         raise TopologyError(f"B must have N = {n} entries, one per tracker; got {len(weights)}")
     for i, row in enumerate(rows):
         for j, weight in enumerate(row):
-            if not math.isfinite(weight):
+            if not abs(weight) <= MAX_WEIGHT:
                 raise TopologyError(
-                    f"A[{i}][{j}] = {weight}: link weights must be finite (agent {i})"
+                    f"A[{i}][{j}] = {weight}: link weights must be finite and at most "
+                    f"{MAX_WEIGHT:g} (agent {i})"
                 )
             if weight < 0:
                 raise TopologyError(
@@ -106,10 +112,10 @@ def _validated(A: object, B: object) -> tuple[tuple[tuple[float, ...], ...], tup
                 f"(agent {i} cannot link to itself)"
             )
     for i, weight in enumerate(weights):
-        if not math.isfinite(weight) or weight < 0:
+        if not 0 <= weight <= MAX_WEIGHT:
             raise TopologyError(
-                f"B[{i}] = {weight}: target-link weights must be finite and non-negative "
-                f"(agent {i})"
+                f"B[{i}] = {weight}: target-link weights must be finite, non-negative and at "
+                f"most {MAX_WEIGHT:g} (agent {i})"
             )
     if not any(weight > 0 for weight in weights):
         raise TopologyError(

@@ -24,7 +24,7 @@ import torch
 
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
-from mad3pg.options import require_non_negative
+from mad3pg.options import require_field_types, require_non_negative
 from mad3pg.topology import Topology
 
 
@@ -38,6 +38,7 @@ class ConsensusConfig:
     """K_d, the gain on the weighted relative velocities."""
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_non_negative(self, ("gain_p", "gain_d"))
 
 

@@ -33,7 +33,9 @@ from mad3pg.networks import (
     prefix_mask,
 )
 from mad3pg.options import (
+    require_batch_fits,
     require_choice,
+    require_field_types,
     require_integers,
     require_non_negative,
     require_positive,
@@ -94,10 +96,12 @@ class DDPGConfig:
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_choice(self, "other_actions", OTHER_ACTIONS)
         require_choice(self, "grad_clip_scope", CLIP_SCOPES)
         require_choice(self, "init", INITS)
         require_integers(self, ("batch_size", "buffer_size", "hidden", "update_every"))
+        require_batch_fits(self)
         require_positive(self, ("lr_actor", "lr_critic", "grad_clip"))
         require_unit_interval(self, ("gamma",))
         require_rate(self, ("tau",))

@@ -18,6 +18,8 @@ from mad3pg.buffers import Transitions
 from mad3pg.env.tracking import DISCRETE_MOVES
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
 from mad3pg.options import (
+    require_batch_fits,
+    require_field_types,
     require_integers,
     require_non_negative,
     require_positive,
@@ -67,7 +69,9 @@ class DQNConfig:
     """Fraction of the training episodes over which ε decays linearly."""
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_integers(self, ("batch_size", "buffer_size", "hidden", "update_every"))
+        require_batch_fits(self)
         require_integers(self, ("target_update_every",), minimum=0)
         require_positive(self, ("lr", "grad_clip"))
         require_non_negative(self, ("epsilon_fraction",))

@@ -21,6 +21,7 @@ import torch
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
 from mad3pg.options import (
+    require_field_types,
     require_integers,
     require_non_negative,
     require_positive,
@@ -64,6 +65,7 @@ class PPOConfig:
     """Initial log σ of every action dimension (σ = 1)."""
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_integers(self, ("epochs", "minibatches", "hidden"))
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))

@@ -13,9 +13,12 @@ operation overflows on any device.
 
 from __future__ import annotations
 
+import operator
+
 import torch
 
 MASK32 = 0xFFFFFFFF
+SEED_LIMIT = 2**64
 _MUL1 = 0x21F0AAAD  # the "lowbias32" constants of C. Wellons' hash-prospector
 _MUL2 = 0x735A2D97
 _GOLDEN = 0x9E3779B9
@@ -43,12 +46,30 @@ def mix32_int(x: int) -> int:
             return mix32(folded)
 
 
+def hash32(x: int) -> int:
+    """A 32-bit hash of a non-negative int below 2**64: ``mix32`` below 2**32, and above it
+    a chain over both words, so that no seed is a shifted or folded copy of another (the
+    fold of ``mix32_int`` maps 2**32 to 1)."""
+    low, high = x & MASK32, x >> 32
+    return mix32(low) if high == 0 else mix32(mix32(low) ^ mix32(high ^ _GOLDEN))
+
+
+def as_seed(seed: object) -> int:
+    """A seed as a Python int in [0, 2**64) (numpy and other integer types accepted)."""
+    if isinstance(seed, bool):
+        raise ValueError(f"seeds must be integers in [0, 2**64), got {seed!r}")
+    try:
+        value = operator.index(seed)
+    except TypeError:
+        raise ValueError(f"seeds must be integers in [0, 2**64), got {seed!r}") from None
+    if not 0 <= value < SEED_LIMIT:
+        raise ValueError(f"seeds must be integers in [0, 2**64), got {value}")
+    return value
+
+
 def seed_keys(seeds: list[int], device: torch.device | str = "cpu") -> torch.Tensor:
-    """One 32-bit key per copy from non-negative integer seeds.  # [E] int64"""
-    for seed in seeds:
-        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {seed!r}")
-    return torch.tensor([mix32_int(mix32_int(s) ^ _GOLDEN) for s in seeds], device=device)
+    """One 32-bit key per copy from integer seeds in [0, 2**64).  # [E] int64"""
+    return torch.tensor([mix32_int(hash32(as_seed(s)) ^ _GOLDEN) for s in seeds], device=device)
 
 
 def fold_in(keys: torch.Tensor, data: int | torch.Tensor) -> torch.Tensor:

@@ -13,18 +13,25 @@ element-wise ops on it run at full speed. On [E, N+1, 4] the same slices have in
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import secrets
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from mad3pg.env import physics
-from mad3pg.env.rng import StreamRNG, fold_in, seed_keys
+from mad3pg.env.rng import StreamRNG, as_seed, fold_in, seed_keys
 from mad3pg.env.target import TARGET_MOTIONS, TargetParams
 from mad3pg.memory import available_memory
-from mad3pg.options import require_choice, require_integers, require_non_negative, require_positive
+from mad3pg.options import (
+    require_choice,
+    require_field_types,
+    require_integers,
+    require_non_negative,
+    require_positive,
+)
 from mad3pg.topology import Topology, resolve_topology
 
 REWARD_SCHEMES = ("private", "shared")
@@ -83,6 +90,7 @@ class TrackingConfig:
     """``sine``: sway period in seconds."""
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_choice(self, "reward", REWARD_SCHEMES)
         require_choice(self, "actions", ACTION_MODES)
         require_choice(self, "target", TARGET_MOTIONS)
@@ -300,11 +308,17 @@ def _gathered_readouts(state: torch.Tensor, readouts: Readouts):
     return obs, rewards, distance
 
 
+def step_memory_bytes(num_agents: int, num_envs: int, contacts: bool) -> int:
+    """Bytes of a step's largest tensors: the pair tensors of the contacts (a few
+    ``[P, 2, E]``) and the slot tensors of eq. (8)."""
+    num_pairs = num_agents * (num_agents - 1) // 2 if contacts else 0
+    return 4 * num_envs * (4 * 2 * num_pairs + 3 * 4 * num_agents * (num_agents + 1))
+
+
 def _check_step_memory(num_agents: int, num_pairs: int, num_envs: int) -> None:
     """Refuse, with the numbers, a batch whose step would not fit in memory (instead of an
-    allocator traceback mid-step). A step's largest tensors are the pair tensors of the
-    contacts (a few ``[P, 2, E]``) and the slot tensors of eq. (8)."""
-    needed = 4 * num_envs * (4 * 2 * num_pairs + 3 * 4 * num_agents * (num_agents + 1))
+    allocator traceback mid-step)."""
+    needed = step_memory_bytes(num_agents, num_envs, num_pairs > 0)
     available = available_memory()
     if available is not None and needed > available:
         raise MemoryError(
@@ -469,8 +483,10 @@ class TrackingEnv:
     # -- helpers -----------------------------------------------------------------------
     def _keys_for(self, seed: int | Sequence[int]) -> torch.Tensor:
         """Per-copy keys: (seed, e) for an int seed, (seed[e], 0) for a sequence."""
-        if isinstance(seed, int) and not isinstance(seed, bool):
-            seeds, copies = [seed] * self.num_envs, range(self.num_envs)
+        if isinstance(seed, numbers.Integral):
+            seeds, copies = [as_seed(seed)] * self.num_envs, range(self.num_envs)
+        elif isinstance(seed, (str, bytes)) or not isinstance(seed, Iterable):
+            raise ValueError(f"reset's seed must be an integer or one per copy, got {seed!r}")
         else:
             seeds, copies = list(seed), [0] * self.num_envs
             if len(seeds) != self.num_envs:
@@ -489,12 +505,15 @@ class TrackingEnv:
                     f"discrete actions must have shape {self.action_shape}, "
                     f"got {tuple(actions.shape)}"
                 )
-            if actions.is_floating_point() or actions.dtype == torch.bool:
+            if actions.is_floating_point() or actions.is_complex() or actions.dtype == torch.bool:
                 raise ValueError(f"discrete actions must be integers, got {actions.dtype}")
             if bool(((actions < 0) | (actions >= len(DISCRETE_MOVES))).any()):
                 raise ValueError("discrete actions must lie in 0..4 (stay, +x, −x, +y, −y)")
             return self._moves[actions]
-        actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        actions = torch.as_tensor(actions, device=self.device)
+        if actions.is_complex() or actions.dtype == torch.bool:
+            raise ValueError(f"continuous actions must be real numbers, got {actions.dtype}")
+        actions = actions.to(torch.float32)
         if tuple(actions.shape) != self.action_shape:
             raise ValueError(
                 f"continuous actions must have shape {self.action_shape}, "

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from mad3pg.files import read_json_lines, read_rows
+
 
 @dataclass(frozen=True)
 class Run:
@@ -127,15 +129,21 @@ def table4(runs: list[Run], methods, graphs) -> dict:
 def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """The run's training reward (``reward_mean`` of metrics.csv) averaged in ``bins`` equal
     stretches of episodes: (last episode of each stretch, mean reward in it)."""
-    with open(run.path / "metrics.csv", newline="") as file:
-        rows = list(csv.DictReader(file))
-    episodes = np.array([int(r["episode"]) for r in rows])
-    rewards = np.array([float(r["reward_mean"]) for r in rows])
+    path = run.path / "metrics.csv"
+    rows = read_rows(path)
+    column = _header(path).index("reward_mean")
+    episodes = np.array([int(r[0]) for r in rows])
+    rewards = np.array([float(r[column]) for r in rows])
     groups = np.array_split(np.arange(len(rows)), min(bins, len(rows)))
     return (
         np.array([episodes[g[-1]] for g in groups]),
         np.array([rewards[g].mean() for g in groups]),
     )
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as file:
+        return next(csv.reader(file))
 
 
 def _short(values: list[float]) -> list[float]:
@@ -154,8 +162,7 @@ def marl_eval_json(runs: list[Run]) -> dict:
         entry = {}
         periodic = run.path / "evaluations.jsonl"
         if periodic.exists():
-            for k, line in enumerate(periodic.read_text().splitlines()):
-                record = json.loads(line)
+            for k, record in enumerate(read_json_lines(periodic)):
                 entry[f"step_{k}"] = {
                     "step_count": record["transitions"],
                     "tracking_reward": _short(record["episode_rewards"]),

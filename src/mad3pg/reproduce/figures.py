@@ -15,6 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from mad3pg.env.render import draw_world
+from mad3pg.files import atomic_write_with
 from mad3pg.reproduce.aggregate import Run, learning_curve, select
 from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
 from mad3pg.topology import Topology
@@ -45,7 +46,7 @@ def _figure(width: float, height: float) -> Figure:
 
 def _save(figure: Figure, path: Path) -> Path:
     figure.tight_layout()
-    figure.savefig(path)
+    atomic_write_with(path, lambda file: figure.savefig(file, format=path.suffix[1:]))
     return path
 
 

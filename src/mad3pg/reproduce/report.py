@@ -5,11 +5,11 @@ folders in ``DIR/runs`` (and ``DIR/reproduction.json``, the budget and machine, 
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
 
+from mad3pg.files import FolderLock, atomic_write_text, csv_text, refuse_symlink
 from mad3pg.reproduce.aggregate import Run, Summary, marl_eval_json, read_runs, table3, table4
 from mad3pg.reproduce.figures import (
     FIGURES,
@@ -87,10 +87,7 @@ def _table4_markdown(table: dict, graphs: list[str]) -> list[str]:
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
-    with open(path, "w", newline="") as file:
-        writer = csv.writer(file)
-        writer.writerow(header)
-        writer.writerows(rows)
+    atomic_write_text(path, csv_text([header, *rows]))
 
 
 def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> None:
@@ -167,12 +164,13 @@ def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list
         "table4": {m: {g: cell_json(t4[m][g]) for g in graphs} for m in ROWS},
         "paper": {"table3": PAPER_TABLE3, "table4": PAPER_TABLE4},
     }
-    (out / "tables.json").write_text(json.dumps(tables, indent=2) + "\n")
+    atomic_write_text(out / "tables.json", json.dumps(tables, indent=2) + "\n")
 
 
 def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list[Path]:
     """Every figure the runs allow; returns the files written."""
     figures = out / "figures"
+    refuse_symlink(figures)
     figures.mkdir(exist_ok=True)
     written = []
     if rewards:
@@ -198,14 +196,22 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
 
 
 def write_report(out: str | Path) -> Path:
-    """Aggregate ``out/runs`` into ``out/report.md`` and its tables and figures."""
+    """Aggregate ``out/runs`` into ``out/report.md`` and its tables and figures, holding the
+    folder's lock (one writer at a time)."""
     out = Path(out)
+    if not out.is_dir():
+        raise ValueError(f"{out} is not a reproduction folder (it holds runs/)")
+    with FolderLock(out):
+        return _write_report(out)
+
+
+def _write_report(out: Path) -> Path:
     runs = read_runs(out)
     if not runs:
         raise ValueError(f"{out} holds no finished runs (no {out}/runs/*/eval.json)")
     t3, rewards, t4, graphs = build_tables(runs)
     write_tables(out, t3, rewards, t4, graphs)
-    (out / "marl_eval.json").write_text(json.dumps(marl_eval_json(runs)) + "\n")
+    atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval_json(runs)) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
     meta_path = out / "reproduction.json"
     invocations = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
@@ -258,5 +264,5 @@ def write_report(out: str | Path) -> Path:
         "",
     ]
     report = out / "report.md"
-    report.write_text("\n".join(lines))
+    atomic_write_text(report, "\n".join(lines))
     return report

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import torch
 
+from mad3pg.files import atomic_write_text
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, train
 from mad3pg.training.config import config_from_options
-from mad3pg.training.loop import atomic_write_text
 
 # rough relative cost per agent of a run, to start the longest runs first
 RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}

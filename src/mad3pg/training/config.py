@@ -14,8 +14,11 @@ from pathlib import Path
 
 from mad3pg.algorithms.registry import ALGORITHMS, PAPER_HPARAMS, Algorithm, get_algorithm
 from mad3pg.env.tracking import TrackingConfig
-from mad3pg.options import require_integers
+from mad3pg.files import atomic_write_text, json_text
+from mad3pg.options import require_field_types, require_integers
 from mad3pg.topology import Topology, resolve_topology
+
+SEED_LIMIT = 2**64  # torch.Generator.manual_seed takes seeds below this
 
 
 @dataclass(frozen=True)
@@ -31,13 +34,14 @@ class TrainConfig:
     episodes: int = 25_000
     """Training episodes (paper: 25,000), summed over all parallel copies."""
     seed: int = 0
-    """Drives everything: initial weights, exploration noise, replay sampling, episode starts."""
+    """Drives everything: initial weights, exploration noise, replay sampling, episode starts;
+    0 ≤ seed < 2**64 (torch's seed range)."""
     num_envs: int | None = None
     """Parallel environment copies E; episodes must be a multiple of it. None: the algorithm's
-    default, 250 for MAD3PG, MADDPG and DDPG (as good as 50 or better, and faster:
-    results/ddpg_settings.md), 50 for the others. The DDPG family's update schedule counts
-    transitions, so E changes how often the policy that collects data changes, not the
-    number of updates; PPO's rollout is E episodes."""
+    default capped at ``episodes``: 250 for MAD3PG, MADDPG and DDPG (as good as 50 or better,
+    and faster: results/ddpg_settings.md), 50 for the others. The DDPG family's update
+    schedule counts transitions, so E changes how often the policy that collects data
+    changes, not the number of updates; PPO's rollout is E episodes."""
     device: str = "cpu"
     """Torch device of the envs, the networks and the replay buffer (``cpu``, ``cuda``...)."""
     eval_every: int = 1000
@@ -47,7 +51,7 @@ class TrainConfig:
     final_eval_episodes: int = 1000
     """Episodes of the final evaluation written to ``eval.json`` (paper: 1000)."""
     eval_seed: int = 1_000_000
-    """Evaluation episode e starts from the env seeded with (eval_seed, e)."""
+    """Evaluation episode e starts from the env seeded with (eval_seed, e); below 2**64."""
     checkpoint_every: int = 5000
     """Full checkpoint (networks, optimisers, replay, RNG) every this many episodes."""
     snapshot_every: int = 1000
@@ -59,14 +63,16 @@ class TrainConfig:
     """The algorithm's hyperparameters (its config class); None: its defaults."""
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         algorithm = get_algorithm(self.algo)
         # None stands for "the algorithm's defaults"; fill them in so the config is complete
         if self.env is None:
             object.__setattr__(self, "env", TrackingConfig(actions=algorithm.actions))
         if self.learner is None:
             object.__setattr__(self, "learner", algorithm.config_class())
-        if self.num_envs is None:
-            object.__setattr__(self, "num_envs", algorithm.num_envs)
+        if self.num_envs is None and isinstance(self.episodes, int):
+            # a user who did not choose E gets a valid one for a short run too
+            object.__setattr__(self, "num_envs", default_num_envs(algorithm, self.episodes))
         if not isinstance(self.learner, algorithm.config_class):
             raise ValueError(
                 f"{self.algo} takes a {algorithm.config_class.__name__} as learner, "
@@ -78,11 +84,11 @@ class TrainConfig:
             ("seed", "eval_seed", "eval_every", "checkpoint_every", "snapshot_every"),
             minimum=0,
         )
+        for name in ("seed", "eval_seed"):
+            if getattr(self, name) >= SEED_LIMIT:
+                raise ValueError(f"option {name} must be below 2**64, got {getattr(self, name)}")
         if self.episodes % self.num_envs:
-            raise ValueError(
-                f"option episodes ({self.episodes}) must be a multiple of num_envs "
-                f"({self.num_envs}): every copy runs the same number of episodes"
-            )
+            raise ValueError(_divisibility_message(self.episodes, self.num_envs))
         if self.env.actions != algorithm.actions:
             raise ValueError(
                 f"{self.algo} acts in the {algorithm.actions} action mode, "
@@ -95,11 +101,12 @@ class TrainConfig:
                 f"option minibatches ({minibatches}) must leave at least 2 transitions per "
                 f"minibatch of a rollout of num_envs × episode_length = {rollout}"
             )
-        resolve_topology(self.topology)  # refuse a bad graph before anything is written
+        # read once: the run keeps this graph even if its JSON file changes or goes away
+        object.__setattr__(self, "_graph", resolve_topology(self.topology))
 
     @property
     def graph(self) -> Topology:
-        return resolve_topology(self.topology)
+        return self._graph
 
     @property
     def algorithm(self) -> Algorithm:
@@ -120,22 +127,67 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> TrainConfig:
+        """The config of a ``to_dict`` layout, checked: every key known, every run key present,
+        each value of its type (an empty or foreign JSON must not run on defaults)."""
+        _require_keys(data, {f.name for f in dataclasses.fields(cls)}, "the config", all_=True)
         data = dict(data)
-        graph = data.get("topology")
+        graph = data["topology"]
         if isinstance(graph, dict):
-            data["topology"] = Topology(graph["A"], graph["B"], name=graph.get("name", "custom"))
-        data["env"] = TrackingConfig(**data.get("env", {}))
-        learner_class = get_algorithm(data.get("algo", cls.algo)).config_class
-        saved = getattr(learner_class, "LEGACY_DEFAULTS", {}) | (data.get("learner") or {})
-        data["learner"] = learner_class(**saved)
+            _require_keys(graph, {"A", "B", "name"}, "topology", required={"A", "B"})
+            data["topology"] = Topology(graph["A"], graph["B"], name=str(graph.get("name")))
+        elif not isinstance(graph, str):
+            raise ValueError(f"topology must be a graph object or a name, got {graph!r}")
+        env = data["env"]
+        _require_keys(env, {f.name for f in dataclasses.fields(TrackingConfig)}, "env")
+        data["env"] = TrackingConfig(**env)
+        if not isinstance(data["algo"], str):
+            raise ValueError(f"algo must be a name, got {data['algo']!r}")
+        learner_class = get_algorithm(data["algo"]).config_class
+        learner = data["learner"]
+        _require_keys(learner, {f.name for f in dataclasses.fields(learner_class)}, "learner")
+        data["learner"] = learner_class(**(getattr(learner_class, "LEGACY_DEFAULTS", {}) | learner))
         return cls(**data)
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        atomic_write_text(path, json_text(self.to_dict(), str(path)))
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """``from_dict`` of a ``config.json``; any fault is reported with the file's name."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except ValueError as error:  # JSON errors and TopologyError are ValueErrors too
+            raise ValueError(f"{path}: {error}") from None
+
+
+def _require_keys(
+    data: object, known: set[str], what: str, required: set[str] = frozenset(), all_=False
+) -> None:
+    if not isinstance(data, dict):
+        raise ValueError(f"{what} must be a JSON object, got {type(data).__name__}: {data!r}")
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{what} has unknown keys: {', '.join(unknown)}")
+    missing = sorted((known if all_ else required) - set(data))
+    if missing:
+        raise ValueError(f"{what} lacks the keys: {', '.join(missing)}")
+
+
+def default_num_envs(algorithm: Algorithm, episodes: int) -> int:
+    """E when none is chosen: the algorithm's default, capped at the run's episodes."""
+    return max(1, min(algorithm.num_envs, episodes))
+
+
+def _divisibility_message(episodes: int, num_envs: int) -> str:
+    lower = max(d for d in range(1, num_envs + 1) if episodes % d == 0)
+    upper = next((d for d in range(num_envs + 1, episodes + 1) if episodes % d == 0), None)
+    copies = f"num_envs {lower}" + (f" or {upper}" if upper else "")
+    below = episodes - episodes % num_envs
+    runs = f"episodes {below} or {below + num_envs}" if below else f"episodes {num_envs}"
+    return (
+        f"option episodes ({episodes}) must be a multiple of num_envs ({num_envs}): every copy "
+        f"runs the same number of episodes; the nearest valid values are {copies}, or {runs}"
+    )
 
 
 def learner_option_owners() -> dict[str, list[str]]:
@@ -179,8 +231,10 @@ def config_from_options(
             known = sorted(run_fields | env_fields | set(learner_owners))
             raise ValueError(f"unknown option {name!r}; the options are: {', '.join(known)}")
     same = algorithm.name == base.algo
-    if not same and "num_envs" not in options and base.num_envs == base.algorithm.num_envs:
-        groups["run"]["num_envs"] = None  # base had its algorithm's default E: take the new one's
+    if "num_envs" not in options and base.num_envs == default_num_envs(
+        base.algorithm, base.episodes
+    ):
+        groups["run"]["num_envs"] = None  # base had the default E: recompute it for the new run
     learner = base.learner if same else algorithm.config_class()
     env = base.env if same else dataclasses.replace(base.env, actions=algorithm.actions)
     if paper_hparams:

@@ -8,16 +8,21 @@ A run folder holds:
 - ``metrics.csv``: one row per training episode (columns in ``METRIC_COLUMNS``);
 - ``evaluations.csv``: one row per periodic deterministic evaluation;
 - ``evaluations.jsonl``: the same evaluations' per-episode tracking rewards, one JSON line each;
-- ``checkpoint.pt``: the latest full state (networks, optimisers, replay, RNG, counters);
+- ``checkpoint.pt``: the latest full state (networks, optimisers, replay, RNG, counters), and
+  ``checkpoint.pt.sha256`` its checksum, checked before resuming;
 - ``policies/episode_XXXXXX.pt``: actor weights every ``snapshot_every`` episodes;
-- ``eval.json``: the final evaluation; its presence marks the run as finished.
+- ``eval.json``: the final evaluation; its presence marks the run as finished;
+- ``.lock``: held by the one process writing the folder (``mad3pg.files.FolderLock``).
+
+Every rewrite is atomic, no write follows a symlink, and every check that can fail runs
+before the first write (``mad3pg.files``).
 """
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import json
-import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -27,9 +32,27 @@ from tqdm import tqdm
 
 from mad3pg.algorithms import registry
 from mad3pg.buffers import ReplayBuffer, Transitions
-from mad3pg.env.rng import mix32_int
-from mad3pg.env.tracking import TrackingEnv
+from mad3pg.env.rng import MASK32, as_seed, hash32, mix32, mix32_int
+from mad3pg.env.tracking import TrackingEnv, step_memory_bytes
 from mad3pg.evaluation import evaluate_policy
+from mad3pg.files import (
+    LOCK_NAME,
+    FolderLock,
+    RunFileError,
+    append_text,
+    atomic_write_text,
+    atomic_write_with,
+    checksum_path,
+    csv_text,
+    json_text,
+    refuse_symlink,
+    trim_json_lines,
+    trim_rows,
+    verify_checksum,
+    write_checksummed,
+)
+from mad3pg.memory import available_memory
+from mad3pg.options import check_device
 from mad3pg.training.config import TrainConfig
 
 RUN_FILES = (
@@ -40,6 +63,8 @@ RUN_FILES = (
     "checkpoint.pt",
     "eval.json",
 )
+# files that only training writes: an evaluation may not be sent over them
+TRAINING_FILES = (*RUN_FILES[:-1], "checkpoint.pt.sha256", LOCK_NAME)
 EVALUATION_COLUMNS = (
     "episode",
     "tracking_reward",
@@ -61,14 +86,15 @@ def metric_columns(num_agents: int) -> list[str]:
     ]
 
 
-class RunFolderError(ValueError):
+class RunFolderError(RunFileError):
     """A run folder that cannot be used as asked (finished, unfinished, or not a run)."""
 
 
 def default_run_dir(config: TrainConfig) -> Path:
-    return Path("runs") / (
-        f"{config.graph.name}__{config.env.reward}__{config.algo}__seed{config.seed}"
-    )
+    """``runs/GRAPH__REWARD__ALGO__seedS``, the graph's name made safe for a folder name (a
+    name like ``../x`` must not put the run outside ``runs/``)."""
+    name = re.sub(r"[^A-Za-z0-9_-]+", "_", config.graph.name).strip("_") or "custom"
+    return Path("runs") / f"{name}__{config.env.reward}__{config.algo}__seed{config.seed}"
 
 
 def train(
@@ -87,6 +113,9 @@ def train(
     in ``out``. ``progress``: show a progress bar (None: only on a terminal).
     ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
     (used to test resuming).
+
+    Everything that can be checked is checked before the first write; the folder is locked
+    for the whole run, so a second writer is refused.
     """
     if resume and overwrite:
         raise RunFolderError("choose one of resume and overwrite")
@@ -94,6 +123,7 @@ def train(
         if out is None:
             raise RunFolderError("resume needs the run folder to continue")
         run_dir = Path(out)
+        _refuse_symlinks(run_dir)
         saved = _load_run_config(run_dir)
         if config is not None and config.to_dict() != saved.to_dict():
             raise RunFolderError(f"{run_dir} was started with another config; resume uses its own")
@@ -105,10 +135,77 @@ def train(
     else:
         config = config or TrainConfig()
         run_dir = Path(out) if out is not None else default_run_dir(config)
-        _prepare_fresh(run_dir, overwrite)
+        _refuse_symlinks(run_dir)
+    check_runnable(config)
+    created = not run_dir.exists()
+    try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        config.save(run_dir / "config.json")
-    return _Trainer(config, run_dir).run(resume, progress, stop_after_episodes)
+    except OSError as error:
+        raise RunFolderError(f"cannot create the run folder {run_dir}: {error.strerror}") from None
+    lock = FolderLock(run_dir)
+    try:
+        with lock:
+            if not resume:
+                _check_fresh(run_dir, overwrite)
+            trainer = _Trainer(config, run_dir)  # allocates the replay: may fail, writes nothing
+            if not resume:
+                _clear(run_dir)
+                config.save(run_dir / "config.json")
+            return trainer.run(resume, progress, stop_after_episodes)
+    finally:
+        # refused after making the folder: leave no trace (only if the folder was ours)
+        if created and lock.acquired and not (run_dir / "config.json").exists():
+            (run_dir / LOCK_NAME).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()
+
+
+def check_runnable(config: TrainConfig) -> None:
+    """What a valid config can still lack on this machine: its device, and the memory of the
+    replay, the env copies and the networks together."""
+    check_device(config.device)
+    needed = memory_estimate(config)
+    available = available_memory() if config.device == "cpu" else None
+    total = sum(needed.values())
+    if available is not None and total > available:
+        parts = ", ".join(f"{name} {size / 2**30:.2f}" for name, size in needed.items())
+        raise MemoryError(
+            f"the run needs about {total / 2**30:.1f} GiB ({parts} GiB), more than the "
+            f"{available / 2**30:.1f} GiB available: lower buffer_size or num_envs"
+        )
+
+
+def memory_estimate(config: TrainConfig) -> dict[str, int]:
+    """Bytes the run's largest parts take: replay (or PPO's rollout), one step of the widest
+    env batch (training or evaluation), and the networks with their gradients, Adam moments
+    and targets."""
+    graph, env, learner = config.graph, config.env, config.learner
+    n = graph.num_agents
+    copies = max(config.num_envs, config.eval_episodes, config.final_eval_episodes)
+    parts = {"env": step_memory_bytes(n, copies, env.contacts)}
+    probe = TrackingEnv(graph, config=env)
+    if config.algorithm.training == registry.OFF_POLICY:
+        action_dtype = torch.long if probe.discrete else torch.float32
+        per_transition = ReplayBuffer.transition_bytes(
+            n, (n + 1, 4), probe.action_shape[2:], action_dtype
+        )
+        parts["replay"] = learner.buffer_size * per_transition
+    elif config.algorithm.training == registry.ON_POLICY:
+        per_step = 4 * n * (2 * probe.obs_dim + 2 + 4)  # obs, next obs, action, reward, ...
+        parts["rollout"] = config.num_envs * env.episode_length * per_step
+    weights = _numel(build_learner(config).state_dict())  # networks and their targets
+    parts["networks"] = 4 * 4 * weights  # + gradients and two Adam moments
+    return parts
+
+
+def _numel(state: object) -> int:
+    if isinstance(state, torch.Tensor):
+        return state.numel()
+    if isinstance(state, dict):
+        return sum(_numel(value) for value in state.values())
+    if isinstance(state, (list, tuple)):
+        return sum(_numel(value) for value in state)
+    return 0
 
 
 def _load_run_config(run_dir: Path) -> TrainConfig:
@@ -118,20 +215,30 @@ def _load_run_config(run_dir: Path) -> TrainConfig:
     return TrainConfig.load(path)
 
 
-def _prepare_fresh(run_dir: Path, overwrite: bool) -> None:
+def _refuse_symlinks(run_dir: Path) -> None:
+    """A symlink where a run file should be would redirect our writes: refuse it."""
+    if not run_dir.exists():
+        return
+    names = (*TRAINING_FILES, "eval.json", "checkpoint.pt.tmp", "policies")
+    for path in [run_dir / name for name in names] + list(run_dir.glob("policies/*")):
+        refuse_symlink(path)
+
+
+def _check_fresh(run_dir: Path, overwrite: bool) -> None:
     present = [name for name in RUN_FILES if (run_dir / name).exists()]
     if (run_dir / "policies").exists():
         present.append("policies/")
-    if not present:
-        return
-    if not overwrite:
+    if present and not overwrite:
         state = "a finished run" if "eval.json" in present else "an unfinished run"
         hint = "" if "eval.json" in present else " or --resume to continue it"
         raise RunFolderError(
             f"{run_dir} already holds {state} ({', '.join(present)}); "
             f"pass --overwrite to replace it{hint}"
         )
-    for name in RUN_FILES:
+
+
+def _clear(run_dir: Path) -> None:
+    for name in (*RUN_FILES, "checkpoint.pt.sha256"):
         (run_dir / name).unlink(missing_ok=True)
     shutil.rmtree(run_dir / "policies", ignore_errors=True)
 
@@ -151,8 +258,16 @@ def build_learner(config: TrainConfig):
 
 
 def round_seed(seed: int, round_index: int) -> int:
-    """The env seed of the ``round_index``-th batch of E training episodes."""
-    return mix32_int((seed << 40) | (round_index << 1) | 1)
+    """The env seed of the ``round_index``-th batch of E training episodes. A seed's upper 32
+    bits enter through a bijective mix, so seeds s and s + k·2**32 never share starts."""
+    low, high = seed & MASK32, seed >> 32
+    value = mix32_int((low << 40) | (round_index << 1) | 1)
+    return value if high == 0 else mix32(value ^ hash32(high))
+
+
+def exploration_seed(seed: int) -> int:
+    """The seed of the exploration-noise and replay-sampling generator (not the weights')."""
+    return hash32(seed)
 
 
 class _Trainer:
@@ -175,7 +290,7 @@ class _Trainer:
                 decode=self.env.observe_states,
             )
         # exploration noise and replay sampling; its state is checkpointed
-        self.generator = torch.Generator(device).manual_seed(mix32_int(config.seed))
+        self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
         self.columns = metric_columns(self.env.num_agents)
         self.episode = self.transitions = self.updates = 0
         self.wall_offset = 0.0  # seconds spent before a resume
@@ -195,9 +310,9 @@ class _Trainer:
         if resume:
             self._load_checkpoint()
         else:
-            self._write_header("metrics.csv", self.columns)
-            self._write_header("evaluations.csv", EVALUATION_COLUMNS)
-            (self.run_dir / "evaluations.jsonl").write_text("")
+            atomic_write_text(self.run_dir / "metrics.csv", csv_text([self.columns]))
+            atomic_write_text(self.run_dir / "evaluations.csv", csv_text([EVALUATION_COLUMNS]))
+            atomic_write_text(self.run_dir / "evaluations.jsonl", "")
         self.started = time.perf_counter()
         bar = tqdm(
             total=cfg.episodes,
@@ -226,7 +341,8 @@ class _Trainer:
             policy_episode=self.episode,
             wall_seconds=self.wall_seconds(),
         )
-        atomic_write_text(self.run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
+        text = json_text(result, f"{self.run_dir}'s final evaluation")
+        atomic_write_text(self.run_dir / "eval.json", text)
         return self.run_dir
 
     def _train_round(self, round_index: int) -> list[list]:
@@ -298,8 +414,7 @@ class _Trainer:
                 "transitions": self.transitions,
                 "episode_rewards": result["episode_rewards"],
             }
-            with open(self.run_dir / "evaluations.jsonl", "a") as file:
-                file.write(json.dumps(record) + "\n")
+            append_text(self.run_dir / "evaluations.jsonl", json.dumps(record) + "\n")
         if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
             self._save_checkpoint()
 
@@ -313,19 +428,15 @@ class _Trainer:
         return self.wall_offset + time.perf_counter() - self.started
 
     # -- files -------------------------------------------------------------------------
-    def _write_header(self, name: str, columns) -> None:
-        with open(self.run_dir / name, "w", newline="") as file:
-            csv.writer(file).writerow(columns)
-
     def _append_rows(self, name: str, rows: list[list]) -> None:
-        with open(self.run_dir / name, "a", newline="") as file:
-            csv.writer(file).writerows(rows)
+        append_text(self.run_dir / name, csv_text(rows))
 
     def _save_policy(self) -> None:
         folder = self.run_dir / "policies"
+        refuse_symlink(folder)
         folder.mkdir(exist_ok=True)
         state = {"episode": self.episode, **self.learner.policy_state()}
-        _atomic_save(state, folder / f"episode_{self.episode:06d}.pt")
+        atomic_write_with(folder / f"episode_{self.episode:06d}.pt", _saver(state))
 
     def _save_checkpoint(self) -> None:
         state = {
@@ -337,10 +448,18 @@ class _Trainer:
             "buffer": self.buffer.state_dict() if self.buffer is not None else None,
             "generator": self.generator.get_state(),
         }
-        _atomic_save(state, self.run_dir / "checkpoint.pt")
+        write_checksummed(self.run_dir / "checkpoint.pt", _saver(state))
 
     def _load_checkpoint(self) -> None:
-        state = torch.load(self.run_dir / "checkpoint.pt", map_location=self.config.device)
+        path = self.run_dir / "checkpoint.pt"
+        if not checksum_path(path).exists():
+            raise RunFolderError(
+                f"{path} has no checksum file (checkpoint.pt.sha256; checkpoints written before "
+                "checksums have none); if you trust it, write one with: sha256sum "
+                f"{path} | cut -d' ' -f1 > {checksum_path(path)}"
+            )
+        verify_checksum(path)
+        state = load_trusted(path, self.config.device)
         self.episode, self.transitions = state["episode"], state["transitions"]
         self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
         self.learner.load_state_dict(state["learner"])
@@ -348,47 +467,37 @@ class _Trainer:
             self.buffer.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"].cpu())
         # rows written after the checkpoint belong to the lost stretch and are redone
-        _truncate_rows(self.run_dir / "metrics.csv", self.episode)
-        _truncate_rows(self.run_dir / "evaluations.csv", self.episode)
-        _truncate_json_lines(self.run_dir / "evaluations.jsonl", self.episode)
+        trim_rows(self.run_dir / "metrics.csv", self.columns, self.episode, self.episode)
+        trim_rows(
+            self.run_dir / "evaluations.csv",
+            EVALUATION_COLUMNS,
+            self.episode,
+            self._evaluations_until(self.episode),
+        )
+        trim_json_lines(self.run_dir / "evaluations.jsonl", self.episode)
         for snapshot in (self.run_dir / "policies").glob("episode_*.pt"):
             if int(snapshot.stem.split("_")[1]) > self.episode:
                 snapshot.unlink()
 
-
-def _truncate_rows(path: Path, last_episode: int) -> None:
-    """Keep the header and the rows whose first column (the episode) is ≤ last_episode."""
-    with open(path, newline="") as file:
-        rows = list(csv.reader(file))
-    kept = [rows[0], *(row for row in rows[1:] if int(row[0]) <= last_episode)]
-    with open(path, "w", newline="") as file:
-        csv.writer(file).writerows(kept)
-
-
-def _truncate_json_lines(path: Path, last_episode: int) -> None:
-    """Keep the JSON lines whose ``episode`` is ≤ last_episode (a line cut short by a kill
-    belongs to the lost stretch too)."""
-    kept = []
-    for line in path.read_text().splitlines() if path.exists() else []:
-        try:
-            if json.loads(line)["episode"] <= last_episode:
-                kept.append(line)
-        except json.JSONDecodeError:
-            break
-    path.write_text("".join(line + "\n" for line in kept))
+    def _evaluations_until(self, episode: int) -> int:
+        """Periodic evaluations the run has made by ``episode``: one per round that crossed a
+        multiple of ``eval_every``."""
+        every, copies = self.config.eval_every, self.config.num_envs
+        if every == 0:
+            return 0
+        ends = range(copies, episode + 1, copies)
+        return sum(1 for end in ends if end // every > (end - copies) // every)
 
 
-def _atomic_save(state: dict, path: Path) -> None:
-    """Write to a temporary file, then rename: a killed run never leaves half a file."""
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(state, temporary)
-    os.replace(temporary, path)
+def _saver(state: dict):
+    return lambda file: torch.save(state, file)
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
+def load_trusted(path: Path, device: str) -> dict:
+    """``torch.load`` of one of our files: tensors and plain containers only, never code
+    (``weights_only=True``; a crafted pickle cannot run)."""
+    refuse_symlink(path)
+    return torch.load(path, map_location=device, weights_only=True)
 
 
 class TrainedPolicy:
@@ -398,6 +507,7 @@ class TrainedPolicy:
     def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
         run_dir = Path(run_dir)
         self.config = _load_run_config(run_dir)
+        check_device(self.config.device)
         saved = sorted((run_dir / "policies").glob("episode_*.pt"))
         snapshots = saved
         if episode is not None:
@@ -409,7 +519,7 @@ class TrainedPolicy:
                 f"{run_dir} has no saved policy ({which} snapshot is missing; saved after "
                 f"episodes: {episodes})"
             )
-        state = torch.load(snapshots[-1], map_location=self.config.device)
+        state = load_trusted(snapshots[-1], self.config.device)
         self.episode = state["episode"]
         self.learner = build_learner(self.config)
         self.learner.load_policy_state(state)
@@ -435,27 +545,42 @@ def evaluate_run(
     A finished run's ``eval.json`` is rewritten only when the request matches it (the same
     episodes and seed give the same numbers) or with ``overwrite``; an unfinished run's
     evaluation must go to another file (``out``), since ``eval.json`` marks a run finished.
+    ``out`` may not be one of the files training writes.
     """
     run_dir = Path(run_dir)
+    path = Path(out) if out is not None else run_dir / "eval.json"
+    inside = path.resolve().parent == run_dir.resolve()
+    if inside and path.name in TRAINING_FILES or _is_within(path, run_dir / "policies"):
+        raise RunFolderError(f"--out {path} is one of the run's own files; choose another file")
+    finished = (run_dir / "eval.json").exists()
+    if inside and path.name == "eval.json" and not finished:
+        raise RunFolderError(
+            f"{run_dir} is unfinished (no eval.json); pass --out FILE outside the run's own "
+            "files to evaluate its latest policy without marking it finished"
+        )
     policy = load_policy(run_dir)
     config = policy.config
     episodes = config.final_eval_episodes if episodes is None else episodes
     seed = config.eval_seed if seed is None else seed
-    path = Path(out) if out is not None else run_dir / "eval.json"
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"evaluation episodes must be a positive integer, got {episodes!r}")
+    as_seed(seed)  # refused before the work, not after
+    check_device(config.device)
+    refuse_symlink(path)
     previous = json.loads(path.read_text()) if path.exists() else None
-    if out is None and previous is None:
-        raise RunFolderError(
-            f"{run_dir} is unfinished (no eval.json); pass --out FILE to evaluate its latest "
-            f"policy (episode {policy.episode}) without marking it finished"
-        )
     if previous is not None and not overwrite:
         if (previous.get("episodes"), previous.get("seed")) != (episodes, seed):
             raise RunFolderError(
                 f"{path} holds an evaluation with episodes={previous.get('episodes')} and "
                 f"seed={previous.get('seed')}; pass --overwrite to replace it"
             )
-    result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
-    kept = {k: v for k, v in (previous or {}).items() if k not in result}
-    result = {**result, **kept, "policy_episode": policy.episode}
-    atomic_write_text(path, json.dumps(result, indent=2) + "\n")
+    with FolderLock(run_dir) if inside else contextlib.nullcontext():
+        result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
+        kept = {k: v for k, v in (previous or {}).items() if k not in result}
+        result = {**result, **kept, "policy_episode": policy.episode}
+        atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
     return result, path
+
+
+def _is_within(path: Path, folder: Path) -> bool:
+    return path.resolve().is_relative_to(folder.resolve())
