@@ -271,6 +271,7 @@ def test_default_run_folder_names_stay_inside_runs():
         (["--batch-size", "5000", "--buffer-size", "4000"], "must not exceed buffer_size"),
         (["--final-eval-episodes", "0"], "final_eval_episodes must be a positive integer"),
         (["--final-eval-episodes", str(10**9)], "the run needs about"),  # its env: 10⁹ copies
+        (["--batch-size", str(10**6), "--topology", "grid-10x10", "--algo", "maddpg"], "minibatch"),
         (["--num-envs", "3"], "nearest valid values are num_envs 2 or 4, or episodes 6 or 9"),
     ],
 )
@@ -285,7 +286,7 @@ def test_graph_weights_must_be_bounded(tmp_path, capsys):
     path = tmp_path / "huge.json"
     path.write_text(json.dumps({"A": [[0, 1e300], [1, 0]], "B": [1, 0]}))
     err = cli_error(["train", "--topology", str(path), "--out", str(tmp_path / "run")], capsys)
-    assert "A[0][1] = 1e+300: link weights must be finite and at most 1e+06" in err
+    assert "A[0][1] = 1e+300: a link weight must be 0 or between 1e-06 and 1e+06" in err
     assert not (tmp_path / "run").exists()
 
 
@@ -374,7 +375,7 @@ def test_complex_and_boolean_actions_are_refused():
         env.step(torch.zeros(2, 3, 2, dtype=torch.bool))
     discrete = TrackingEnv("paper-n3", num_envs=2, actions="discrete")
     discrete.reset(seed=0)
-    with pytest.raises(ValueError, match="integers"):
+    with pytest.raises(ValueError, match="real numbers"):
         discrete.step(torch.zeros(2, 3, dtype=torch.complex64))
 
 

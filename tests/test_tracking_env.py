@@ -189,17 +189,77 @@ def test_unknown_or_invalid_options_are_refused():
         TrackingEnv("paper-n3", num_envs=2).reset(seed=[1, 2, 3])
 
 
-@pytest.mark.parametrize("target", ["maneuvering", "linear", "circle", "sine"])
-def test_moving_targets_keep_their_speed(target):
-    env = TrackingEnv("paper-n3", num_envs=16, target=target, target_speed=0.5)
+def _target_track(target: str, steps: int, **options) -> torch.Tensor:
+    """The target's positions at t = 0..steps, 16 copies.  # [T+1, 16, 2] float64"""
+    env = TrackingEnv("paper-n3", num_envs=16, target=target, target_speed=0.5, **options)
     env.reset(seed=1)
+    track = [env.pos[:, 3].clone()]
+    for _ in range(steps):
+        env.step(torch.zeros(16, 3, 2))
+        track.append(env.pos[:, 3].clone())
+    return torch.stack(track).double()
+
+
+def _rotate(vectors: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    cos, sin = angle.cos()[..., None], angle.sin()[..., None]
+    x, y = vectors[..., :1], vectors[..., 1:]
+    return torch.cat((cos * x - sin * y, sin * x + cos * y), dim=-1)
+
+
+def test_linear_target_moves_on_its_closed_form():
+    track = _target_track("linear", 30)  # p(t) = p0 + t·dt·v, |v| = 0.5
+    velocity = (track[1] - track[0]) / 0.1
+    speed = velocity.norm(dim=-1)
+    torch.testing.assert_close(speed, torch.full_like(speed, 0.5), atol=1e-5, rtol=0)
+    t = torch.arange(31, dtype=torch.float64)[:, None, None]
+    torch.testing.assert_close(track, track[0] + t * 0.1 * velocity, atol=1e-5, rtol=0)
+
+
+def test_circle_target_moves_on_its_closed_form():
+    radius, steps = 0.5, 30
+    track = _target_track("circle", steps, target_radius=radius)
+    # p(t) = c + R(±t·v·dt/r)(p0 − c): the turn direction is read off the first step
+    chord = track[1] - track[0]
+    heading = torch.atan2(chord[:, 1], chord[:, 0])
+    angle_step = torch.tensor(0.5 * 0.1 / radius, dtype=torch.float64)
+    for turn in (1.0, -1.0):
+        # the centre lies a radius away, perpendicular to the mid-chord heading
+        centre = track[0] + radius * torch.stack(
+            (torch.cos(heading - turn * angle_step / 2 + turn * math.pi / 2),
+             torch.sin(heading - turn * angle_step / 2 + turn * math.pi / 2)), dim=-1
+        )  # fmt: skip
+        t = torch.arange(steps + 1, dtype=torch.float64)[:, None]
+        expected = centre + _rotate(track[0] - centre, turn * angle_step * t)
+        close = ((expected - track).norm(dim=-1) < 1e-4).all(dim=0)  # [16]
+        if turn == 1.0:
+            counterclockwise = close
+        else:
+            assert (counterclockwise ^ close).all()  # each copy follows exactly one circle
+    assert counterclockwise.any() and not counterclockwise.all()  # both directions drawn
+
+
+def test_sine_target_moves_on_its_closed_form():
+    amplitude, period, steps = 0.3, 4.0, 60  # 40 steps per sway period
+    track = _target_track("sine", steps, target_amplitude=amplitude, target_period=period)
+    forward = (track[40] - track[0]) / (0.5 * 4.0)  # after a whole period the sway is 0
+    length = forward.norm(dim=-1)
+    torch.testing.assert_close(length, torch.ones_like(length), atol=1e-5, rtol=0)
+    side = torch.stack((-forward[:, 1], forward[:, 0]), dim=-1)
+    t = torch.arange(steps + 1, dtype=torch.float64)[:, None, None]
+    sway = amplitude * torch.sin(2 * math.pi * t * 0.1 / period)
+    expected = track[0] + 0.5 * 0.1 * t * forward + sway * side
+    torch.testing.assert_close(track, expected, atol=1e-5, rtol=0)
+
+
+def test_maneuvering_target_keeps_its_speed():
+    env = TrackingEnv("paper-n3", num_envs=16, target="maneuvering", target_speed=0.5)
+    env.reset(seed=1)
+    start = env.pos[:, 3].clone()
     for _ in range(30):
         env.step(torch.zeros(16, 3, 2))
     speed = torch.linalg.vector_norm(env.vel[:, 3], dim=-1)
-    if target == "sine":  # forward speed 0.5 plus the sway
-        assert (speed >= 0.5 - 1e-5).all()
-    else:
-        torch.testing.assert_close(speed, torch.full((16,), 0.5))
+    torch.testing.assert_close(speed, torch.full((16,), 0.5))
+    assert ((env.pos[:, 3] - start).norm(dim=-1) > 0.1).all()  # and it moved
 
 
 def test_maneuvering_target_turns_and_stays_near_the_arena():

@@ -181,6 +181,7 @@ def test_every_critic_view_trains_on_n5(tmp_path, algo):
     assert len(json.loads((run / "eval.json").read_text())["per_agent"]) == 5
 
 
+@pytest.mark.slow
 def test_learning_beats_random_and_untrained_policies(tmp_path):
     """A reduced task (one tracker after a slow straight-moving target, 25-step episodes) on a
     faster schedule (an update per 5 transitions, batch 128, lr 1e-3): the paper's schedule

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import torch
 
-# Weights scale eq. (8)'s readouts in float32: far below overflow, far above any sensible graph.
+# Weights scale eq. (8)'s readouts in float32: a positive weight lies in [MIN, MAX], far from
+# float32's underflow (a link that would read as 0) and overflow, far around any sensible graph.
+MIN_WEIGHT = 1e-6
 MAX_WEIGHT = 1e6
 
 
@@ -72,7 +74,7 @@ class Topology:
             raise TopologyError(f"topology file {str(path)!r} does not exist") from None
         except (OSError, UnicodeDecodeError) as error:  # a folder, unreadable, not text
             raise TopologyError(f"topology file {str(path)!r} cannot be read: {error}") from None
-        except json.JSONDecodeError as error:
+        except (json.JSONDecodeError, RecursionError) as error:
             raise TopologyError(f"topology file {str(path)!r} is not valid JSON: {error}") from None
         if not isinstance(data, dict) or "A" not in data or "B" not in data:
             raise TopologyError(
@@ -97,10 +99,10 @@ def _validated(A: object, B: object) -> tuple[tuple[tuple[float, ...], ...], tup
         raise TopologyError(f"B must have N = {n} entries, one per tracker; got {len(weights)}")
     for i, row in enumerate(rows):
         for j, weight in enumerate(row):
-            if not abs(weight) <= MAX_WEIGHT:
+            if not abs(weight) <= MAX_WEIGHT or 0 < abs(weight) < MIN_WEIGHT:
                 raise TopologyError(
-                    f"A[{i}][{j}] = {weight}: link weights must be finite and at most "
-                    f"{MAX_WEIGHT:g} (agent {i})"
+                    f"A[{i}][{j}] = {weight}: a link weight must be 0 or between "
+                    f"{MIN_WEIGHT:g} and {MAX_WEIGHT:g} (agent {i})"
                 )
             if weight < 0:
                 raise TopologyError(
@@ -112,10 +114,10 @@ def _validated(A: object, B: object) -> tuple[tuple[tuple[float, ...], ...], tup
                 f"(agent {i} cannot link to itself)"
             )
     for i, weight in enumerate(weights):
-        if not 0 <= weight <= MAX_WEIGHT:
+        if not (weight == 0 or MIN_WEIGHT <= weight <= MAX_WEIGHT):
             raise TopologyError(
-                f"B[{i}] = {weight}: target-link weights must be finite, non-negative and at "
-                f"most {MAX_WEIGHT:g} (agent {i})"
+                f"B[{i}] = {weight}: a target-link weight must be 0 or between "
+                f"{MIN_WEIGHT:g} and {MAX_WEIGHT:g} (agent {i})"
             )
     if not any(weight > 0 for weight in weights):
         raise TopologyError(
@@ -156,7 +158,10 @@ def _as_vector(B: object) -> list[float]:
 def _as_number(value: object, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise TopologyError(f"{where} holds {value!r}: every weight must be a number")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:
+        raise TopologyError(f"{where} holds a number too large for a weight") from None
 
 
 def _agents_without_path(rows: list[list[float]], weights: list[float]) -> list[int]:

@@ -498,28 +498,36 @@ class TrackingEnv:
 
     def _control(self, actions: torch.Tensor) -> torch.Tensor:
         """Validated actions as forces per unit sensitivity.  -> [E, N, 2]"""
+        actions = self._as_dense_real(actions)
+        mode = "discrete" if self.discrete else "continuous"
+        if tuple(actions.shape) != self.action_shape:
+            raise ValueError(
+                f"{mode} actions must have shape {self.action_shape}, got {tuple(actions.shape)}"
+            )
         if self.discrete:
-            actions = torch.as_tensor(actions, device=self.device)
-            if tuple(actions.shape) != self.action_shape:
-                raise ValueError(
-                    f"discrete actions must have shape {self.action_shape}, "
-                    f"got {tuple(actions.shape)}"
-                )
-            if actions.is_floating_point() or actions.is_complex() or actions.dtype == torch.bool:
+            if actions.is_floating_point():
                 raise ValueError(f"discrete actions must be integers, got {actions.dtype}")
+            actions = actions.long()  # any integer type; an out-of-range one wraps and is caught
             if bool(((actions < 0) | (actions >= len(DISCRETE_MOVES))).any()):
                 raise ValueError("discrete actions must lie in 0..4 (stay, +x, −x, +y, −y)")
             return self._moves[actions]
-        actions = torch.as_tensor(actions, device=self.device)
-        if actions.is_complex() or actions.dtype == torch.bool:
-            raise ValueError(f"continuous actions must be real numbers, got {actions.dtype}")
         actions = actions.to(torch.float32)
-        if tuple(actions.shape) != self.action_shape:
-            raise ValueError(
-                f"continuous actions must have shape {self.action_shape}, "
-                f"got {tuple(actions.shape)}"
-            )
         # A NaN makes the sum NaN; summing first is 5× cheaper than isnan().any() per step.
         if bool(actions.sum().isnan()) and bool(actions.isnan().any()):
             raise ValueError("actions contain NaN")
         return actions.clamp(-1.0, 1.0)
+
+    def _as_dense_real(self, actions) -> torch.Tensor:
+        """Actions as a plain tensor of real numbers on the env's device, cut from autograd
+        (a policy's output may still carry its graph); anything else is refused."""
+        if isinstance(actions, torch.Tensor) and (
+            actions.layout != torch.strided or actions.is_nested or actions.is_quantized
+        ):
+            raise ValueError(f"actions must be a dense tensor, got layout {actions.layout}")
+        try:
+            actions = torch.as_tensor(actions, device=self.device).detach()
+        except (RuntimeError, NotImplementedError, TypeError, ValueError) as error:
+            raise TypeError(f"actions must be a tensor or an array of numbers: {error}") from None
+        if actions.is_complex() or actions.dtype == torch.bool:
+            raise ValueError(f"actions must be real numbers, got {actions.dtype}")
+        return actions

@@ -180,7 +180,7 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
     env batch (training or evaluation), and the networks with their gradients, Adam moments
     and targets."""
     graph, env, learner = config.graph, config.env, config.learner
-    n = graph.num_agents
+    n, agents = graph.num_agents, build_learner(config)
     copies = max(config.num_envs, config.eval_episodes, config.final_eval_episodes)
     parts = {"env": step_memory_bytes(n, copies, env.contacts)}
     probe = TrackingEnv(graph, config=env)
@@ -190,10 +190,15 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
             n, (n + 1, 4), probe.action_shape[2:], action_dtype
         )
         parts["replay"] = learner.buffer_size * per_transition
+        # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
+        # for the backward pass of the current and the target networks (a few copies)
+        view = agents.critic_index.shape[1] if hasattr(agents, "critic_index") else 1
+        width = view * (probe.obs_dim + 2) + 2 * learner.hidden
+        parts["minibatch"] = 4 * 4 * learner.batch_size * n * width
     elif config.algorithm.training == registry.ON_POLICY:
         per_step = 4 * n * (2 * probe.obs_dim + 2 + 4)  # obs, next obs, action, reward, ...
         parts["rollout"] = config.num_envs * env.episode_length * per_step
-    weights = _numel(build_learner(config).state_dict())  # networks and their targets
+    weights = _numel(agents.state_dict())  # networks and their targets
     parts["networks"] = 4 * 4 * weights  # + gradients and two Adam moments
     return parts
 
