@@ -155,7 +155,9 @@ def report() -> str:
         f"{machine_description()}. "
         "Tracking reward: the final evaluation (1000 fixed starts), mean ± 95% CI over seeds "
         "(Student t). Wall time: the training run's own seconds, mean over seeds; runs shared "
-        "the 2-core machine with one other run, so compare times within this table.",
+        "the 2-core machine with one other run, so compare times within this table. Seeds 1-2 "
+        "of tree-10 and chain-20 also shared it with test runs and other work (not so seed 0), "
+        "so their times are inflated; the seed-0 ratio is given beside the mean one.",
         "",
         "| graph | N | method | critic sees | seeds | tracking reward | per seed "
         "| wall s per run |",
@@ -184,11 +186,12 @@ def report() -> str:
                 mean_ci(e["wall_seconds"] for e in theirs).mean
                 / mean_ci(e["wall_seconds"] for e in mine).mean
             )
+            seed0 = theirs[0]["wall_seconds"] / mine[0]["wall_seconds"]
             better = "better" if ours.mean > other.mean else "worse"
             lines.append(
                 f"- {graph}: MAD3PG {ours.format()} against MADDPG {other.format()} "
                 f"({len(mine)} and {len(theirs)} seeds: {better} on the mean), and "
-                f"{speed:.2f}× faster per run"
+                f"{speed:.2f}× faster per run ({seed0:.2f}× on seed 0)"
             )
     missing = [r.name for r in study() if not finished(r)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
