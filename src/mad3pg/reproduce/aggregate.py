@@ -93,6 +93,16 @@ def select(runs: list[Run], **where) -> list[Run]:
     return [r for r in runs if all(getattr(r, k) == v for k, v in where.items())]
 
 
+def method_scores(runs: list[Run], cells: dict[str, dict]) -> dict[str, dict[str, list[float]]]:
+    """method -> task -> the tracking rewards of its runs there, for the statistics of
+    ``statistics.py``; ``cells`` maps a task name to the run fields that pick its runs."""
+    scores: dict[str, dict[str, list[float]]] = {}
+    for task, where in cells.items():
+        for run in select(runs, **where):
+            scores.setdefault(run.algo, {}).setdefault(task, []).append(run.tracking_reward)
+    return scores
+
+
 def table3(runs: list[Run], methods, rewards, graph: str) -> dict:
     """method -> reward -> {"reward": Summary, "seconds": Summary, "seeds": [...]}"""
     table = {}

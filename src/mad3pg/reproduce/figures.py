@@ -18,6 +18,7 @@ from mad3pg.env.render import draw_world
 from mad3pg.files import atomic_write_with
 from mad3pg.reproduce.aggregate import Run, learning_curve, select
 from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
+from mad3pg.reproduce.statistics import performance_profile
 from mad3pg.topology import Topology
 
 FIGURES = {
@@ -26,6 +27,7 @@ FIGURES = {
     "fig5": "fig5_learning_curves.png",
     "fig6": "fig6_trajectories_n3.png",
     "fig7": "fig7_trajectories_n5.png",
+    "profiles": "performance_profiles.png",
 }
 METHOD_COLOURS = {
     "mad3pg": "tab:red",
@@ -216,4 +218,32 @@ def fig7_trajectories(runs: list[Run], path: Path) -> Path | None:
         if k == 0:
             ax.legend(fontsize=7, loc="best")
     figure.suptitle("Fig. 7: trajectories for N = 5 (target in red)")
+    return _save(figure, path)
+
+
+def performance_profiles(panels: dict[str, dict[str, dict]], path: Path) -> Path:
+    """One panel per table: for each method, the fraction of its runs (all tasks of the table
+    pooled) whose tracking reward is above τ, against τ (Agarwal et al., 2021)."""
+    figure = _figure(5 * len(panels), 3.8)
+    for k, (title, scores) in enumerate(panels.items()):
+        ax = figure.add_subplot(1, len(panels), k + 1)
+        pooled = {m: np.concatenate([np.asarray(v) for v in tasks.values()])
+                  for m, tasks in scores.items()}  # fmt: skip
+        every = np.concatenate(list(pooled.values()))
+        margin = 0.05 * (every.max() - every.min()) or 1e-3  # start below the worst run
+        thresholds = np.linspace(every.min() - margin, every.max() + margin, 400)
+        for method, values in pooled.items():
+            ax.step(
+                thresholds,
+                performance_profile(values, thresholds),
+                where="post",
+                color=METHOD_COLOURS.get(method, "grey"),
+                label=f"{LABELS.get(method, method)} ({len(values)} runs)",
+            )
+        ax.set_xlabel("tracking reward τ")
+        ax.locator_params(axis="x", nbins=5)
+        ax.set_ylabel("fraction of runs above τ")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     return _save(figure, path)

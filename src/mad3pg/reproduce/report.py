@@ -10,7 +10,15 @@ import math
 from pathlib import Path
 
 from mad3pg.files import FolderLock, atomic_write_text, csv_text, refuse_symlink
-from mad3pg.reproduce.aggregate import Run, Summary, marl_eval_json, read_runs, table3, table4
+from mad3pg.reproduce.aggregate import (
+    Run,
+    Summary,
+    marl_eval_json,
+    method_scores,
+    read_runs,
+    table3,
+    table4,
+)
 from mad3pg.reproduce.figures import (
     FIGURES,
     fig3_reward_vs_time,
@@ -18,6 +26,7 @@ from mad3pg.reproduce.figures import (
     fig5_learning_curves,
     fig6_trajectories,
     fig7_trajectories,
+    performance_profiles,
 )
 from mad3pg.reproduce.grid import (
     LABELS,
@@ -29,6 +38,7 @@ from mad3pg.reproduce.grid import (
     TABLE4_GRAPHS,
     YARDSTICK,
 )
+from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement
 
 ROWS = (*METHODS, YARDSTICK)
 
@@ -195,6 +205,53 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
     return written
 
 
+def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
+    """Table title -> method -> task -> scores, for the robust statistics and profiles."""
+    panels = {}
+    if rewards:
+        cells = {f"{TABLE3_GRAPH} {r}": {"graph": TABLE3_GRAPH, "reward": r} for r in rewards}
+        panels["Table 3 (N = 3)"] = method_scores(runs, cells)
+    if graphs:
+        cells = {g: {"graph": g, "reward": "private"} for g in graphs}
+        panels["Table 4 (N = 5, A1-A4)"] = method_scores(runs, cells)
+    return {title: scores for title, scores in panels.items() if scores}
+
+
+def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
+    lines = [
+        "## Robust statistics (Agarwal et al., 2021)",
+        "",
+        "Beside the t-intervals: the interquartile mean (IQM) of all a method's runs in a "
+        "table (its tasks pooled), its 95% interval from 2000 stratified bootstrap resamples "
+        "(runs resampled within each task, seed 0), and the probability that a MAD3PG run "
+        "scores above a run of the method (per task, ties a half; averaged over tasks). The "
+        "consensus law is deterministic: one run per task. Performance profiles: "
+        f"`figures/{FIGURES['profiles']}`.",
+        "",
+    ]
+    for title, scores in panels.items():
+        lines += [
+            f"### {title}",
+            "",
+            "| method | runs | IQM | 95% interval | P(MAD3PG > method) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for method in [m for m in ROWS if m in scores]:
+            iqm, low, high = iqm_interval(scores[method])
+            runs = sum(len(v) for v in scores[method].values())
+            improvement = (
+                f"{probability_of_improvement(scores['mad3pg'], scores[method]):.2f}"
+                if "mad3pg" in scores and method != "mad3pg"
+                else "–"
+            )
+            lines.append(
+                f"| {LABELS[method]} | {runs} | {iqm:.4f} | [{low:.4f}, {high:.4f}] | "
+                f"{improvement} |"
+            )
+        lines.append("")
+    return lines
+
+
 def write_report(out: str | Path) -> Path:
     """Aggregate ``out/runs`` into ``out/report.md`` and its tables and figures, holding the
     folder's lock (one writer at a time)."""
@@ -213,6 +270,8 @@ def _write_report(out: Path) -> Path:
     write_tables(out, t3, rewards, t4, graphs)
     atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval_json(runs)) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
+    if panels := statistics_panels(runs, rewards, graphs):
+        figures.append(performance_profiles(panels, out / "figures" / FIGURES["profiles"]))
     meta_path = out / "reproduction.json"
     invocations = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
     episodes = sorted({r.episodes for r in runs})
@@ -251,6 +310,8 @@ def _write_report(out: Path) -> Path:
             *_table4_markdown(t4, graphs),
             "",
         ]
+    if panels:
+        lines += _statistics_markdown(panels)
     lines += ["## Figures", ""]
     for path in figures:
         lines += [f"![{path.stem}](figures/{path.name})", ""]

@@ -1,0 +1,83 @@
+"""The robust statistics (Agarwal et al., 2021) by hand: IQM, the stratified bootstrap against
+an independent resampling loop, the probability of improvement against a pair count, the
+performance profile, and their section of the report on made-up run folders."""
+
+import numpy as np
+import pytest
+
+from mad3pg.reproduce.figures import FIGURES
+from mad3pg.reproduce.report import write_report
+from mad3pg.reproduce.statistics import (
+    interquartile_mean,
+    iqm_interval,
+    performance_profile,
+    probability_of_improvement,
+)
+from tests.test_reproduce import _fake_run
+
+
+def iqm_by_hand(values) -> float:
+    ordered = sorted(values)
+    cut = len(ordered) // 4  # 25% of 8 runs: 2 from each end
+    middle = ordered[cut : len(ordered) - cut]
+    return sum(middle) / len(middle)
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert interquartile_mean([8, 1, 7, 2, 6, 3, 5, 4]) == pytest.approx(4.5)  # (3+4+5+6)/4
+    assert interquartile_mean([-100.0, 1, 2, 3, 4, 5, 6, 7]) == pytest.approx(iqm_by_hand(
+        [-100.0, 1, 2, 3, 4, 5, 6, 7]))  # fmt: skip
+
+
+def test_bootstrap_equals_an_independent_resampling_loop():
+    scores = {"b": [0.1, 0.5, 0.2, 0.9], "a": [1.0, 3.0, 2.0, 5.0]}  # tasks taken in name order
+    resamples = 500
+    rng = np.random.default_rng(7)
+    draws = {t: rng.integers(0, 4, (resamples, 4)) for t in ("a", "b")}
+    boot = []
+    for r in range(resamples):
+        sample = [scores[t][i] for t in ("a", "b") for i in draws[t][r]]
+        boot.append(iqm_by_hand(sample))
+    expected = np.quantile(boot, [0.025, 0.975])
+    iqm, low, high = iqm_interval(scores, resamples=resamples, seed=7)
+    assert iqm == pytest.approx(iqm_by_hand(scores["a"] + scores["b"]))
+    assert (low, high) == pytest.approx(tuple(expected))
+
+
+def test_the_bootstrap_is_stratified_by_task():
+    # each task's runs are all alike, so a resample that keeps every task's run count is
+    # always the same multiset: the interval collapses onto the IQM (an unstratified one
+    # would mix the tasks' shares and spread)
+    iqm, low, high = iqm_interval({"x": [0.0, 0.0, 0.0], "y": [1.0]}, resamples=300)
+    assert low == high == iqm == pytest.approx(iqm_by_hand([0, 0, 0, 1]))
+
+
+def test_probability_of_improvement_counts_pairs():
+    x = {"t1": [3.0, 1.0], "t2": [0.5], "only_x": [9.0]}
+    y = {"t1": [2.0, 1.0], "t2": [0.5, 1.0]}
+    # t1: 3>2, 3>1, 1<2, 1=1 -> (1 + 1 + 0 + 0.5) / 4; t2: 0.5=0.5, 0.5<1 -> 0.5 / 2
+    assert probability_of_improvement(x, y) == pytest.approx((2.5 / 4 + 0.5 / 2) / 2)
+    assert probability_of_improvement(y, x) == pytest.approx(1 - (2.5 / 4 + 0.5 / 2) / 2)
+    with pytest.raises(ValueError, match="share no task"):
+        probability_of_improvement({"a": [1]}, {"b": [1]})
+
+
+def test_performance_profile_is_the_fraction_above_each_threshold():
+    fractions = performance_profile([1.0, 2.0, 3.0], [0.0, 1.0, 2.5, 3.0])
+    assert fractions.tolist() == pytest.approx([1, 2 / 3, 1 / 3, 0])
+
+
+def test_report_has_the_robust_statistics_and_the_profiles(tmp_path):
+    mad3pg = [-0.010, -0.020, -0.030, -0.015]
+    maddpg = [-0.012, -0.050, -0.040, -0.011]
+    for seed, (ours, theirs) in enumerate(zip(mad3pg, maddpg)):
+        _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, ours, 1e-5, 100)
+        _fake_run(tmp_path, "maddpg", "paper-n3", "private", seed, theirs, 1e-5, 200)
+    text = write_report(tmp_path).read_text()
+    assert "## Robust statistics (Agarwal et al., 2021)" in text
+    # IQM of 4 runs: the middle two; P(MAD3PG > MADDPG): 4 + 2 + 2 + 2 of the 16 pairs
+    assert f"| MAD3PG | 4 | {(-0.015 - 0.020) / 2:.4f} |" in text
+    wins = sum(a > b for a in mad3pg for b in maddpg)
+    maddpg_row = next(line for line in text.splitlines() if line.startswith("| MADDPG | 4 |"))
+    assert maddpg_row.endswith(f"| {wins / 16:.2f} |") and wins == 10
+    assert (tmp_path / "figures" / FIGURES["profiles"]).stat().st_size > 0
