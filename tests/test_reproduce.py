@@ -112,7 +112,7 @@ def test_tables_from_made_up_run_folders(tmp_path):
         rows = {(r["method"], r["reward"]): r for r in csv.DictReader(file)}
     assert float(rows[("mad3pg", "private")]["tracking_reward_mean"]) == pytest.approx(-0.02)
     assert rows[("mad3pg", "private")]["seeds"] == "3"
-    marl = json.loads((tmp_path / "marl_eval.json").read_text())["mad3pg_tracking"]
+    marl = json.loads((tmp_path / "marl_eval.json").read_text())["mad3pg_tracking_table3"]
     absolute = marl["paper-n3__private"]["mad3pg"]["run_1"]["absolute_metrics"]
     assert absolute["tracking_reward"] == pytest.approx([-0.021, -0.019])
 

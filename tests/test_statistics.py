@@ -5,6 +5,7 @@ performance profile, and their section of the report on made-up run folders."""
 import numpy as np
 import pytest
 
+from mad3pg.reproduce.aggregate import marl_eval_json, marl_eval_problems, read_runs
 from mad3pg.reproduce.figures import FIGURES
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.statistics import (
@@ -81,3 +82,23 @@ def test_report_has_the_robust_statistics_and_the_profiles(tmp_path):
     maddpg_row = next(line for line in text.splitlines() if line.startswith("| MADDPG | 4 |"))
     assert maddpg_row.endswith(f"| {wins / 16:.2f} |") and wins == 10
     assert (tmp_path / "figures" / FIGURES["profiles"]).stat().st_size > 0
+
+
+def test_marl_eval_blocks_pass_its_data_check_and_an_unbalanced_one_fails(tmp_path):
+    for seed in (0, 1):
+        for algo in ("mad3pg", "ppo"):
+            _fake_run(tmp_path, algo, "paper-n3", "private", seed, -0.01, 1e-5, 100)
+        _fake_run(tmp_path, "mad3pg", "paper-n5-a1", "private", seed, -0.02, 1e-5, 100)
+    _fake_run(tmp_path, "consensus", "paper-n3", "private", 0, -0.005, 1e-6, 1)
+    data = marl_eval_json(read_runs(tmp_path))
+    assert sorted(data) == [
+        "mad3pg_tracking_consensus",
+        "mad3pg_tracking_table3",
+        "mad3pg_tracking_table4",
+    ]  # one consensus run beside two seeds of the learners: apart, so each block balances
+    assert marl_eval_problems(data) == []
+    _fake_run(tmp_path, "ppo", "paper-n3", "private", 2, -0.01, 1e-5, 100)  # a third PPO seed
+    problems = marl_eval_problems(marl_eval_json(read_runs(tmp_path)))
+    assert len(problems) == 1 and problems[0].startswith("mad3pg_tracking_table3: unequal")
+    text = write_report(tmp_path).read_text()
+    assert "marl-eval's data check would refuse" in text

@@ -14,6 +14,7 @@ import numpy as np
 from scipy import stats
 
 from mad3pg.files import read_json_lines, read_rows
+from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK
 
 
 @dataclass(frozen=True)
@@ -161,14 +162,27 @@ def _short(values: list[float]) -> list[float]:
     return [float(f"{v:.6g}") for v in values]
 
 
+def marl_eval_block(run: Run) -> str:
+    """The marl-eval environment block of a run: its checker wants every algorithm of a block
+    on every task with the same number of runs, so the tables and the yardstick are apart."""
+    if run.algo == YARDSTICK:
+        return "mad3pg_tracking_consensus"
+    if run.graph == TABLE3_GRAPH:
+        return "mad3pg_tracking_table3"
+    if run.graph in TABLE4_GRAPHS:
+        return "mad3pg_tracking_table4"
+    return "mad3pg_tracking_other"
+
+
 def marl_eval_json(runs: list[Run]) -> dict:
-    """Per-run evaluation results in the ``marl-eval`` layout, environment -> task -> algorithm
-    -> run -> step: ``{"step_count", "tracking_reward": [one value per evaluation episode]}``,
-    with the final 1000-episode evaluation under ``absolute_metrics``. The task is
-    ``GRAPH__REWARD``; the periodic steps come from ``evaluations.jsonl``."""
-    data: dict = {"mad3pg_tracking": {}}
+    """Per-run evaluation results in the ``marl-eval`` layout, environment block -> task ->
+    algorithm -> run -> step: ``{"step_count", "tracking_reward": [one value per evaluation
+    episode]}``, with the final 1000-episode evaluation under ``absolute_metrics``. The task
+    is ``GRAPH__REWARD``; the periodic steps come from ``evaluations.jsonl``."""
+    data: dict = {}
     for run in runs:
-        task = data["mad3pg_tracking"].setdefault(f"{run.graph}__{run.reward}", {})
+        block = data.setdefault(marl_eval_block(run), {})
+        task = block.setdefault(f"{run.graph}__{run.reward}", {})
         entry = {}
         periodic = run.path / "evaluations.jsonl"
         if periodic.exists():
@@ -181,3 +195,29 @@ def marl_eval_json(runs: list[Run]) -> dict:
         entry["absolute_metrics"] = {"tracking_reward": final}
         task.setdefault(run.algo, {})[f"run_{run.seed}"] = entry
     return data
+
+
+def marl_eval_problems(data: dict) -> list[str]:
+    """What marl-eval's data check (``DiagnoseData.check_data``) would refuse, restated: per
+    environment block, the same algorithms on every task, the same number of runs for every
+    task and algorithm, the same number of steps in every run, the same metrics at every
+    step, and no comma in an algorithm name."""
+    problems = []
+    for env, tasks in data.items():
+        algorithms = {tuple(sorted(algos)) for algos in tasks.values()}
+        if len(algorithms) > 1:
+            problems.append(f"{env}: the tasks have different algorithms {sorted(algorithms)}")
+        runs = {(t, a): len(r) for t, algos in tasks.items() for a, r in algos.items()}
+        if len(set(runs.values())) > 1:
+            problems.append(f"{env}: unequal numbers of runs {runs}")
+        entries = [e for algos in tasks.values() for r in algos.values() for e in r.values()]
+        if len({len(entry) for entry in entries}) > 1:
+            problems.append(f"{env}: runs with different numbers of steps")
+        metrics = {
+            tuple(sorted(set(step) - {"step_count"})) for e in entries for step in e.values()
+        }
+        if len(metrics) > 1:
+            problems.append(f"{env}: steps with different metrics {sorted(metrics)}")
+        if any("," in a for algos in tasks.values() for a in algos):
+            problems.append(f"{env}: an algorithm name holds a comma")
+    return problems

@@ -14,6 +14,7 @@ from mad3pg.reproduce.aggregate import (
     Run,
     Summary,
     marl_eval_json,
+    marl_eval_problems,
     method_scores,
     read_runs,
     table3,
@@ -268,7 +269,8 @@ def _write_report(out: Path) -> Path:
         raise ValueError(f"{out} holds no finished runs (no {out}/runs/*/eval.json)")
     t3, rewards, t4, graphs = build_tables(runs)
     write_tables(out, t3, rewards, t4, graphs)
-    atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval_json(runs)) + "\n")
+    marl_eval = marl_eval_json(runs)
+    atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
     if panels := statistics_panels(runs, rewards, graphs):
         figures.append(performance_profiles(panels, out / "figures" / FIGURES["profiles"]))
@@ -318,6 +320,10 @@ def _write_report(out: Path) -> Path:
     missing = sorted(set(FIGURES.values()) - {p.name for p in figures})
     if missing:
         lines += [f"Not drawn (the grid has no runs for them): {', '.join(missing)}", ""]
+    problems = marl_eval_problems(marl_eval)
+    if problems:
+        lines += ["marl-eval's data check would refuse `marl_eval.json`:", ""]
+        lines += [f"- {problem}" for problem in problems] + [""]
     lines += [
         "Files: `table3.csv`, `table4.csv`, `tables.json` (the tables), `marl_eval.json` "
         "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders). "
