@@ -242,3 +242,13 @@ def test_run_state_refuses_a_folder_with_another_config(tmp_path):
         run_state(folder, config)
     moved = run_config(spec, episodes=200, num_envs=10, device="cuda")
     assert run_state(folder, moved) == "new"  # only the device differs: the same run
+
+
+def test_runs_use_their_algorithms_own_number_of_copies_unless_one_is_given(capsys):
+    specs = {s.algo: s for s in grid(("table3",), 1, rewards=("private",))}
+    assert run_config(specs["mad3pg"], 25_000, None, "cpu").num_envs == 250  # DDPG family
+    assert run_config(specs["ppo"], 25_000, None, "cpu").num_envs == 50
+    assert run_config(specs["mad3pg"], 20, None, "cpu").num_envs == 20  # capped at episodes
+    assert run_config(specs["mad3pg"], 25_000, 50, "cpu").num_envs == 50  # --num-envs wins
+    assert main(["reproduce", "table3", "--num-envs", "0"]) == 2
+    assert "--num-envs must be a positive integer, got 0" in capsys.readouterr().err

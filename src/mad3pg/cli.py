@@ -235,11 +235,11 @@ def _reproduce(args: argparse.Namespace) -> int:
         ("--episodes", episodes),
         ("--jobs", args.jobs),
         ("--threads", args.threads),
-        ("--num-envs", args.num_envs),
+        ("--num-envs", 1 if args.num_envs is None else args.num_envs),
     ):
         if value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value}")
-    if episodes % args.num_envs:
+    if args.num_envs is not None and episodes % args.num_envs:
         raise ValueError(
             f"--episodes ({episodes}) must be a multiple of --num-envs ({args.num_envs})"
         )
@@ -273,7 +273,8 @@ def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -
         {
             "command": args.command_line,
             "budget": f"{budget}; {len(specs)} runs: tables {', '.join(tables)}, {seeds} "
-            f"seed(s), {episodes} episodes per run, E = {args.num_envs}",
+            f"seed(s), {episodes} episodes per run, "
+            + (f"E = {args.num_envs}" if args.num_envs else "each algorithm's default E"),
             "runs_trained": len(ran),
             "machine": machine_description(),
             "jobs": args.jobs,
@@ -425,7 +426,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     reproduce.add_argument("--out", default="reproduction", help="output folder DIR")
     reproduce.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
     reproduce.add_argument("--threads", type=int, default=1, help="torch threads per run")
-    reproduce.add_argument("--num-envs", type=int, default=50, help="env copies per run (E)")
+    reproduce.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        help="env copies per run (E; default: each algorithm's own, 250 for MAD3PG, MADDPG and "
+        "DDPG, 50 for PPO, DQN and the consensus law)",
+    )
     reproduce.add_argument("--device", default="cpu", help="torch device of every run")
     reproduce.add_argument(
         "--preset",

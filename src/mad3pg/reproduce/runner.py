@@ -18,10 +18,11 @@ from pathlib import Path
 
 import torch
 
+from mad3pg.algorithms.registry import get_algorithm
 from mad3pg.files import atomic_write_text
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, train
-from mad3pg.training.config import config_from_options
+from mad3pg.training.config import config_from_options, default_num_envs
 
 # rough relative cost per agent of a run, to start the longest runs first
 RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
@@ -43,9 +44,12 @@ def machine_description() -> str:
     return text
 
 
-def run_config(spec: RunSpec, episodes: int, num_envs: int, device: str) -> TrainConfig:
+def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) -> TrainConfig:
     """The run's config: the defaults of its algorithm with the grid's graph, reward, seed and
-    budget; periodic evaluations and policy snapshots at 1/25 of the run (Fig. 5, Fig. 6)."""
+    budget; periodic evaluations and policy snapshots at 1/25 of the run (Fig. 5, Fig. 6).
+    ``num_envs`` None: the algorithm's own default E (capped at the episodes)."""
+    if num_envs is None:
+        num_envs = default_num_envs(get_algorithm(spec.algo), episodes)
     step = max(num_envs, (episodes // 25) // num_envs * num_envs)
     return config_from_options(
         {
@@ -149,7 +153,7 @@ def run_grid(
     out: Path,
     *,
     episodes: int,
-    num_envs: int = 50,
+    num_envs: int | None = None,
     jobs: int = 1,
     threads: int = 1,
     device: str = "cpu",
