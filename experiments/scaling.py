@@ -20,7 +20,6 @@ machine. ``results/scaling.md`` and ``results/scaling.png`` are drawn from the r
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 import subprocess
@@ -30,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.reproduce.aggregate import mean_ci
-from mad3pg.reproduce.runner import machine_description
+from mad3pg.reproduce.runner import binned_curve, machine_description
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"
@@ -114,23 +113,6 @@ def write_record(folder: Path, record: Path) -> None:
     (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", CURVE_ROWS))
     # written last: its presence marks the record complete
     shutil.copyfile(folder / "eval.json", record / "eval.json")
-
-
-def binned_curve(metrics: Path, rows: int) -> str:
-    """metrics.csv averaged over consecutive episodes into at most ``rows`` rows (episode:
-    the bin's last; reward and distance: the bin's means; wall_seconds: the bin's last)."""
-    with open(metrics, newline="") as file:
-        table = list(csv.DictReader(file))
-    size = max(1, -(-len(table) // rows))
-    lines = ["episode,reward_mean,distance_mean,wall_seconds"]
-    for start in range(0, len(table), size):
-        chunk = table[start : start + size]
-        reward = sum(float(r["reward_mean"]) for r in chunk) / len(chunk)
-        distance = sum(float(r["distance_mean"]) for r in chunk) / len(chunk)
-        lines.append(
-            f"{chunk[-1]['episode']},{reward:.6g},{distance:.6g},{chunk[-1]['wall_seconds']}"
-        )
-    return "\n".join(lines) + "\n"
 
 
 def finished(run: Run) -> dict | None:

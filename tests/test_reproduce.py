@@ -138,6 +138,21 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     (meta,) = json.loads((out / "reproduction.json").read_text())["invocations"]
     assert "20 episodes per run" in meta["budget"] and "cores" in meta["machine"]
     assert meta["runs_trained"] == 12
+    # each finished run is compacted to a record of kilobytes
+    record = out / "runs" / "paper-n3__private__mad3pg__seed0"
+    assert sorted(p.name for p in record.iterdir() if p.name != ".lock") == [
+        "actor.pt",
+        "config.json",
+        "curve.csv",
+        "eval.json",
+        "evaluations.csv",
+        "evaluations.jsonl",
+        "trajectories.json",
+    ]
+    assert sum(p.stat().st_size for p in record.iterdir()) < 200_000
+    assert [row.split(",")[0] for row in (record / "curve.csv").read_text().split()[1:]] == [
+        str(e) for e in range(1, 21)
+    ]  # 20 episodes: fewer than 250 rows, one per episode
 
     # an interrupted reproduction: one run killed half-way (checkpoint at 10 episodes, rows
     # written after it), another after its last checkpoint but before its evaluation (the
@@ -150,7 +165,7 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     shutil.rmtree(dqn)
     spec = next(s for s in grid(("table4",), 1, graphs=("paper-n5-a1",)) if s.algo == "dqn")
     train(run_config(spec, 20, 10, "cpu"), dqn, stop_after_episodes=15)
-    kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv").stat().st_mtime_ns
+    kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv").stat().st_mtime_ns
     log = _reproduce(out, capsys)
     assert "10 of 12 runs already finished; 2 to run" in log
     assert "paper-n3__private__ppo__seed0: tracking reward" in log
@@ -160,8 +175,8 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
         assert again["episode_rewards"] == expected[run]["episode_rewards"]
     history = json.loads((out / "reproduction.json").read_text())["invocations"]
     assert [m["runs_trained"] for m in history] == [12, 2]
-    mad3pg_metrics = out / "runs" / "paper-n3__private__mad3pg__seed0" / "metrics.csv"
-    assert mad3pg_metrics.stat().st_mtime_ns == kept
+    mad3pg_curve = out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv"
+    assert mad3pg_curve.stat().st_mtime_ns == kept  # a finished record is left alone
 
     # plot: from the run folders alone, without importing the training code
     for path in (out / "figures").iterdir():
@@ -188,7 +203,7 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     assert main(["render", str(run), "--topology", "ring-4", "--out", "x.png"]) == 2
     assert "--topology cannot be used with RUN_DIR" in capsys.readouterr().err
     assert main(["render", str(run), "--episode", "7", "--out", str(tmp_path / "e7.png")]) == 2
-    assert "saved after episodes: 10, 20" in capsys.readouterr().err
+    assert "saved after episodes: 20" in capsys.readouterr().err  # a record keeps the last
 
 
 def _metrics_without_wall_time(run):
@@ -252,3 +267,18 @@ def test_runs_use_their_algorithms_own_number_of_copies_unless_one_is_given(caps
     assert run_config(specs["mad3pg"], 25_000, 50, "cpu").num_envs == 50  # --num-envs wins
     assert main(["reproduce", "table3", "--num-envs", "0"]) == 2
     assert "--num-envs must be a positive integer, got 0" in capsys.readouterr().err
+
+
+def test_a_compact_record_evaluates_as_its_full_run_folder_did(tmp_path):
+    from mad3pg.reproduce.runner import compact_run, write_trajectories
+    from mad3pg.training import evaluate_run
+
+    spec = next(s for s in grid(("table3",), 1, rewards=("private",)) if s.algo == "mad3pg")
+    run = train(run_config(spec, 20, 10, "cpu"), tmp_path / "run", progress=False)
+    before = json.loads((run / "eval.json").read_text())
+    write_trajectories(run)
+    compact_run(run)
+    assert not (run / "checkpoint.pt").exists() and not (run / "policies").exists()
+    again, _ = evaluate_run(run, out=tmp_path / "again.json")
+    assert again["episode_rewards"] == before["episode_rewards"]
+    assert again["policy_episode"] == 20

@@ -268,6 +268,7 @@ def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -
         jobs=args.jobs,
         threads=args.threads,
         device=args.device,
+        keep_checkpoints=args.keep_checkpoints,
     )
     history.append(
         {
@@ -434,6 +435,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "DDPG, 50 for PPO, DQN and the consensus law)",
     )
     reproduce.add_argument("--device", default="cpu", help="torch device of every run")
+    reproduce.add_argument(
+        "--keep-checkpoints",
+        action="store_true",
+        help="keep each finished run's checkpoint.pt (replay included, ~225 MB at N = 3), "
+        "metrics.csv and policy snapshots; by default a finished run is compacted to a record "
+        "of tens of kB (curve.csv binned from metrics.csv, actor.pt the final policy)",
+    )
     reproduce.add_argument(
         "--preset",
         choices=tuple(PRESETS),

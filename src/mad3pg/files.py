@@ -100,6 +100,13 @@ def _complete_lines(path: Path) -> list[str]:
     return lines[:-1]  # the piece after the last newline: "" or a cut line
 
 
+def read_table(path: Path) -> tuple[list[str], list[list[str]]]:
+    """(the header, ``read_rows``) of a CSV run file, whatever its header."""
+    lines = _complete_lines(path)
+    header = next(csv.reader(lines[:1]), [])
+    return header, read_rows(path, header)
+
+
 def read_rows(path: Path, columns: list[str] | tuple[str, ...] | None = None) -> list[list[str]]:
     """The complete rows of a CSV run file whose header must be ``columns`` (None: whatever
     header it has): every row has one number per column and its first column (the episode)

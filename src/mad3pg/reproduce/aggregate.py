@@ -4,7 +4,6 @@ over seeds (Student's t), never importing the training code.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from dataclasses import dataclass
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from mad3pg.files import read_json_lines, read_rows
+from mad3pg.files import read_json_lines, read_table
 from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK
 
 
@@ -141,8 +140,10 @@ def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """The run's training reward (``reward_mean`` of metrics.csv) averaged in ``bins`` equal
     stretches of episodes: (last episode of each stretch, mean reward in it)."""
     path = run.path / "metrics.csv"
-    rows = read_rows(path)
-    column = _header(path).index("reward_mean")
+    if not path.exists():  # a compact record: the curve binned when the run finished
+        path = run.path / "curve.csv"
+    header, rows = read_table(path)
+    column = header.index("reward_mean")
     episodes = np.array([int(r[0]) for r in rows])
     rewards = np.array([float(r[column]) for r in rows])
     groups = np.array_split(np.arange(len(rows)), min(bins, len(rows)))
@@ -150,11 +151,6 @@ def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
         np.array([episodes[g[-1]] for g in groups]),
         np.array([rewards[g].mean() for g in groups]),
     )
-
-
-def _header(path: Path) -> list[str]:
-    with open(path, newline="") as file:
-        return next(csv.reader(file))
 
 
 def _short(values: list[float]) -> list[float]:

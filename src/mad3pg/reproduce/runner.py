@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -19,7 +20,7 @@ from pathlib import Path
 import torch
 
 from mad3pg.algorithms.registry import get_algorithm
-from mad3pg.files import atomic_write_text
+from mad3pg.files import FolderLock, atomic_write_bytes, atomic_write_text, read_table
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, train
 from mad3pg.training.config import config_from_options, default_num_envs
@@ -102,7 +103,9 @@ def _flat(data: dict, prefix: str = "") -> dict:
     return flat
 
 
-def _execute(run_dir: str, config_dict: dict, state: str, threads: int) -> dict:
+def _execute(
+    run_dir: str, config_dict: dict, state: str, threads: int, keep_checkpoints: bool
+) -> dict:
     """One run in a worker process (also called in-process when J = 1)."""
     torch.set_num_threads(threads)
     run_dir, config = Path(run_dir), TrainConfig.from_dict(config_dict)
@@ -112,9 +115,47 @@ def _execute(run_dir: str, config_dict: dict, state: str, threads: int) -> dict:
             train(None, run_dir, resume=True, progress=False)
         else:
             train(config, run_dir, overwrite=True, progress=False)
-    write_trajectories(run_dir)
+    if (run_dir / "policies").exists():  # not yet compacted
+        write_trajectories(run_dir)
+        if not keep_checkpoints:
+            compact_run(run_dir)  # a kill here: the next reproduce compacts it
     result = json.loads((run_dir / "eval.json").read_text())
     return {"run": run_dir.name, "seconds": time.perf_counter() - started, **result}
+
+
+CURVE_ROWS = 250  # rows of a compact record's training curve
+
+
+def compact_run(run_dir: Path) -> None:
+    """Shrink a finished run to a compact record of tens of kB that the report, the figures
+    and ``evaluate``/``render`` need: ``config.json``, ``eval.json``, the evaluations,
+    ``trajectories.json``, ``curve.csv`` (``metrics.csv`` binned to ``CURVE_ROWS`` rows) and
+    ``actor.pt`` (the final policy). The checkpoint (replay included, ~225 MB at N = 3), the
+    per-episode metrics and the intermediate policies go."""
+    with FolderLock(run_dir):
+        atomic_write_text(run_dir / "curve.csv", binned_curve(run_dir / "metrics.csv", CURVE_ROWS))
+        final = sorted((run_dir / "policies").glob("episode_*.pt"))[-1]
+        atomic_write_bytes(run_dir / "actor.pt", final.read_bytes())
+        for name in ("checkpoint.pt", "checkpoint.pt.sha256", "metrics.csv"):
+            (run_dir / name).unlink(missing_ok=True)
+        shutil.rmtree(run_dir / "policies")
+
+
+def binned_curve(metrics: Path, rows: int) -> str:
+    """metrics.csv averaged over consecutive episodes into at most ``rows`` rows (episode:
+    the bin's last; reward and distance: the bin's means; wall_seconds: the bin's last)."""
+    header, body = read_table(metrics)
+    table = [dict(zip(header, row)) for row in body]
+    size = max(1, -(-len(table) // rows))
+    lines = ["episode,reward_mean,distance_mean,wall_seconds"]
+    for start in range(0, len(table), size):
+        chunk = table[start : start + size]
+        reward = sum(float(r["reward_mean"]) for r in chunk) / len(chunk)
+        distance = sum(float(r["distance_mean"]) for r in chunk) / len(chunk)
+        lines.append(
+            f"{chunk[-1]['episode']},{reward:.6g},{distance:.6g},{chunk[-1]['wall_seconds']}"
+        )
+    return "\n".join(lines) + "\n"
 
 
 @torch.no_grad()
@@ -157,6 +198,7 @@ def run_grid(
     jobs: int = 1,
     threads: int = 1,
     device: str = "cpu",
+    keep_checkpoints: bool = False,
     log=print,
 ) -> list[dict]:
     """Run every spec not finished in ``out/runs`` (J at a time) and return what each
@@ -167,11 +209,13 @@ def run_grid(
     for spec in specs:
         config = run_config(spec, episodes, num_envs, device)
         state = run_state(runs / spec.name, config)
-        if state == "finished":
+        trained_only = (runs / spec.name / "policies").exists() and not keep_checkpoints
+        if state == "finished" and not trained_only:
             log(f"skip {spec.name} (finished)")
         else:
             cost = RUN_COST.get(spec.algo, 1.0) * config.graph.num_agents
-            todo.append((cost, (str(runs / spec.name), config.to_dict(), state, threads)))
+            task = (str(runs / spec.name), config.to_dict(), state, threads, keep_checkpoints)
+            todo.append((cost, task))
     todo = [task for _, task in sorted(todo, key=lambda item: -item[0])]  # longest first
     log(
         f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run, "

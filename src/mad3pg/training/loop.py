@@ -513,18 +513,18 @@ class TrainedPolicy:
         run_dir = Path(run_dir)
         self.config = _load_run_config(run_dir)
         check_device(self.config.device)
-        saved = sorted((run_dir / "policies").glob("episode_*.pt"))
-        snapshots = saved
-        if episode is not None:
-            snapshots = [s for s in saved if s.name == f"episode_{episode:06d}.pt"]
-        if not snapshots:
-            episodes = ", ".join(str(int(s.stem.split("_")[1])) for s in saved) or "none"
+        saved = {int(p.stem.split("_")[1]): p for p in (run_dir / "policies").glob("episode_*.pt")}
+        if not saved and (run_dir / "actor.pt").exists():  # a compact record: the final one
+            saved = {load_trusted(run_dir / "actor.pt", "cpu")["episode"]: run_dir / "actor.pt"}
+        wanted = max(saved, default=None) if episode is None else episode
+        if wanted not in saved:
+            episodes = ", ".join(map(str, sorted(saved))) or "none"
             which = "any" if episode is None else f"episode {episode}'s"
             raise RunFolderError(
                 f"{run_dir} has no saved policy ({which} snapshot is missing; saved after "
                 f"episodes: {episodes})"
             )
-        state = load_trusted(snapshots[-1], self.config.device)
+        state = load_trusted(saved[wanted], self.config.device)
         self.episode = state["episode"]
         self.learner = build_learner(self.config)
         self.learner.load_policy_state(state)
