@@ -16,7 +16,7 @@ from mad3pg.reproduce.figures import FIGURES
 from mad3pg.reproduce.grid import grid, trajectory_episodes
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.runner import run_config, run_state
-from mad3pg.training import train
+from mad3pg.training import TrainConfig, train
 from mad3pg.training.config import config_from_options
 
 
@@ -269,12 +269,13 @@ def test_runs_use_their_algorithms_own_number_of_copies_unless_one_is_given(caps
     assert "--num-envs must be a positive integer, got 0" in capsys.readouterr().err
 
 
-def test_a_compact_record_evaluates_as_its_full_run_folder_did(tmp_path):
+def test_a_compact_record_and_its_policy_file_evaluate_as_the_full_run_did(tmp_path, capsys):
     from mad3pg.reproduce.runner import compact_run, write_trajectories
-    from mad3pg.training import evaluate_run
+    from mad3pg.training import evaluate_run, pretrained_policy
 
     spec = next(s for s in grid(("table3",), 1, rewards=("private",)) if s.algo == "mad3pg")
-    run = train(run_config(spec, 20, 10, "cpu"), tmp_path / "run", progress=False)
+    out = tmp_path / "repro"
+    run = train(run_config(spec, 20, 10, "cpu"), out / "runs" / spec.name, progress=False)
     before = json.loads((run / "eval.json").read_text())
     write_trajectories(run)
     compact_run(run)
@@ -282,3 +283,16 @@ def test_a_compact_record_evaluates_as_its_full_run_folder_did(tmp_path):
     again, _ = evaluate_run(run, out=tmp_path / "again.json")
     assert again["episode_rewards"] == before["episode_rewards"]
     assert again["policy_episode"] == 20
+
+    write_report(out)  # copies each record's policy to out/policies/
+    file = out / "policies" / f"{spec.name}.pt"
+    assert main(["evaluate", str(file), "--out", str(tmp_path / "file.json")]) == 0
+    from_file = json.loads((tmp_path / "file.json").read_text())
+    assert from_file["episode_rewards"] == before["episode_rewards"]
+    policy = pretrained_policy("paper-n3", "mad3pg", seed=0, root=out)
+    assert policy.episode == 20 and policy.config.to_dict() == TrainConfig.load(
+        run / "config.json"
+    ).to_dict()
+    assert main(["render", str(file), "--out", str(tmp_path / "e.png")]) == 0
+    with pytest.raises(ValueError, match="has: paper-n3__private__mad3pg__seed0"):
+        pretrained_policy("paper-n3", "ppo", root=out)

@@ -310,7 +310,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "red, graph links as grey arrows): with RUN_DIR, the run's latest saved policy (or "
         "--episode's) on its first evaluation start; without, a random policy on --topology.",
     )
-    render.add_argument("run_dir", nargs="?", default=None, help="a run folder (optional)")
+    render.add_argument(
+        "run_dir", nargs="?", default=None, help="a run folder or a policy file (optional)"
+    )
     render.add_argument("--out", default="episode.png", help="a .png (still) or .gif (animation)")
     render.add_argument(
         "--episode",
@@ -385,7 +387,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "episode starts and write tracking_reward (Table 3), episode_reward_mean and "
         "episode_reward_var (Table 4's E(r), D(r)), final_distance_mean and per-agent figures.",
     )
-    evaluate.add_argument("run_dir", help="the run folder")
+    evaluate.add_argument(
+        "run_dir", help="the run folder, or a policy file (a record's actor.pt, policies/*.pt)"
+    )
     evaluate.add_argument(
         "--episodes", type=int, default=None, help="evaluation episodes (default: the run's, 1000)"
     )
@@ -395,7 +399,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         default=None,
         help="episode e starts from (seed, e) (default: the run's)",
     )
-    evaluate.add_argument("--out", default=None, help="JSON file (default: RUN_DIR/eval.json)")
+    evaluate.add_argument(
+        "--out", default=None, help="JSON file (default: RUN_DIR/eval.json, or FILE.eval.json)"
+    )
     evaluate.add_argument("--overwrite", action="store_true", help="replace a different eval.json")
     evaluate.set_defaults(handler=_evaluate)
 

@@ -9,7 +9,13 @@ import json
 import math
 from pathlib import Path
 
-from mad3pg.files import FolderLock, atomic_write_text, csv_text, refuse_symlink
+from mad3pg.files import (
+    FolderLock,
+    atomic_write_bytes,
+    atomic_write_text,
+    csv_text,
+    refuse_symlink,
+)
 from mad3pg.reproduce.aggregate import (
     Run,
     Summary,
@@ -253,6 +259,23 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
     return lines
 
 
+def write_policies(out: Path, runs: list[Run]) -> None:
+    """``out/policies/RUN.pt``: each compact record's final policy (its run config inside), to
+    use without the run folder: ``mad3pg evaluate``/``render FILE.pt`` or
+    ``mad3pg.training.pretrained_policy``."""
+    records = [run for run in runs if (run.path / "actor.pt").exists()]
+    if not records:
+        return
+    folder = out / "policies"
+    refuse_symlink(folder)
+    folder.mkdir(exist_ok=True)
+    for run in records:
+        data = (run.path / "actor.pt").read_bytes()
+        target = folder / f"{run.path.name}.pt"
+        if not target.exists() or target.read_bytes() != data:
+            atomic_write_bytes(target, data)
+
+
 def write_report(out: str | Path) -> Path:
     """Aggregate ``out/runs`` into ``out/report.md`` and its tables and figures, holding the
     folder's lock (one writer at a time)."""
@@ -269,6 +292,7 @@ def _write_report(out: Path) -> Path:
         raise ValueError(f"{out} holds no finished runs (no {out}/runs/*/eval.json)")
     t3, rewards, t4, graphs = build_tables(runs)
     write_tables(out, t3, rewards, t4, graphs)
+    write_policies(out, runs)
     marl_eval = marl_eval_json(runs)
     atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
@@ -326,7 +350,8 @@ def _write_report(out: Path) -> Path:
         lines += [f"- {problem}" for problem in problems] + [""]
     lines += [
         "Files: `table3.csv`, `table4.csv`, `tables.json` (the tables), `marl_eval.json` "
-        "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders). "
+        "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders), "
+        "`policies/` (each run's final policy, with its config). "
         "`mad3pg plot DIR` redraws all of this from `runs/`.",
         "",
     ]

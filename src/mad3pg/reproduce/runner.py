@@ -20,10 +20,11 @@ from pathlib import Path
 import torch
 
 from mad3pg.algorithms.registry import get_algorithm
-from mad3pg.files import FolderLock, atomic_write_bytes, atomic_write_text, read_table
+from mad3pg.files import FolderLock, atomic_write_text, atomic_write_with, read_table
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, train
 from mad3pg.training.config import config_from_options, default_num_envs
+from mad3pg.training.loop import load_trusted
 
 # rough relative cost per agent of a run, to start the longest runs first
 RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
@@ -135,7 +136,9 @@ def compact_run(run_dir: Path) -> None:
     with FolderLock(run_dir):
         atomic_write_text(run_dir / "curve.csv", binned_curve(run_dir / "metrics.csv", CURVE_ROWS))
         final = sorted((run_dir / "policies").glob("episode_*.pt"))[-1]
-        atomic_write_bytes(run_dir / "actor.pt", final.read_bytes())
+        policy = load_trusted(final, "cpu")
+        policy["config"] = json.loads((run_dir / "config.json").read_text())  # self-contained
+        atomic_write_with(run_dir / "actor.pt", lambda file: torch.save(policy, file))
         for name in ("checkpoint.pt", "checkpoint.pt.sha256", "metrics.csv"):
             (run_dir / name).unlink(missing_ok=True)
         shutil.rmtree(run_dir / "policies")

@@ -7,6 +7,7 @@ from mad3pg.training.loop import (
     evaluate_run,
     load_policy,
     metric_columns,
+    pretrained_policy,
     train,
 )
 
@@ -18,5 +19,6 @@ __all__ = [
     "evaluate_run",
     "load_policy",
     "metric_columns",
+    "pretrained_policy",
     "train",
 ]

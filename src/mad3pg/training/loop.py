@@ -511,6 +511,9 @@ class TrainedPolicy:
 
     def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
         run_dir = Path(run_dir)
+        if run_dir.is_file():  # a policy file that carries its run's config
+            self._load_file(run_dir, episode)
+            return
         self.config = _load_run_config(run_dir)
         check_device(self.config.device)
         saved = {int(p.stem.split("_")[1]): p for p in (run_dir / "policies").glob("episode_*.pt")}
@@ -529,13 +532,43 @@ class TrainedPolicy:
         self.learner = build_learner(self.config)
         self.learner.load_policy_state(state)
 
+    def _load_file(self, path: Path, episode: int | None) -> None:
+        state = load_trusted(path, "cpu")
+        if "config" not in state:
+            raise RunFolderError(f"{path} is not a policy file (it has no run config)")
+        self.config = TrainConfig.from_dict(state["config"])
+        if episode is not None and episode != state["episode"]:
+            raise RunFolderError(f"{path} holds the policy after episode {state['episode']}")
+        check_device(self.config.device)
+        self.episode = state["episode"]
+        self.learner = build_learner(self.config)
+        self.learner.load_policy_state(load_trusted(path, self.config.device))
+
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         return self.learner.act(obs)
 
 
 def load_policy(run_dir: str | Path, episode: int | None = None) -> TrainedPolicy:
-    """The run's latest saved actors, or those saved after ``episode`` training episodes."""
+    """The run's latest saved actors, or those saved after ``episode`` training episodes;
+    ``run_dir`` may also be a policy file (a record's ``actor.pt``, or one of
+    ``results/reproduction/policies/*.pt``)."""
     return TrainedPolicy(run_dir, episode)
+
+
+def pretrained_policy(
+    graph: str,
+    algo: str,
+    seed: int = 0,
+    reward: str = "private",
+    root: str | Path = "results/reproduction",
+) -> TrainedPolicy:
+    """A committed reproduction policy by graph, algorithm and seed (from a clone of the
+    repository: ``root/policies/GRAPH__REWARD__ALGO__seedS.pt``)."""
+    path = Path(root) / "policies" / f"{graph}__{reward}__{algo}__seed{seed}.pt"
+    if not path.exists():
+        have = sorted(p.stem for p in path.parent.glob("*.pt"))
+        raise RunFolderError(f"no policy {path}; {path.parent} has: {', '.join(have) or 'none'}")
+    return TrainedPolicy(path)
 
 
 def evaluate_run(
@@ -553,6 +586,8 @@ def evaluate_run(
     ``out`` may not be one of the files training writes.
     """
     run_dir = Path(run_dir)
+    if run_dir.is_file():  # a policy file: its evaluation goes beside it by default
+        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite)
     path = Path(out) if out is not None else run_dir / "eval.json"
     inside = path.resolve().parent == run_dir.resolve()
     if inside and path.name in TRAINING_FILES or _is_within(path, run_dir / "policies"):
@@ -589,3 +624,21 @@ def evaluate_run(
 
 def _is_within(path: Path, folder: Path) -> bool:
     return path.resolve().is_relative_to(folder.resolve())
+
+
+def _evaluate_policy_file(
+    file: Path, episodes: int | None, seed: int | None, out, overwrite: bool
+) -> tuple[dict, Path]:
+    policy = load_policy(file)
+    config = policy.config
+    path = Path(out) if out is not None else file.with_suffix(".eval.json")
+    if path.resolve() == file.resolve():
+        raise RunFolderError(f"--out {path} is the policy file itself; choose another file")
+    if path.exists() and not overwrite:
+        raise RunFolderError(f"{path} exists; pass --overwrite to replace it")
+    episodes = config.final_eval_episodes if episodes is None else episodes
+    seed = config.eval_seed if seed is None else seed
+    result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
+    result["policy_episode"] = policy.episode
+    atomic_write_text(path, json_text(result, f"the evaluation of {file}"))
+    return result, path
