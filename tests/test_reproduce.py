@@ -147,6 +147,7 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
         "eval.json",
         "evaluations.csv",
         "evaluations.jsonl",
+        "losses.csv",
         "trajectories.json",
     ]
     assert sum(p.stat().st_size for p in record.iterdir()) < 200_000

@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import math
 
 import pytest
 import torch
@@ -349,3 +350,63 @@ def test_resume_after_the_replay_buffer_wrapped_gives_the_uninterrupted_run(tmp_
     for key in replays[0]:
         value, other = replays[0][key], replays[1][key]
         assert torch.equal(value, other) if torch.is_tensor(value) else value == other, key
+
+
+@pytest.mark.parametrize("algo", ["mad3pg", "dqn", "ppo"])
+def test_losses_csv_holds_the_mean_of_what_each_update_returned(tmp_path, monkeypatch, algo):
+    options = dict(algo=algo, episodes=8, num_envs=4, eval_every=0, final_eval_episodes=4)
+    if algo != "ppo":
+        options.update(batch_size=32, learning_starts=300, update_every=50)
+    config = config_from_options(options)
+    returned = []  # what every update (or PPO rollout) handed back, per round
+
+    import mad3pg.training.loop as loop
+
+    real_build = loop.build_learner
+
+    def spying_build(cfg):
+        learner = real_build(cfg)
+        method = "learn" if algo == "ppo" else "update"
+        real = getattr(learner, method)
+
+        def spy(*args):
+            result = real(*args)
+            returned.append({k: v.clone() for k, v in result.items() if k != "updates"})
+            return result
+
+        setattr(learner, method, spy)
+        return learner
+
+    monkeypatch.setattr(loop, "build_learner", spying_build)
+    run = train(config, tmp_path / "run", progress=False)
+    with open(run / "losses.csv", newline="") as file:
+        table = list(csv.DictReader(file))
+    learner = real_build(config)
+    assert list(table[0]) == ["episode", "updates", *learner.DIAGNOSTICS]
+    metrics = rows(run / "metrics.csv", drop=())
+    # off-policy: 3 updates by episode 4 (transitions 400: 1 at 300 + 2 more at 350, 400),
+    # 8 in episodes 5-8; PPO: one rollout per round, epochs × minibatches steps each
+    counts = [int(r["updates"]) for r in table]
+    assert [int(r["episode"]) for r in table] == [4, 8]
+    assert sum(counts) == int(metrics[-1]["updates"])
+    first = returned[: counts[0]] if algo != "ppo" else returned[:1]
+    for name in learner.DIAGNOSTICS:
+        by_hand = torch.stack([r[name] for r in first]).mean().item()
+        assert float(table[0][name]) == pytest.approx(by_hand, rel=1e-5), name
+    if algo == "mad3pg":
+        assert all(float(r["critic_loss"]) >= 0 and float(r["critic_grad_norm"]) > 0 for r in table)
+    if algo == "ppo":
+        assert all(0 <= float(r["clip_fraction"]) <= 1 for r in table)
+        # log σ starts at 0: the entropy of the unit Gaussian in 2 dimensions, 2·½·log(2πe)
+        assert float(table[0]["entropy"]) == pytest.approx(math.log(2 * math.pi * math.e), rel=1e-3)
+
+
+def test_resume_gives_the_same_losses(tmp_path):
+    options = dict(episodes=8, num_envs=4, eval_every=0, final_eval_episodes=4, batch_size=32)
+    options.update(learning_starts=300, update_every=50, checkpoint_every=4)
+    whole = train(config_from_options(options), tmp_path / "whole", progress=False)
+    part = train(config_from_options(options), tmp_path / "part", stop_after_episodes=4)
+    with open(part / "losses.csv", "a") as file:
+        file.write("8,5,0.1,0.2")  # a row of the lost stretch, cut by the kill
+    train(None, part, resume=True, progress=False)
+    assert rows(part / "losses.csv", drop=()) == rows(whole / "losses.csv", drop=())

@@ -172,6 +172,8 @@ def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> to
 class DDPGFamily:
     """N actors ``μ_i(o_i)`` and N critics under one critic view, stacked (see networks.py)."""
 
+    DIAGNOSTICS = ("critic_loss", "actor_loss", "q", "critic_grad_norm", "actor_grad_norm")
+
     def __init__(
         self,
         topology: Topology,
@@ -258,7 +260,7 @@ class DDPGFamily:
         replayed = self.critic_input(batch.obs, batch.actions)  # [N, B, V·F]
         q = self.critic(replayed).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
-        self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
+        critic_grad_norm = self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
 
         # line 16: actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
@@ -270,31 +272,36 @@ class DDPGFamily:
         q_policy = self.critic(critic_input).squeeze(-1)  # [N, B]
         actor_loss = -q_policy.mean(dim=1) + cfg.actor_reg * pre.square().mean(dim=(1, 2))
         # gradients of the actor loss go to the actors only, never into the critics
-        self._descend(self.actor, self.actor_optimizer, actor_loss.sum())
+        actor_grad_norm = self._descend(self.actor, self.actor_optimizer, actor_loss.sum())
 
         # θ' ← (1 − τ)·θ' + τ·θ, every agent at once
         self.actor_target.lerp_(self.actor.params.detach(), cfg.tau)
         self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
-        return {
+        return {  # each [N], what losses.csv logs (DIAGNOSTICS)
             "critic_loss": critic_loss.detach(),
             "actor_loss": actor_loss.detach(),
             "q": q.detach().mean(dim=1),
+            "critic_grad_norm": critic_grad_norm,
+            "actor_grad_norm": actor_grad_norm,
         }
 
     def critic_input(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """obs [B, N, D], actions [B, N, A] -> every critic's gathered input.  # [N, B, V·F]"""
         return gathered_input(obs, actions, self.critic_index)
 
-    def _descend(self, net: StackedMLP, optimizer: torch.optim.Optimizer, loss) -> None:
+    def _descend(self, net: StackedMLP, optimizer: torch.optim.Optimizer, loss) -> torch.Tensor:
         """One clipped Adam step of ``net`` alone: the sum of the agents' losses has agent i's
-        gradient in row i, clipped per agent (as one network's, or per weight and bias)."""
+        gradient in row i, clipped per agent (as one network's, or per weight and bias).
+        Returns each agent's whole gradient norm before clipping.  # [N]"""
         (grad,) = torch.autograd.grad(loss, net.params)
         if self.config.grad_clip_scope == "tensor":
-            per_tensor_clip_(grad, net.tensor_index, net.num_tensors, self.config.grad_clip)
+            norms = per_tensor_clip_(grad, net.tensor_index, net.num_tensors, self.config.grad_clip)
+            norms = norms.square().sum(dim=1).sqrt()  # [N, T] -> [N]
         else:
-            per_agent_clip_(grad, self.config.grad_clip)
+            norms = per_agent_clip_(grad, self.config.grad_clip)
         net.params.grad = grad
         optimizer.step()
+        return norms
 
     def policy_state(self) -> dict:
         """What acting needs: the actors' weights (saved in ``policies/`` snapshots)."""

@@ -98,6 +98,8 @@ def dqn_target(
 class DQN:
     """N independent Q-networks ``Q_i(o_i, ·)``, stacked, with their target networks."""
 
+    DIAGNOSTICS = ("loss", "q", "grad_norm")
+
     def __init__(
         self,
         topology: Topology,
@@ -155,7 +157,7 @@ class DQN:
         q = self.q(obs).gather(-1, batch.actions.T[..., None]).squeeze(-1)  # [N, B]
         loss = F.smooth_l1_loss(q, target, reduction="none").mean(dim=1)  # [N]
         (grad,) = torch.autograd.grad(loss.sum(), self.q.params)
-        per_agent_clip_(grad, cfg.grad_clip)
+        grad_norm = per_agent_clip_(grad, cfg.grad_clip)
         self.q.params.grad = grad
         self.optimizer.step()
         self.updates += 1
@@ -163,7 +165,7 @@ class DQN:
             self.q_target.lerp_(self.q.params.detach(), cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             self.q_target.copy_(self.q.params.detach())
-        return {"loss": loss.detach(), "q": q.detach().mean(dim=1)}
+        return {"loss": loss.detach(), "q": q.detach().mean(dim=1), "grad_norm": grad_norm}
 
     def policy_state(self) -> dict:
         return {"q": self.q.params.detach().cpu()}

@@ -120,6 +120,8 @@ def clipped_surrogate_loss(
 class PPO:
     """N independent PPO agents, stacked: actors μ_i(o_i) with log σ_i, value functions V_i(o_i)."""
 
+    DIAGNOSTICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
     def __init__(
         self,
         topology: Topology,
@@ -168,8 +170,9 @@ class PPO:
         flat = obs.reshape(-1, *obs.shape[-2:]).transpose(0, 1)  # [N, B, D]
         return self.critic(flat).squeeze(-1).T.reshape(obs.shape[:-1])
 
-    def learn(self, rollout: Transitions, generator: torch.Generator) -> int:
-        """PPO on one rollout (fields ``[T, E, ...]``); returns the number of gradient steps."""
+    def learn(self, rollout: Transitions, generator: torch.Generator) -> dict:
+        """PPO on one rollout (fields ``[T, E, ...]``); returns ``updates`` (the gradient steps)
+        and the ``DIAGNOSTICS``, each agent's mean over the steps (``[N]`` each)."""
         cfg = self.config
         n = self.log_std.shape[0]
         with torch.no_grad():
@@ -191,16 +194,18 @@ class PPO:
         with torch.no_grad():
             old_log_prob = gaussian_log_prob(actions, self.actor(obs), self.log_std[:, None])
         data = (obs, actions, old_log_prob, advantages, returns)
-        steps = 0
+        steps = []
         for _ in range(cfg.epochs):
             order = torch.randperm(obs.shape[1], generator=generator, device=generator.device)
             for index in order.to(self.device).tensor_split(cfg.minibatches):
-                self._step(*(x[:, index] for x in data))
-                steps += 1
-        return steps
+                steps.append(self._step(*(x[:, index] for x in data)))
+        means = {k: torch.stack([step[k] for step in steps]).mean(dim=0) for k in steps[0]}
+        return {"updates": len(steps), **means}
 
-    def _step(self, obs, actions, old_log_prob, advantages, returns) -> None:
-        """One clipped Adam step on a minibatch of every agent ([N, B, ...])."""
+    def _step(self, obs, actions, old_log_prob, advantages, returns) -> dict[str, torch.Tensor]:
+        """One clipped Adam step on a minibatch of every agent ([N, B, ...]); returns the
+        step's diagnostics, each [N]: losses, entropy, approximate KL (mean of old − new
+        log-probability) and the fraction of ratios outside the clip range."""
         cfg = self.config
         # advantages normalised per agent and minibatch
         advantages = (advantages - advantages.mean(dim=1, keepdim=True)) / (
@@ -224,6 +229,16 @@ class PPO:
         self.log_std.grad = actor_part[:, actor_grad.shape[1] :].contiguous()
         self.critic.params.grad = critic_grad
         self.optimizer.step()
+        with torch.no_grad():
+            log_ratio = log_prob - old_log_prob  # [N, B]
+            clipped = (log_ratio.exp() - 1).abs() > cfg.clip_range
+            return {
+                "policy_loss": policy_loss.detach(),
+                "value_loss": value_loss.detach(),
+                "entropy": entropy.detach(),
+                "approx_kl": (-log_ratio).mean(dim=1),
+                "clip_fraction": clipped.float().mean(dim=1),
+            }
 
     def policy_state(self) -> dict:
         return {"actor": self.actor.params.detach().cpu(), "log_std": self.log_std.detach().cpu()}

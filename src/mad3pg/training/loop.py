@@ -6,6 +6,9 @@ A run folder holds:
 
 - ``config.json``: the full ``TrainConfig`` (the graph itself included);
 - ``metrics.csv``: one row per training episode (columns in ``METRIC_COLUMNS``);
+- ``losses.csv``: per training round (E episodes) with updates, the learner's
+  ``DIAGNOSTICS`` (losses, mean Q, gradient norms before clipping; PPO: KL, clip fraction,
+  entropy), each the mean over the round's updates and the agents;
 - ``evaluations.csv``: one row per periodic deterministic evaluation;
 - ``evaluations.jsonl``: the same evaluations' per-episode tracking rewards, one JSON line each;
 - ``checkpoint.pt``: the latest full state (networks, optimisers, replay, RNG, counters), and
@@ -58,6 +61,7 @@ from mad3pg.training.config import TrainConfig
 RUN_FILES = (
     "config.json",
     "metrics.csv",
+    "losses.csv",
     "evaluations.csv",
     "evaluations.jsonl",
     "checkpoint.pt",
@@ -72,6 +76,10 @@ EVALUATION_COLUMNS = (
     "final_distance_mean",
     "wall_seconds",
 )
+
+
+def loss_columns(learner) -> list[str]:
+    return ["episode", "updates", *getattr(learner, "DIAGNOSTICS", ())]
 
 
 def metric_columns(num_agents: int) -> list[str]:
@@ -297,6 +305,7 @@ class _Trainer:
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
         self.columns = metric_columns(self.env.num_agents)
+        self.loss_columns = loss_columns(self.learner)
         self.episode = self.transitions = self.updates = 0
         self.wall_offset = 0.0  # seconds spent before a resume
 
@@ -316,6 +325,7 @@ class _Trainer:
             self._load_checkpoint()
         else:
             atomic_write_text(self.run_dir / "metrics.csv", csv_text([self.columns]))
+            atomic_write_text(self.run_dir / "losses.csv", csv_text([self.loss_columns]))
             atomic_write_text(self.run_dir / "evaluations.csv", csv_text([EVALUATION_COLUMNS]))
             atomic_write_text(self.run_dir / "evaluations.jsonl", "")
         self.started = time.perf_counter()
@@ -328,8 +338,10 @@ class _Trainer:
         )
         with bar:
             while self.episode < cfg.episodes:
-                rows = self._train_round(self.episode // cfg.num_envs)
+                rows, losses = self._train_round(self.episode // cfg.num_envs)
                 self._append_rows("metrics.csv", rows)
+                if losses:
+                    self._append_rows("losses.csv", [losses])
                 previous, self.episode = self.episode, self.episode + cfg.num_envs
                 bar.update(cfg.num_envs)
                 bar.set_postfix(reward=f"{rows[-1][3]:.4f}", updates=self.updates)
@@ -350,9 +362,10 @@ class _Trainer:
         atomic_write_text(self.run_dir / "eval.json", text)
         return self.run_dir
 
-    def _train_round(self, round_index: int) -> list[list]:
+    def _train_round(self, round_index: int) -> tuple[list[list], list | None]:
         """E episodes in lock-step. Off-policy: updates interleaved as the transition count
-        requires; on-policy: the round's transitions are one rollout, learnt at its end."""
+        requires; on-policy: the round's transitions are one rollout, learnt at its end.
+        Returns the metrics rows and the round's losses row (None without updates)."""
         env, cfg = self.env, self.config
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
         off_policy = self.training == registry.OFF_POLICY
@@ -360,7 +373,7 @@ class _Trainer:
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
         exploration = self.learner.exploration(self.episode / cfg.episodes)
-        rollout = []
+        rollout, diagnostics, updates_before = [], Diagnostics(), self.updates
         for _ in range(env.episode_length):
             actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
@@ -379,16 +392,18 @@ class _Trainer:
             if off_policy:
                 for _ in range(self.updates_due() - self.updates):
                     batch = self.buffer.sample(cfg.learner.batch_size, self.generator)
-                    self.learner.update(batch)
+                    diagnostics.add(self.learner.update(batch))
                     self.updates += 1
             obs = next_obs
         if rollout:  # fields [T, E, ...]
             stacked = Transitions(*(torch.stack(field) for field in zip(*rollout)))
-            self.updates += self.learner.learn(stacked, self.generator)
+            learnt = self.learner.learn(stacked, self.generator)
+            self.updates += learnt.pop("updates")
+            diagnostics.add(learnt)
         per_agent = (reward_sum / env.episode_length).cpu()  # [E, N]
         distance = (distance_sum / env.episode_length).mean(dim=1).cpu()  # [E]
         wall = round(self.wall_seconds(), 3)
-        return [
+        rows = [
             [
                 self.episode + e + 1,
                 self.transitions,
@@ -400,6 +415,12 @@ class _Trainer:
             ]
             for e in range(env.num_envs)
         ]
+        losses = None
+        if self.updates > updates_before and len(self.loss_columns) > 2:
+            means = diagnostics.means()
+            losses = [self.episode + env.num_envs, self.updates - updates_before]
+            losses += [means[name] for name in self.loss_columns[2:]]
+        return rows, losses
 
     def _periodic(self, previous: int) -> None:
         """Snapshots, evaluations and checkpoints whose period was crossed by this round."""
@@ -480,6 +501,7 @@ class _Trainer:
             self._evaluations_until(self.episode),
         )
         trim_json_lines(self.run_dir / "evaluations.jsonl", self.episode)
+        trim_rows(self.run_dir / "losses.csv", self.loss_columns, self.episode)
         for snapshot in (self.run_dir / "policies").glob("episode_*.pt"):
             if int(snapshot.stem.split("_")[1]) > self.episode:
                 snapshot.unlink()
@@ -492,6 +514,24 @@ class _Trainer:
             return 0
         ends = range(copies, episode + 1, copies)
         return sum(1 for end in ends if end // every > (end - copies) // every)
+
+
+class Diagnostics:
+    """Sums of what the updates of a round return (each ``[N]``), on the device; read once
+    per round, so logging adds no host sync per update."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, torch.Tensor] = {}
+        self.count = 0
+
+    def add(self, values: dict[str, torch.Tensor]) -> None:
+        for name, value in values.items():
+            self.sums[name] = self.sums.get(name, 0) + value.detach().float()
+        self.count += 1
+
+    def means(self) -> dict[str, float]:
+        """Each value's mean over the updates and the agents."""
+        return {name: (total.mean() / self.count).item() for name, total in self.sums.items()}
 
 
 def _saver(state: dict):
