@@ -30,6 +30,7 @@ from pathlib import Path
 
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.reproduce.runner import binned_curve, machine_description
+from mad3pg.reproduce.statistics import probability_of_improvement
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"
@@ -170,10 +171,15 @@ def report() -> str:
             )
             seed0 = theirs[0]["wall_seconds"] / mine[0]["wall_seconds"]
             better = "better" if ours.mean > other.mean else "worse"
+            chance = probability_of_improvement(
+                {graph: [e["tracking_reward"] for e in mine]},
+                {graph: [e["tracking_reward"] for e in theirs]},
+            )
             lines.append(
                 f"- {graph}: MAD3PG {ours.format()} against MADDPG {other.format()} "
-                f"({len(mine)} and {len(theirs)} seeds: {better} on the mean), and "
-                f"{speed:.2f}× faster per run ({seed0:.2f}× on seed 0)"
+                f"({len(mine)} and {len(theirs)} seeds: {better} on the mean; a MAD3PG run "
+                f"beats a MADDPG run with probability {chance:.2f}); MADDPG's wall time per "
+                f"run over MAD3PG's: {speed:.2f}× ({seed0:.2f}× on seed 0)"
             )
     missing = [r.name for r in study() if not finished(r)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
