@@ -130,9 +130,9 @@ CURVE_ROWS = 250  # rows of a compact record's training curve
 def compact_run(run_dir: Path) -> None:
     """Shrink a finished run to a compact record of tens of kB that the report, the figures
     and ``evaluate``/``render`` need: ``config.json``, ``eval.json``, the evaluations,
-    ``losses.csv`` (a row per round), ``trajectories.json``, ``curve.csv`` (``metrics.csv`` binned to ``CURVE_ROWS`` rows) and
-    ``actor.pt`` (the final policy). The checkpoint (replay included, ~225 MB at N = 3), the
-    per-episode metrics and the intermediate policies go."""
+    ``losses.csv`` (a row per round), ``trajectories.json``, ``curve.csv`` (``metrics.csv``
+    binned to ``CURVE_ROWS`` rows) and ``actor.pt`` (the final policy). The checkpoint (replay
+    included, ~225 MB at N = 3), the per-episode metrics and the intermediate policies go."""
     with FolderLock(run_dir):
         atomic_write_text(run_dir / "curve.csv", binned_curve(run_dir / "metrics.csv", CURVE_ROWS))
         final = sorted((run_dir / "policies").glob("episode_*.pt"))[-1]
