@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import mad3pg
 from mad3pg.topology import PRESETS
@@ -56,3 +56,29 @@ def test_rgb_array_render_draws_the_world():
     assert mad3pg.parallel_env("paper-n3").render() is None
     with pytest.raises(ValueError, match="render_mode"):
         mad3pg.parallel_env("paper-n3", render_mode="human")
+
+
+@pytest.mark.parametrize("topology", ["paper-n3", "paper-n5-a2"])
+def test_aec_view_passes_the_api_test(topology):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # advice, not an API fault: eq. (8)'s relative positions and velocities are unbounded
+        warnings.filterwarnings("ignore", "Agent's m(in|ax)imum observation space value is")
+        api_test(mad3pg.aec_env(topology), num_cycles=150)
+
+
+def test_padded_observations_share_one_space_and_hold_the_true_ones():
+    padded = mad3pg.parallel_env("complete-3", pad_observations=True)
+    plain = mad3pg.parallel_env("complete-3")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_api_test(mad3pg.parallel_env("paper-n5-a2", pad_observations=True), 150)
+    first = padded.observation_space("tracker_0")
+    assert all(padded.observation_space(a) == first for a in padded.possible_agents)
+    assert first.shape == (16,)  # the largest observation, D
+    long, _ = padded.reset(seed=3)
+    short, _ = plain.reset(seed=3)
+    for agent in plain.possible_agents:
+        size = short[agent].shape[0]
+        assert np.array_equal(long[agent][:size], short[agent])
+        assert not long[agent][size:].any()  # zero padding, as in the batched env

@@ -8,6 +8,7 @@ __all__ = [
     "TopologyError",
     "TrackingConfig",
     "TrackingEnv",
+    "aec_env",
     "parallel_env",
     "resolve_topology",
 ]
@@ -18,3 +19,11 @@ def parallel_env(topology="paper-n3", render_mode=None, **options):
     from mad3pg.env.pettingzoo import TrackingParallelEnv
 
     return TrackingParallelEnv(topology=topology, render_mode=render_mode, **options)
+
+
+def aec_env(topology="paper-n3", render_mode=None, **options):
+    """A PettingZoo ``AECEnv`` (agents act in turn) over one copy: ``parallel_env`` through
+    PettingZoo's ``parallel_to_aec``; the step happens once every agent has acted."""
+    from pettingzoo.utils import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(topology, render_mode=render_mode, **options))

@@ -18,7 +18,10 @@ class TrackingParallelEnv(ParallelEnv):
     """Agents ``tracker_0`` … ``tracker_{N-1}``; each observation has its agent's true size
     (eq. 8), each action is a ``Box(-1, 1, (2,))`` or, in the discrete mode, ``Discrete(5)``.
 
-    ``render_mode="rgb_array"`` draws trackers, target, the graph's links and trails.
+    ``pad_observations=True`` gives every agent the same ``Box`` of the largest size D, its
+    observation zero-padded as in the batched env (for wrappers that need one space, such as
+    SuperSuit's vector envs). ``render_mode="rgb_array"`` draws trackers, target, the graph's
+    links and trails.
     """
 
     metadata = {"name": "mad3pg_tracking_v0", "render_modes": ["rgb_array"], "render_fps": 10}
@@ -28,6 +31,7 @@ class TrackingParallelEnv(ParallelEnv):
         topology: str | Path | Topology = "paper-n3",
         render_mode: str | None = None,
         device: str | torch.device = "cpu",
+        pad_observations: bool = False,
         **options,
     ) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -36,6 +40,7 @@ class TrackingParallelEnv(ParallelEnv):
                 f"got {render_mode!r}"
             )
         self.env = TrackingEnv(topology, num_envs=1, device=device, **options)
+        self.pad_observations = bool(pad_observations)
         self.render_mode = render_mode
         self.possible_agents = [f"tracker_{i}" for i in range(self.env.num_agents)]
         self.agents: list[str] = []
@@ -47,8 +52,11 @@ class TrackingParallelEnv(ParallelEnv):
 
     @functools.cache  # noqa: B019 - PettingZoo requires the same object
     def observation_space(self, agent: str) -> spaces.Box:
-        size = self.env.obs_sizes[self._index[agent]]
+        size = self._size(self._index[agent])
         return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+
+    def _size(self, index: int) -> int:
+        return self.env.obs_dim if self.pad_observations else self.env.obs_sizes[index]
 
     @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
@@ -121,6 +129,6 @@ class TrackingParallelEnv(ParallelEnv):
     def _split(self, obs: torch.Tensor) -> dict[str, np.ndarray]:
         rows = obs[0].cpu().numpy()
         return {
-            agent: rows[self._index[agent], : self.env.obs_sizes[self._index[agent]]].copy()
+            agent: rows[self._index[agent], : self._size(self._index[agent])].copy()
             for agent in self.agents
         }
