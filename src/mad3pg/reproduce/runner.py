@@ -22,7 +22,7 @@ import torch
 from mad3pg.algorithms.registry import get_algorithm
 from mad3pg.files import FolderLock, atomic_write_text, atomic_write_with, read_table
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
-from mad3pg.training import TrainConfig, load_policy, train
+from mad3pg.training import TrainConfig, load_policy, run
 from mad3pg.training.config import config_from_options, default_num_envs
 from mad3pg.training.loop import load_trusted
 
@@ -111,11 +111,9 @@ def _execute(
     torch.set_num_threads(threads)
     run_dir, config = Path(run_dir), TrainConfig.from_dict(config_dict)
     started = time.perf_counter()
-    if not (run_dir / "eval.json").exists():
-        if state == "unfinished":
-            train(None, run_dir, resume=True, progress=False)
-        else:
-            train(config, run_dir, overwrite=True, progress=False)
+    if state != "new":  # run_state checked it is this run (it may have moved device)
+        config = TrainConfig.load(run_dir / "config.json")
+    run(config, run_dir)  # starts, resumes, or finds it finished
     if (run_dir / "policies").exists():  # not yet compacted
         write_trajectories(run_dir)
         if not keep_checkpoints:

@@ -24,11 +24,14 @@ before the first write (``mad3pg.files``).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import re
 import shutil
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Protocol
 
 import torch
 from tqdm import tqdm
@@ -113,6 +116,7 @@ def train(
     overwrite: bool = False,
     progress: bool | None = None,
     stop_after_episodes: int | None = None,
+    callbacks: Sequence[Callback] = (),
 ) -> Path:
     """Train one run into the folder ``out`` and return it.
 
@@ -120,7 +124,8 @@ def train(
     used; ``config`` must then be None or equal to it). ``overwrite``: replace whatever run is
     in ``out``. ``progress``: show a progress bar (None: only on a terminal).
     ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
-    (used to test resuming).
+    (used to test resuming). ``callbacks``: ``Callback`` objects told of each periodic
+    evaluation and of the end.
 
     Everything that can be checked is checked before the first write; the folder is locked
     for the whole run, so a second writer is refused.
@@ -155,7 +160,7 @@ def train(
         with lock:
             if not resume:
                 _check_fresh(run_dir, overwrite)
-            trainer = _Trainer(config, run_dir)  # allocates the replay: may fail, writes nothing
+            trainer = _Trainer(config, run_dir, callbacks)  # allocates the replay; no writes
             if not resume:
                 _clear(run_dir)
                 config.save(run_dir / "config.json")
@@ -166,6 +171,55 @@ def train(
             (run_dir / LOCK_NAME).unlink(missing_ok=True)
             with contextlib.suppress(OSError):
                 run_dir.rmdir()
+
+
+def run(
+    config: TrainConfig,
+    out: str | Path,
+    *,
+    resume: str = "auto",
+    threads: int | None = None,
+    callbacks: Sequence[Callback] = (),
+) -> dict:
+    """Bring the run of ``config`` in folder ``out`` to its end and return its ``eval.json``:
+    what a Ray task, a Tune trainable, submitit or a notebook calls.
+
+    ``resume="auto"``: start the run if ``out`` holds none (a start that died before its
+    first checkpoint is started again), resume it from its checkpoint if it is unfinished, or
+    return the finished result; a folder holding another config is refused. ``"never"``:
+    always start afresh (replacing what is there); ``"must"``: resume, or fail.
+    ``threads``: torch CPU threads for this run (restored after).
+    """
+    if resume not in ("auto", "never", "must"):
+        raise ValueError(f"resume must be auto, never or must, got {resume!r}")
+    out = Path(out)
+    saved = out / "config.json"
+    if saved.exists() and resume != "never":
+        if TrainConfig.load(saved).to_dict() != config.to_dict():
+            raise RunFolderError(f"{out} holds a run with another config; choose another folder")
+        if (out / "eval.json").exists():
+            return json.loads((out / "eval.json").read_text())
+    before = torch.get_num_threads()
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        torch.set_num_threads(threads)
+    try:
+        if resume == "must" or (resume == "auto" and (out / "checkpoint.pt").exists()):
+            train(None, out, resume=True, progress=False, callbacks=callbacks)
+        else:
+            train(config, out, overwrite=True, progress=False, callbacks=callbacks)
+    finally:
+        torch.set_num_threads(before)
+    return json.loads((out / "eval.json").read_text())
+
+
+def run_name(config: TrainConfig) -> str:
+    """A deterministic folder name for a config: ``GRAPH__REWARD__ALGO__seedS__HASH``, the
+    hash (8 hex digits of SHA-256) over the whole config, so that two configs differing in
+    any option get different folders."""
+    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()
+    return f"{default_run_dir(config).name}__{digest[:8]}"
 
 
 def check_runnable(config: TrainConfig) -> None:
@@ -283,9 +337,23 @@ def exploration_seed(seed: int) -> int:
     return hash32(seed)
 
 
+class Callback(Protocol):
+    """What an outside launcher (Ray Tune, a notebook...) is told during a run; any method
+    may be left out."""
+
+    def on_evaluation(self, record: dict) -> None:
+        """After each periodic evaluation: ``episode``, ``transitions``, ``tracking_reward``
+        and ``losses`` (the last round's diagnostics, as in ``losses.csv``; {} before the
+        first update)."""
+
+    def on_train_end(self, result: dict) -> None:
+        """With the final evaluation, the run's ``eval.json``."""
+
+
 class _Trainer:
-    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
-        self.config, self.run_dir = config, run_dir
+    def __init__(self, config: TrainConfig, run_dir: Path, callbacks=()) -> None:
+        self.config, self.run_dir, self.callbacks = config, run_dir, tuple(callbacks)
+        self.last_losses: dict[str, float] = {}
         graph, device = config.graph, torch.device(config.device)
         self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
         self.learner = build_learner(config)
@@ -342,6 +410,7 @@ class _Trainer:
                 self._append_rows("metrics.csv", rows)
                 if losses:
                     self._append_rows("losses.csv", [losses])
+                    self.last_losses = dict(zip(self.loss_columns[1:], losses[1:]))
                 previous, self.episode = self.episode, self.episode + cfg.num_envs
                 bar.update(cfg.num_envs)
                 bar.set_postfix(reward=f"{rows[-1][3]:.4f}", updates=self.updates)
@@ -360,7 +429,13 @@ class _Trainer:
         )
         text = json_text(result, f"{self.run_dir}'s final evaluation")
         atomic_write_text(self.run_dir / "eval.json", text)
+        self._tell("on_train_end", result)
         return self.run_dir
+
+    def _tell(self, event: str, data: dict) -> None:
+        for callback in self.callbacks:
+            if hasattr(callback, event):
+                getattr(callback, event)(data)
 
     def _train_round(self, round_index: int) -> tuple[list[list], list | None]:
         """E episodes in lock-step. Off-policy: updates interleaved as the transition count
@@ -441,6 +516,15 @@ class _Trainer:
                 "episode_rewards": result["episode_rewards"],
             }
             append_text(self.run_dir / "evaluations.jsonl", json.dumps(record) + "\n")
+            self._tell(
+                "on_evaluation",
+                {
+                    "episode": self.episode,
+                    "transitions": self.transitions,
+                    "tracking_reward": result["tracking_reward"],
+                    "losses": dict(self.last_losses),
+                },
+            )
         if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
             self._save_checkpoint()
 

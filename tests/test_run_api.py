@@ -1,0 +1,81 @@
+"""The training API for outside launchers: ``run`` (start, resume or return the finished
+result), its callbacks, and ``run_name``."""
+
+import json
+
+import pytest
+import torch
+
+from mad3pg.training import RunFolderError, run, run_name, train
+from mad3pg.training.config import config_from_options
+
+OPTIONS = dict(
+    episodes=8, num_envs=4, eval_every=4, eval_episodes=4, final_eval_episodes=4,
+    batch_size=32, learning_starts=300, update_every=50, checkpoint_every=4,
+)  # fmt: skip
+
+
+class Recorder:
+    def __init__(self) -> None:
+        self.evaluations, self.ends = [], []
+
+    def on_evaluation(self, record: dict) -> None:
+        self.evaluations.append(record)
+
+    def on_train_end(self, result: dict) -> None:
+        self.ends.append(result)
+
+
+def test_run_starts_then_returns_the_finished_result_and_tells_its_callbacks(tmp_path):
+    config, recorder = config_from_options(OPTIONS), Recorder()
+    result = run(config, tmp_path / "run", callbacks=[recorder])
+    assert result == json.loads((tmp_path / "run" / "eval.json").read_text())
+    assert [r["episode"] for r in recorder.evaluations] == [4, 8]
+    assert [r["transitions"] for r in recorder.evaluations] == [400, 800]
+    with open(tmp_path / "run" / "evaluations.csv") as file:
+        rewards = [float(line.split(",")[1]) for line in file.readlines()[1:]]
+    assert [r["tracking_reward"] for r in recorder.evaluations] == pytest.approx(rewards)
+    assert set(recorder.evaluations[1]["losses"]) >= {"updates", "critic_loss", "actor_loss"}
+    assert recorder.ends == [result]
+    again = Recorder()
+    assert run(config, tmp_path / "run", callbacks=[again]) == result  # finished: no training
+    assert again.evaluations == again.ends == []
+
+
+def test_run_resumes_an_unfinished_run_to_the_uninterrupted_result(tmp_path):
+    config = config_from_options(OPTIONS)
+    whole = run(config, tmp_path / "whole")
+    train(config, tmp_path / "part", progress=False, stop_after_episodes=4)
+    resumed = run(config, tmp_path / "part")
+    assert resumed["episode_rewards"] == whole["episode_rewards"]
+
+
+def test_run_refuses_a_folder_of_another_config_and_bad_arguments(tmp_path):
+    run(config_from_options(OPTIONS), tmp_path / "run")
+    other = config_from_options({**OPTIONS, "seed": 1})
+    with pytest.raises(RunFolderError, match="another config"):
+        run(other, tmp_path / "run")
+    with pytest.raises(ValueError, match="resume must be auto, never or must"):
+        run(other, tmp_path / "x", resume="yes")
+    with pytest.raises(ValueError, match="threads must be a positive integer"):
+        run(other, tmp_path / "x", threads=0)
+
+
+def test_run_sets_its_threads_and_restores_them(tmp_path, monkeypatch):
+    seen = []
+    import mad3pg.training.loop as loop
+
+    real = loop.train
+    monkeypatch.setattr(loop, "train", lambda *a, **k: (seen.append(torch.get_num_threads()),
+                                                        real(*a, **k))[1])  # fmt: skip
+    before = torch.get_num_threads()
+    run(config_from_options(OPTIONS), tmp_path / "run", threads=2)
+    assert seen == [2] and torch.get_num_threads() == before
+
+
+def test_run_name_is_deterministic_and_tells_configs_apart():
+    config = config_from_options(OPTIONS)
+    name = run_name(config)
+    assert name == run_name(config_from_options(OPTIONS))
+    assert name.startswith("paper-n3__private__mad3pg__seed0__") and len(name.split("__")[-1]) == 8
+    assert run_name(config_from_options({**OPTIONS, "lr_actor": 0.001})) != name
