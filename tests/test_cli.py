@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -39,3 +40,34 @@ def test_a_replay_larger_than_memory_is_a_one_line_error(tmp_path, capsys):
     assert err.startswith("mad3pg train: error: the run needs about 41")  # 4,434 B × 10¹⁰
     assert "replay 41" in err and "lower buffer_size" in err and "\n" not in err
     assert not out.exists()  # refused before anything was written
+
+
+def test_config_files_round_trip_and_flags_override_them(tmp_path, capsys):
+    argv = ["train", "--algo", "ddpg", "--topology", "ring-4", "--lr-actor", "0.002"]
+    assert main([*argv, "--episodes", "8", "--print-config"]) == 0
+    printed = capsys.readouterr().out
+    (tmp_path / "run.yaml").write_text(printed)  # JSON is YAML too
+    assert main(["train", "--config", str(tmp_path / "run.yaml"), "--print-config"]) == 0
+    assert capsys.readouterr().out == printed
+    out = tmp_path / "run"
+    small = ["--final-eval-episodes", "4", "--eval-every", "0", "--no-progress"]
+    assert main(["train", "--config", str(tmp_path / "run.yaml"), "--out", str(out), *small]) == 0
+    written = json.loads((out / "config.json").read_text())
+    expected = json.loads(printed)
+    assert {k: v for k, v in written.items() if k not in ("final_eval_episodes", "eval_every")} == {
+        k: v for k, v in expected.items() if k not in ("final_eval_episodes", "eval_every")
+    }
+    assert written["learner"]["lr_actor"] == 0.002 and written["final_eval_episodes"] == 4
+    capsys.readouterr()
+
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("algo: ppo\nlr: 0.0005\nepisodes: 100\nseed: 3\n")
+    assert main(["train", "--config", str(flat), "--seed", "4", "--print-config"]) == 0
+    config = json.loads(capsys.readouterr().out)
+    assert (config["algo"], config["learner"]["lr"], config["seed"]) == ("ppo", 0.0005, 4)
+
+    flat.write_text("algo: ppo\nlearning_rate: 0.1\n")
+    assert main(["train", "--config", str(flat), "--print-config"]) == 2
+    assert "unknown option 'learning_rate'" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(out), "--config", str(flat)]) == 2
+    assert "drop --config" in capsys.readouterr().err

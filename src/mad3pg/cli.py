@@ -160,7 +160,7 @@ def _add_learner_options(parser: argparse.ArgumentParser) -> None:
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
-    own |= {"paper_hparams", "command_line"}
+    own |= {"paper_hparams", "command_line", "config", "print_config"}
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -176,13 +176,20 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.out is None:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
-        if options or args.paper_hparams:
-            names = sorted(options) + (["paper_hparams"] if args.paper_hparams else [])
+        if options or args.paper_hparams or args.config or args.print_config:
+            names = sorted(options) + [
+                name for name in ("paper_hparams", "config", "print_config") if getattr(args, name)
+            ]
             given = ", ".join("--" + name.replace("_", "-") for name in names)
             raise ValueError(f"--resume takes every option from DIR/config.json; drop {given}")
         config = None
     else:
-        config = config_from_options(options, paper_hparams=args.paper_hparams)
+        base, file_options = _config_file(args.config) if args.config else (None, {})
+        paper_hparams = args.paper_hparams or bool(file_options.pop("paper_hparams", False))
+        config = config_from_options({**file_options, **options}, base, paper_hparams=paper_hparams)
+        if args.print_config:
+            print(json.dumps(config.to_dict(), indent=2))
+            return 0
     run_dir = train(
         config, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress
     )
@@ -192,6 +199,28 @@ def _train(args: argparse.Namespace) -> int:
         f"{result['episodes']} evaluation episodes, {result['wall_seconds']:.0f} s"
     )
     return 0
+
+
+def _config_file(path: str):
+    """A ``--config`` file (YAML, or JSON, which YAML reads too): either a full config in the
+    ``config.json`` layout (what ``--print-config`` prints), giving the base config, or flat
+    train options by flag name (``lr_actor`` or ``lr-actor``). Returns (base, options)."""
+    import yaml
+
+    from mad3pg.training.config import TrainConfig
+
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        raise ValueError(f"--config {path}: not YAML or JSON: {error}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--config {path} must hold a mapping of options, got {data!r}")
+    if isinstance(data.get("env"), dict) or isinstance(data.get("learner"), dict):
+        try:
+            return TrainConfig.from_dict(data), {}
+        except ValueError as error:
+            raise ValueError(f"--config {path}: {error}") from None
+    return None, {str(key).replace("-", "_"): value for key, value in data.items()}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -364,6 +393,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="progress bar (default: on a terminal only)",
+    )
+    train.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="train options from a YAML (or JSON) file: flat options by name (lr_actor: 0.001) "
+        "or a whole config as --print-config shows it; flags given as well override it",
+    )
+    train.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the resolved config (the config.json it would write) and exit",
     )
     train.add_argument(
         "--paper-hparams",
