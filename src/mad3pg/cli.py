@@ -237,7 +237,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = ("render", "train", "evaluate", "reproduce", "plot")
+_COMMANDS = ("render", "train", "evaluate", "reproduce", "sweep", "plot")
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -313,6 +313,34 @@ def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -
         }
     )
     atomic_write_text(meta_path, json.dumps({"invocations": history}, indent=2) + "\n")
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from mad3pg.reproduce.runner import RunsFailedError, execute_runs
+    from mad3pg.sweep import load_sweep, write_summary
+
+    sweep = load_sweep(args.file)
+    out = Path(args.out or sweep.out or Path("sweeps") / Path(args.file).stem)
+    jobs = args.jobs or sweep.jobs
+    threads = args.threads or sweep.threads
+    for name, value in (("--jobs", jobs), ("--threads", threads)):
+        if value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value}")
+    runs = sweep.runs(out)  # every config checked before anything is written
+    if args.dry_run:
+        print(f"{len(runs)} runs into {out}/runs:")
+        for run_dir in runs:
+            print(f"  {run_dir.name}")
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with FolderLock(out):
+            execute_runs(runs, jobs=jobs, threads=threads, keep_checkpoints=True)
+    except RunsFailedError as error:  # each failure was logged with its error
+        print(f"mad3pg sweep: error: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {write_summary(out, sweep, runs)}")
+    return 0
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -497,6 +525,21 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "minutes on 2 cores) or tiny (a seconds-long smoke test)",
     )
     reproduce.set_defaults(handler=_reproduce)
+
+    sweep = commands.add_parser(
+        "sweep",
+        help="train a grid over any train options from a YAML file",
+        description="Train every combination of the file's grid (any mad3pg train option: "
+        "algo, topology, seed, lr_actor, ...) plus its fixed options, as run folders "
+        "OUT/runs/<GRAPH__REWARD__ALGO__seedS__HASH>, J at a time, skipping finished runs and "
+        "resuming unfinished ones; then write OUT/summary.csv. See examples/sweep_*.yaml.",
+    )
+    sweep.add_argument("file", help="the sweep's YAML file (keys: out, jobs, threads, grid, fixed)")
+    sweep.add_argument("--out", default=None, help="output folder (default: the file's out)")
+    sweep.add_argument("--jobs", type=int, default=None, help="runs at a time")
+    sweep.add_argument("--threads", type=int, default=None, help="torch threads per run")
+    sweep.add_argument("--dry-run", action="store_true", help="list the runs and write nothing")
+    sweep.set_defaults(handler=_sweep)
 
     plot = commands.add_parser(
         "plot",

@@ -205,39 +205,75 @@ def run_grid(
     """Run every spec not finished in ``out/runs`` (J at a time) and return what each
     finished run reported; finished runs are skipped, unfinished ones resumed."""
     runs = Path(out) / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
+    named = {runs / spec.name: run_config(spec, episodes, num_envs, device) for spec in specs}
+    return execute_runs(named, jobs=jobs, threads=threads, keep_checkpoints=keep_checkpoints,
+                        log=log)  # fmt: skip
+
+
+def execute_runs(
+    runs: dict[Path, TrainConfig],
+    *,
+    jobs: int = 1,
+    threads: int = 1,
+    keep_checkpoints: bool = False,
+    log=print,
+) -> list[dict]:
+    """The local executor of ``reproduce`` and ``sweep``: bring every run folder -> config to
+    its end, J worker processes at a time, the costliest first; finished runs are skipped,
+    unfinished ones resumed, a folder holding another config is refused before any starts.
+    Logs one line per finished run with done / running / failed counts and the time left.
+    Returns what each run reported; a failed run is logged and re-raised at the end."""
     todo = []
-    for spec in specs:
-        config = run_config(spec, episodes, num_envs, device)
-        state = run_state(runs / spec.name, config)
-        trained_only = (runs / spec.name / "policies").exists() and not keep_checkpoints
+    for run_dir, config in runs.items():
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        state = run_state(run_dir, config)
+        trained_only = (run_dir / "policies").exists() and not keep_checkpoints
         if state == "finished" and not trained_only:
-            log(f"skip {spec.name} (finished)")
+            log(f"skip {run_dir.name} (finished)")
         else:
-            cost = RUN_COST.get(spec.algo, 1.0) * config.graph.num_agents
-            task = (str(runs / spec.name), config.to_dict(), state, threads, keep_checkpoints)
+            cost = RUN_COST.get(config.algo, 1.0) * config.graph.num_agents * config.episodes
+            task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
             todo.append((cost, task))
     todo = [task for _, task in sorted(todo, key=lambda item: -item[0])]  # longest first
     log(
-        f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run, "
+        f"{len(runs) - len(todo)} of {len(runs)} runs already finished; {len(todo)} to run, "
         f"{jobs} at a time, {threads} thread(s) each"
     )
-    done = []
+    done, failed = [], []
     started = time.perf_counter()
 
-    def report(result: dict) -> None:
-        done.append(result)
+    def report(name: str, result: dict | None, error: BaseException | None = None) -> None:
+        (failed if error else done).append(result or name)
+        elapsed = time.perf_counter() - started
+        finished = len(done) + len(failed)
+        left = len(todo) - finished
+        eta = elapsed / finished * left  # wall time per finished run so far, J at a time
+        what = (
+            f"failed: {type(error).__name__}: {error}"
+            if error
+            else f"tracking reward {result['tracking_reward']:.4f}, {result['seconds']:.0f} s"
+        )
         log(
-            f"[{len(done)}/{len(todo)}] {result['run']}: tracking reward "
-            f"{result['tracking_reward']:.4f}, {result['seconds']:.0f} s "
-            f"(elapsed {time.perf_counter() - started:.0f} s)"
+            f"[{len(done)} done, {min(jobs, left)} running, {len(failed)} failed of "
+            f"{len(todo)}] {name}: {what} (elapsed {elapsed:.0f} s, about {eta:.0f} s left)"
         )
 
     if jobs == 1:
         for task in todo:
-            report(_execute(*task))
+            try:
+                report(Path(task[0]).name, _execute(*task))
+            except Exception as error:  # noqa: BLE001 - reported, then re-raised below
+                report(Path(task[0]).name, None, error)
     else:
         with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            for future in as_completed([pool.submit(_execute, *task) for task in todo]):
-                report(future.result())
+            futures = {pool.submit(_execute, *task): Path(task[0]).name for task in todo}
+            for future in as_completed(futures):
+                error = future.exception()
+                report(futures[future], None if error else future.result(), error)
+    if failed:
+        raise RunsFailedError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
     return done
+
+
+class RunsFailedError(Exception):
+    """Some runs of a grid failed (each was logged with its error); the others finished."""

@@ -1,0 +1,99 @@
+"""``mad3pg sweep FILE.yaml``: a grid over any ``mad3pg train`` options, run as ordinary run
+folders ``OUT/runs/<run_name>`` by the local executor that ``reproduce`` uses (finished runs
+skipped, unfinished ones resumed), with ``OUT/summary.csv`` at the end.
+
+The file::
+
+    out: sweeps/critics          # the output folder (``--out`` overrides)
+    jobs: 2                      # runs at a time (``--jobs`` overrides)
+    threads: 1                   # torch threads per run
+    grid:                        # every combination of these
+      algo: [mad3pg, maddpg]
+      topology: [tree-10, chain-20]
+      seed: [0, 1, 2]
+    fixed:                       # the same for every run
+      episodes: 25000
+
+Unknown keys, and options or values that ``mad3pg train`` would refuse, are refused with the
+key named before anything is written.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from mad3pg.files import FolderLock, atomic_write_text, csv_text
+from mad3pg.training import TrainConfig, run_name
+from mad3pg.training.config import config_from_options
+
+SWEEP_KEYS = ("out", "jobs", "threads", "grid", "fixed")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    grid: dict[str, list]
+    fixed: dict[str, object]
+    out: str | None = None
+    jobs: int = 1
+    threads: int = 1
+
+    def runs(self, out: Path) -> dict[Path, TrainConfig]:
+        """Run folder -> config, one per combination of the grid's values (all checked)."""
+        names, values = list(self.grid), list(self.grid.values())
+        runs = {}
+        for combination in itertools.product(*values):
+            options = {**self.fixed, **dict(zip(names, combination))}
+            try:
+                config = config_from_options(options)
+            except ValueError as error:
+                raise ValueError(f"sweep run {dict(zip(names, combination))}: {error}") from None
+            runs[out / "runs" / run_name(config)] = config
+        return runs
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: not YAML: {error}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must hold a mapping with the keys {', '.join(SWEEP_KEYS)}")
+    unknown = sorted(set(data) - set(SWEEP_KEYS))
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; the keys are "
+                         f"{', '.join(SWEEP_KEYS)}")  # fmt: skip
+    grid, fixed = data.get("grid") or {}, data.get("fixed") or {}
+    if not isinstance(grid, dict) or not isinstance(fixed, dict):
+        raise ValueError(f"{path}: grid and fixed must be mappings of option: value(s)")
+    for name, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"{path}: grid.{name} must be a non-empty list, got {values!r}")
+    both = sorted(set(grid) & set(fixed))
+    if both:
+        raise ValueError(f"{path}: {', '.join(both)} both in grid and fixed")
+    clean = {str(k).replace("-", "_"): v for k, v in grid.items()}
+    fixed = {str(k).replace("-", "_"): v for k, v in fixed.items()}
+    for name in ("jobs", "threads"):
+        value = data.get(name, 1)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{path}: {name} must be a positive integer, got {value!r}")
+    return Sweep(clean, fixed, data.get("out"), data.get("jobs", 1), data.get("threads", 1))
+
+
+def write_summary(out: Path, sweep: Sweep, runs: dict[Path, TrainConfig]) -> Path:
+    """``OUT/summary.csv``: a row per run, its swept options and final tracking reward."""
+    rows = [["run", *sweep.grid, "tracking_reward", "wall_seconds"]]
+    for run_dir, config in runs.items():
+        result = json.loads((run_dir / "eval.json").read_text())
+        flat = {**config.to_dict(), **config.to_dict()["env"], **config.to_dict()["learner"]}
+        swept = [flat.get(name) if name != "topology" else config.graph.name for name in sweep.grid]
+        rows.append([run_dir.name, *swept, result["tracking_reward"], result["wall_seconds"]])
+    with FolderLock(out):
+        atomic_write_text(out / "summary.csv", csv_text(rows))
+    return out / "summary.csv"

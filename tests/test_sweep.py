@@ -1,0 +1,68 @@
+"""``mad3pg sweep``: a YAML grid over train options through the local executor, resumable,
+with every option checked before anything is written."""
+
+import csv
+import shutil
+from pathlib import Path
+
+import pytest
+
+from mad3pg.cli import main
+from mad3pg.sweep import load_sweep
+from mad3pg.training import train
+
+SMOKE = Path(__file__).parents[1] / "examples" / "sweep_smoke.yaml"
+
+
+def test_the_smoke_sweep_runs_resumes_and_summarises(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(SMOKE), "--out", str(out)]) == 0
+    log = capsys.readouterr().out
+    assert "0 of 4 runs already finished; 4 to run" in log
+    assert "[4 done, 0 running, 0 failed of 4]" in log
+    with open(out / "summary.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert sorted((r["algo"], r["seed"]) for r in rows) == [
+        ("mad3pg", "0"), ("mad3pg", "1"), ("ppo", "0"), ("ppo", "1")
+    ]  # fmt: skip
+    assert all(float(r["tracking_reward"]) < 0 for r in rows)
+
+    # one run lost after its first checkpoint: only it is trained again, and resumed
+    ppo = next(p for p in (out / "runs").iterdir() if "__ppo__seed1__" in p.name)
+    config = load_sweep(SMOKE).runs(out)[ppo]
+    shutil.rmtree(ppo)
+    train(config, ppo, progress=False, stop_after_episodes=4)
+    assert main(["sweep", str(SMOKE), "--out", str(out)]) == 0
+    log = capsys.readouterr().out
+    assert "3 of 4 runs already finished; 1 to run" in log and ppo.name in log
+    with open(out / "summary.csv", newline="") as file:
+        again = list(csv.DictReader(file))
+    drop = lambda table: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in table]  # noqa: E731
+    assert drop(again) == drop(rows)  # the same numbers after the resume
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("grid: {algo: [mad3pg]}\nfixd: {episodes: 8}\n", "unknown key(s) fixd"),
+        ("grid: {algo: [mad3pg, sac]}\n", "unknown algo 'sac'"),
+        ("grid: {lr_actr: [0.1]}\n", "unknown option 'lr_actr'"),
+        ("grid: {seed: 3}\n", "grid.seed must be a non-empty list"),
+        ("grid: {seed: [0]}\nfixed: {seed: 1}\n", "seed both in grid and fixed"),
+        ("jobs: 0\n", "jobs must be a positive integer"),
+    ],
+)
+def test_bad_sweeps_are_refused_naming_the_key_and_write_nothing(tmp_path, capsys, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_dry_run_lists_the_runs(tmp_path, capsys):
+    example = Path(__file__).parents[1] / "examples" / "sweep_critics.yaml"
+    assert main(["sweep", str(example), "--out", str(tmp_path / "x"), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"18 runs into {tmp_path / 'x'}/runs:" and len(lines) == 19
+    assert not (tmp_path / "x").exists()
