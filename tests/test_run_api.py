@@ -79,3 +79,28 @@ def test_run_name_is_deterministic_and_tells_configs_apart():
     assert name == run_name(config_from_options(OPTIONS))
     assert name.startswith("paper-n3__private__mad3pg__seed0__") and len(name.split("__")[-1]) == 8
     assert run_name(config_from_options({**OPTIONS, "lr_actor": 0.001})) != name
+
+
+def test_tensorboard_logs_rounds_losses_and_evaluations(tmp_path):
+    pytest.importorskip("tensorboard")  # in the test extra; the package's own extra otherwise
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from mad3pg.cli import main
+
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in OPTIONS.items()]
+    out = tmp_path / "run"
+    assert main(["train", *flags, "--out", str(out), "--tensorboard", "--no-progress"]) == 0
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    reward = events.Scalars("train/reward_mean")
+    assert [e.step for e in reward] == [4, 8]
+    with open(out / "metrics.csv") as file:
+        rows = [line.split(",") for line in file.read().split()[1:]]
+    by_hand = [sum(float(r[3]) for r in rows[k : k + 4]) / 4 for k in (0, 4)]
+    assert [e.value for e in reward] == pytest.approx(by_hand, rel=1e-6)
+    with open(out / "losses.csv") as file:
+        critic = [float(line.split(",")[2]) for line in file.read().split()[1:]]
+    assert [e.value for e in events.Scalars("losses/critic_loss")] == pytest.approx(critic)
+    assert [e.step for e in events.Scalars("eval/tracking_reward")] == [4, 8]
+    final = json.loads((out / "eval.json").read_text())["tracking_reward"]
+    assert events.Scalars("final/tracking_reward")[0].value == pytest.approx(final)

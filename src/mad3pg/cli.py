@@ -160,7 +160,7 @@ def _add_learner_options(parser: argparse.ArgumentParser) -> None:
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
-    own |= {"paper_hparams", "command_line", "config", "print_config"}
+    own |= {"paper_hparams", "command_line", "config", "print_config", "tensorboard"}
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -190,8 +190,20 @@ def _train(args: argparse.Namespace) -> int:
         if args.print_config:
             print(json.dumps(config.to_dict(), indent=2))
             return 0
+    callbacks = []
+    if args.tensorboard:
+        from mad3pg.training.loop import default_run_dir
+        from mad3pg.training.tensorboard import TensorBoardLogger
+
+        folder = Path(args.out) if args.out else default_run_dir(config)
+        callbacks.append(TensorBoardLogger(folder / "tensorboard"))
     run_dir = train(
-        config, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress
+        config,
+        args.out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=args.progress,
+        callbacks=callbacks,
     )
     result = json.loads((run_dir / "eval.json").read_text())
     print(
@@ -421,6 +433,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="progress bar (default: on a terminal only)",
+    )
+    train.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also log training reward, losses and evaluations for TensorBoard in "
+        "DIR/tensorboard (needs the extra mad3pg[tensorboard])",
     )
     train.add_argument(
         "--config",

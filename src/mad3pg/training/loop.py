@@ -346,6 +346,11 @@ class Callback(Protocol):
         and ``losses`` (the last round's diagnostics, as in ``losses.csv``; {} before the
         first update)."""
 
+    def on_round(self, record: dict) -> None:
+        """After each training round of E episodes: ``episode`` (the round's last),
+        ``transitions``, ``reward_mean`` and ``distance_mean`` (over the round's episodes),
+        ``losses`` (the round's row of ``losses.csv``; {} without updates)."""
+
     def on_train_end(self, result: dict) -> None:
         """With the final evaluation, the run's ``eval.json``."""
 
@@ -411,6 +416,16 @@ class _Trainer:
                 if losses:
                     self._append_rows("losses.csv", [losses])
                     self.last_losses = dict(zip(self.loss_columns[1:], losses[1:]))
+                self._tell(
+                    "on_round",
+                    {
+                        "episode": rows[-1][0],
+                        "transitions": self.transitions,
+                        "reward_mean": sum(r[3] for r in rows) / len(rows),
+                        "distance_mean": sum(r[-2] for r in rows) / len(rows),
+                        "losses": dict(zip(self.loss_columns[1:], losses[1:])) if losses else {},
+                    },
+                )
                 previous, self.episode = self.episode, self.episode + cfg.num_envs
                 bar.update(cfg.num_envs)
                 bar.set_postfix(reward=f"{rows[-1][3]:.4f}", updates=self.updates)
