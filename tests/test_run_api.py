@@ -104,3 +104,16 @@ def test_tensorboard_logs_rounds_losses_and_evaluations(tmp_path):
     assert [e.step for e in events.Scalars("eval/tracking_reward")] == [4, 8]
     final = json.loads((out / "eval.json").read_text())["tracking_reward"]
     assert events.Scalars("final/tracking_reward")[0].value == pytest.approx(final)
+
+
+def test_plot_of_one_run_draws_its_curves_and_losses(tmp_path, capsys):
+    from mad3pg.cli import main
+
+    out = tmp_path / "run"
+    run(config_from_options(OPTIONS), out)
+    assert main(["plot", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {out / 'curves.png'}"
+    from matplotlib.image import imread
+
+    image = imread(out / "curves.png")
+    assert image.shape[0] > 2 * image.shape[1]  # a reward panel above five loss panels

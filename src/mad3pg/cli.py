@@ -358,6 +358,15 @@ def _sweep(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.report import write_report
 
+    folder = Path(args.dir)
+    if (folder / "config.json").exists():  # a single run folder
+        from mad3pg.files import FolderLock
+        from mad3pg.reproduce.figures import run_curves
+
+        with FolderLock(folder):
+            path = run_curves(folder, folder / "curves.png")
+        print(f"wrote {path}")
+        return 0
     report = write_report(args.dir)
     print(f"wrote {report} and its figures from {Path(args.dir) / 'runs'}")
     return 0
@@ -565,7 +574,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Rewrite DIR/report.md, its tables and DIR/figures/*.png from DIR/runs "
         "alone (no training code is imported).",
     )
-    plot.add_argument("dir", help="a reproduction folder (holding runs/)")
+    plot.add_argument(
+        "dir", help="a reproduction folder (holding runs/), or one run folder (-> DIR/curves.png)"
+    )
     plot.set_defaults(handler=_plot)
     return parser
 

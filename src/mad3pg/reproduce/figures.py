@@ -15,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from mad3pg.env.render import draw_world
-from mad3pg.files import atomic_write_with
+from mad3pg.files import atomic_write_with, read_table
 from mad3pg.reproduce.aggregate import Run, learning_curve, select
 from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
 from mad3pg.reproduce.statistics import performance_profile
@@ -246,4 +246,40 @@ def performance_profiles(panels: dict[str, dict[str, dict]], path: Path) -> Path
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
+    return _save(figure, path)
+
+
+def run_curves(run_dir: Path, path: Path) -> Path:
+    """One run's learning curves (``mad3pg plot RUN_DIR``): the training reward (binned) and
+    the periodic evaluations against episodes, then one panel per column of ``losses.csv``."""
+    header, rows = (
+        read_table(run_dir / "losses.csv") if (run_dir / "losses.csv").exists() else ([], [])
+    )
+    losses = header[2:]
+    figure = _figure(6, 2.6 * (1 + len(losses)))
+    ax = figure.add_subplot(1 + len(losses), 1, 1)
+    metrics = run_dir / "metrics.csv"
+    curve_file = metrics if metrics.exists() else run_dir / "curve.csv"
+    names, table = read_table(curve_file)
+    episodes = np.array([int(r[0]) for r in table])
+    reward = np.array([float(r[names.index("reward_mean")]) for r in table])
+    groups = np.array_split(np.arange(len(table)), min(100, len(table)))
+    ax.plot([episodes[g[-1]] for g in groups], [reward[g].mean() for g in groups],
+            label="training reward (binned)")  # fmt: skip
+    if (run_dir / "evaluations.csv").exists():
+        _, evaluations = read_table(run_dir / "evaluations.csv")
+        if evaluations:
+            ax.plot([int(r[0]) for r in evaluations], [float(r[1]) for r in evaluations], "o-",
+                    label="evaluation tracking reward")  # fmt: skip
+    ax.set_yscale("symlog", linthresh=0.01)
+    ax.set_ylabel("reward")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(run_dir.name, fontsize=9)
+    for k, name in enumerate(losses):
+        panel = figure.add_subplot(1 + len(losses), 1, k + 2, sharex=ax)
+        panel.plot([int(r[0]) for r in rows], [float(r[k + 2]) for r in rows])
+        panel.set_ylabel(name, fontsize=8)
+        panel.grid(alpha=0.3)
+    figure.axes[-1].set_xlabel("training episodes")
     return _save(figure, path)
