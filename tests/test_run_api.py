@@ -117,3 +117,17 @@ def test_plot_of_one_run_draws_its_curves_and_losses(tmp_path, capsys):
 
     image = imread(out / "curves.png")
     assert image.shape[0] > 2 * image.shape[1]  # a reward panel above five loss panels
+
+
+def test_eval_gif_draws_the_first_evaluation_episode_at_each_evaluation(tmp_path):
+    from PIL import Image
+
+    from mad3pg.cli import main
+
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in OPTIONS.items()]
+    out = tmp_path / "run"
+    assert main(["train", *flags, "--out", str(out), "--eval-gif", "--no-progress"]) == 0
+    gifs = sorted(p.name for p in (out / "gifs").iterdir())
+    assert gifs == ["episode_000004.gif", "episode_000008.gif"]
+    with Image.open(out / "gifs" / gifs[0]) as image:
+        assert image.format == "GIF" and image.n_frames == 51  # every 2nd of 100 steps, + last

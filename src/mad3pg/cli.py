@@ -160,7 +160,7 @@ def _add_learner_options(parser: argparse.ArgumentParser) -> None:
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
-    own |= {"paper_hparams", "command_line", "config", "print_config", "tensorboard"}
+    own |= {"paper_hparams", "command_line", "config", "print_config", "tensorboard", "eval_gif"}
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -204,6 +204,7 @@ def _train(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=args.progress,
         callbacks=callbacks,
+        eval_gif=args.eval_gif,
     )
     result = json.loads((run_dir / "eval.json").read_text())
     print(
@@ -448,6 +449,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         action="store_true",
         help="also log training reward, losses and evaluations for TensorBoard in "
         "DIR/tensorboard (needs the extra mad3pg[tensorboard])",
+    )
+    train.add_argument(
+        "--eval-gif",
+        action="store_true",
+        help="at each periodic evaluation, also draw its first episode to "
+        "DIR/gifs/episode_XXXXXX.gif",
     )
     train.add_argument(
         "--config",

@@ -117,6 +117,7 @@ def train(
     progress: bool | None = None,
     stop_after_episodes: int | None = None,
     callbacks: Sequence[Callback] = (),
+    eval_gif: bool = False,
 ) -> Path:
     """Train one run into the folder ``out`` and return it.
 
@@ -124,8 +125,9 @@ def train(
     used; ``config`` must then be None or equal to it). ``overwrite``: replace whatever run is
     in ``out``. ``progress``: show a progress bar (None: only on a terminal).
     ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
-    (used to test resuming). ``callbacks``: ``Callback`` objects told of each periodic
-    evaluation and of the end.
+    (used to test resuming). ``callbacks``: ``Callback`` objects told of each round, each
+    periodic evaluation and the end. ``eval_gif``: at each periodic evaluation, also draw its
+    first episode to ``gifs/episode_XXXXXX.gif``.
 
     Everything that can be checked is checked before the first write; the folder is locked
     for the whole run, so a second writer is refused.
@@ -160,7 +162,7 @@ def train(
         with lock:
             if not resume:
                 _check_fresh(run_dir, overwrite)
-            trainer = _Trainer(config, run_dir, callbacks)  # allocates the replay; no writes
+            trainer = _Trainer(config, run_dir, callbacks, eval_gif)  # allocates; no writes
             if not resume:
                 _clear(run_dir)
                 config.save(run_dir / "config.json")
@@ -356,8 +358,9 @@ class Callback(Protocol):
 
 
 class _Trainer:
-    def __init__(self, config: TrainConfig, run_dir: Path, callbacks=()) -> None:
+    def __init__(self, config: TrainConfig, run_dir: Path, callbacks=(), eval_gif=False) -> None:
         self.config, self.run_dir, self.callbacks = config, run_dir, tuple(callbacks)
+        self.eval_gif = eval_gif
         self.last_losses: dict[str, float] = {}
         graph, device = config.graph, torch.device(config.device)
         self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
@@ -531,6 +534,8 @@ class _Trainer:
                 "episode_rewards": result["episode_rewards"],
             }
             append_text(self.run_dir / "evaluations.jsonl", json.dumps(record) + "\n")
+            if self.eval_gif:
+                self._draw_evaluation_episode()
             self._tell(
                 "on_evaluation",
                 {
@@ -542,6 +547,25 @@ class _Trainer:
             )
         if crossed(cfg.checkpoint_every) or self.episode == cfg.episodes:
             self._save_checkpoint()
+
+    @torch.no_grad()
+    def _draw_evaluation_episode(self) -> None:
+        """The first periodic-evaluation episode under the current policy, as a GIF."""
+        from mad3pg.env.render import save_trajectory_gif
+
+        cfg = self.config
+        env = TrackingEnv(cfg.graph, num_envs=1, device=cfg.device, config=cfg.env)
+        obs = env.reset(seed=cfg.eval_seed)  # the evaluation's episode 0
+        trail = [env.pos[0].cpu().clone()]
+        for _ in range(env.episode_length):
+            obs, *_ = env.step(self.learner.act(obs))
+            trail.append(env.pos[0].cpu().clone())
+        folder = self.run_dir / "gifs"
+        refuse_symlink(folder)
+        folder.mkdir(exist_ok=True)
+        title = f"{cfg.algo} after {self.episode} episodes"
+        path = folder / f"episode_{self.episode:06d}.gif"
+        save_trajectory_gif(torch.stack(trail).numpy(), cfg.graph, path, title)
 
     def evaluate(self, episodes: int) -> dict:
         cfg = self.config
