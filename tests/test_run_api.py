@@ -119,6 +119,7 @@ def test_plot_of_one_run_draws_its_curves_and_losses(tmp_path, capsys):
     assert image.shape[0] > 2 * image.shape[1]  # a reward panel above five loss panels
 
 
+@pytest.mark.slow  # drawing 2 × 51 frames
 def test_eval_gif_draws_the_first_evaluation_episode_at_each_evaluation(tmp_path):
     from PIL import Image
 
