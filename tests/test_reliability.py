@@ -366,6 +366,19 @@ def test_training_seeds_above_32_bits_do_not_share_episode_starts():
     assert round_seed(3, 5) == round_seed(3, 5)
 
 
+def test_seeds_never_share_training_episode_starts_and_old_runs_keep_theirs():
+    from mad3pg.env.rng import mix32_int
+    from mad3pg.training.loop import round_seed
+
+    # the first scheme gave seed 1's round 0 the starts of seed 0's round 128 (E = 50 runs
+    # of 25,000 episodes have 500 rounds); now five seeds' 500 rounds are all distinct
+    assert round_seed(1, 0) != round_seed(0, 128)
+    assert len({round_seed(s, r) for s in range(5) for r in range(500)}) == 5 * 500
+    # where the first scheme was collision-free its values stay: earlier runs reproduce
+    for seed, r in [(0, 0), (3, 99), (4, 127), (2**24 - 1, 5)]:
+        assert round_seed(seed, r) == mix32_int((seed << 40) | (r << 1) | 1)
+
+
 def test_complex_and_boolean_actions_are_refused():
     env = TrackingEnv("paper-n3", num_envs=2)
     env.reset(seed=0)

@@ -326,12 +326,20 @@ def build_learner(config: TrainConfig):
     )
 
 
+# Below these the first scheme, mix32 of the fold of (seed << 40) | (round << 1) | 1, never
+# repeats a value: (seed << 8) ^ (2·round + 1) before the mix. Past them it did (seed s,
+# round r + 128 = seed s + 1, round r), so seeds shared episode starts at E = 50.
+_FIRST_SCHEME_SEEDS, _FIRST_SCHEME_ROUNDS = 2**24, 128
+
+
 def round_seed(seed: int, round_index: int) -> int:
-    """The env seed of the ``round_index``-th batch of E training episodes. A seed's upper 32
-    bits enter through a bijective mix, so seeds s and s + k·2**32 never share starts."""
-    low, high = seed & MASK32, seed >> 32
-    value = mix32_int((low << 40) | (round_index << 1) | 1)
-    return value if high == 0 else mix32(value ^ hash32(high))
+    """The env seed of the ``round_index``-th batch of E training episodes: a hash of both,
+    so no two (seed, round) pairs share starts but by a 32-bit hash's chance. Within the
+    first scheme's collision-free range its values are kept, so that runs trained before
+    this change (every DDPG-family run at E = 250 and 25,000 episodes) reproduce."""
+    if seed < _FIRST_SCHEME_SEEDS and round_index < _FIRST_SCHEME_ROUNDS:
+        return mix32_int((seed << 40) | (round_index << 1) | 1)
+    return mix32(hash32(seed) ^ mix32((round_index ^ 0x85EBCA6B) & MASK32))
 
 
 def exploration_seed(seed: int) -> int:
