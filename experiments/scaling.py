@@ -206,11 +206,14 @@ def figure(path: Path) -> None:
         if not points:
             continue
         ns = [p[0] for p in points]
-        left.errorbar(ns, [p[1].mean for p in points],
-                      yerr=[0 if p[1].half_width != p[1].half_width else p[1].half_width
-                            for p in points], marker="o", capsize=3, label=algo)  # fmt: skip
+        line = left.plot(ns, [p[1].mean for p in points], "o-", label=algo)[0]
+        for graph in GRAPHS:  # every seed as a dot: 3 seeds and one outlier make a t-interval
+            seeds = [e["tracking_reward"] for _, e in results_of(graph, algo)]  # misleading
+            left.plot([agents(graph)] * len(seeds), seeds, ".", color=line.get_color(), alpha=0.6)
         right.plot(ns, [p[2].mean for p in points], "o-", label=algo)
-    left.set(xlabel="trackers N", ylabel="tracking reward", title="final evaluation")
+    left.set(xlabel="trackers N", ylabel="tracking reward (symlog)", yscale="symlog",
+             title="final evaluation: mean (line), seeds (dots)")  # fmt: skip
+    left.set_yscale("symlog", linthresh=0.01)
     right.set(xlabel="trackers N", ylabel="wall seconds per run", yscale="log",
               title="training time")  # fmt: skip
     for ax in (left, right):
