@@ -713,7 +713,7 @@ class TrainedPolicy:
         check_device(self.config.device)
         self.episode = state["episode"]
         self.learner = build_learner(self.config)
-        self.learner.load_policy_state(load_trusted(path, self.config.device))
+        self.learner.load_policy_state(state)  # copied onto the learner's device
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         return self.learner.act(obs)
@@ -775,8 +775,7 @@ def evaluate_run(
     seed = config.eval_seed if seed is None else seed
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"evaluation episodes must be a positive integer, got {episodes!r}")
-    as_seed(seed)  # refused before the work, not after
-    check_device(config.device)
+    as_seed(seed)  # refused before comparing with the previous evaluation, not after
     refuse_symlink(path)
     previous = json.loads(path.read_text()) if path.exists() else None
     if previous is not None and not overwrite:
