@@ -139,9 +139,14 @@ def table4(runs: list[Run], methods, graphs) -> dict:
 def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """The run's training reward (``reward_mean`` of metrics.csv) averaged in ``bins`` equal
     stretches of episodes: (last episode of each stretch, mean reward in it)."""
-    path = run.path / "metrics.csv"
+    return folder_learning_curve(run.path, bins)
+
+
+def folder_learning_curve(folder: Path, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """``learning_curve`` of a run folder, finished or not."""
+    path = folder / "metrics.csv"
     if not path.exists():  # a compact record: the curve binned when the run finished
-        path = run.path / "curve.csv"
+        path = folder / "curve.csv"
     header, rows = read_table(path)
     column = header.index("reward_mean")
     episodes = np.array([int(r[0]) for r in rows])

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 
 from mad3pg.env.render import draw_world
 from mad3pg.files import atomic_write_with, read_table
-from mad3pg.reproduce.aggregate import Run, learning_curve, select
+from mad3pg.reproduce.aggregate import Run, folder_learning_curve, learning_curve, select
 from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
 from mad3pg.reproduce.statistics import performance_profile
 from mad3pg.topology import Topology
@@ -258,14 +258,7 @@ def run_curves(run_dir: Path, path: Path) -> Path:
     losses = header[2:]
     figure = _figure(6, 2.6 * (1 + len(losses)))
     ax = figure.add_subplot(1 + len(losses), 1, 1)
-    metrics = run_dir / "metrics.csv"
-    curve_file = metrics if metrics.exists() else run_dir / "curve.csv"
-    names, table = read_table(curve_file)
-    episodes = np.array([int(r[0]) for r in table])
-    reward = np.array([float(r[names.index("reward_mean")]) for r in table])
-    groups = np.array_split(np.arange(len(table)), min(100, len(table)))
-    ax.plot([episodes[g[-1]] for g in groups], [reward[g].mean() for g in groups],
-            label="training reward (binned)")  # fmt: skip
+    ax.plot(*folder_learning_curve(run_dir, bins=100), label="training reward (binned)")
     if (run_dir / "evaluations.csv").exists():
         _, evaluations = read_table(run_dir / "evaluations.csv")
         if evaluations:
