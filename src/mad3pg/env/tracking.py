@@ -525,9 +525,11 @@ class TrackingEnv:
         ):
             raise ValueError(f"actions must be a dense tensor, got layout {actions.layout}")
         try:
-            actions = torch.as_tensor(actions, device=self.device).detach()
+            actions = torch.as_tensor(actions, device=self.device)
         except (RuntimeError, NotImplementedError, TypeError, ValueError) as error:
             raise TypeError(f"actions must be a tensor or an array of numbers: {error}") from None
+        if actions.requires_grad:  # a new view per step only when there is a graph to cut
+            actions = actions.detach()
         if actions.is_complex() or actions.dtype == torch.bool:
             raise ValueError(f"actions must be real numbers, got {actions.dtype}")
         return actions
