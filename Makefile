@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks experiments
+	$(BIN)/ruff check src tests benchmarks experiments examples
 	$(BIN)/python -m pytest -q
 
 # The main job on its built-in defaults: the quick reproduction of the paper (about 10-12
