@@ -4,6 +4,7 @@ to end through the CLI with resume, plot from run folders alone, render of a run
 import csv
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -279,6 +280,8 @@ def test_a_compact_record_and_its_policy_file_evaluate_as_the_full_run_did(tmp_p
     run = train(run_config(spec, 20, 10, "cpu"), out / "runs" / spec.name, progress=False)
     before = json.loads((run / "eval.json").read_text())
     write_trajectories(run)
+    numbers = re.findall(r"-?\d+\.\d+", (run / "trajectories.json").read_text())
+    assert numbers and max(len(n.split(".")[1]) for n in numbers) <= 4  # 4 decimals, not 17
     compact_run(run)
     assert not (run / "checkpoint.pt").exists() and not (run / "policies").exists()
     again, _ = evaluate_run(run, out=tmp_path / "again.json")

@@ -257,6 +257,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.grid import PRESETS, TABLES, grid
     from mad3pg.reproduce.report import write_report
 
+    _check_backend(args)
     tables = TABLES if args.which == "all" else (args.which,)
     if args.preset is not None:
         preset = PRESETS[args.preset]
@@ -311,6 +312,8 @@ def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -
         threads=args.threads,
         device=args.device,
         keep_checkpoints=args.keep_checkpoints,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     history.append(
         {
@@ -322,6 +325,7 @@ def _run_reproduction(args, specs, out: Path, tables, seeds, episodes, budget) -
             "machine": machine_description(),
             "jobs": args.jobs,
             "threads": args.threads,
+            "backend": args.backend,
             "wall_seconds": round(time.perf_counter() - started, 1),
         }
     )
@@ -332,6 +336,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.runner import RunsFailedError, execute_runs
     from mad3pg.sweep import load_sweep, write_summary
 
+    _check_backend(args)
     sweep = load_sweep(args.file)
     out = Path(args.out or sweep.out or Path("sweeps") / Path(args.file).stem)
     jobs = args.jobs or sweep.jobs
@@ -348,7 +353,8 @@ def _sweep(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     try:
         with FolderLock(out):
-            execute_runs(runs, jobs=jobs, threads=threads, keep_checkpoints=True)
+            execute_runs(runs, jobs=jobs, threads=threads, keep_checkpoints=True,
+                         backend=args.backend, ray_address=args.ray_address)  # fmt: skip
     except RunsFailedError as error:  # each failure was logged with its error
         print(f"mad3pg sweep: error: {error}", file=sys.stderr)
         return 1
@@ -372,6 +378,29 @@ def _plot(args: argparse.Namespace) -> int:
     print(f"wrote {report} and its figures from {Path(args.dir) / 'runs'}")
     return 0
 
+
+
+def _check_backend(args: argparse.Namespace) -> None:
+    if args.ray_address is not None and args.backend != "ray":
+        raise ValueError("--ray-address needs --backend ray")
+
+
+def _add_backend_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="where the runs execute: local worker processes (default), or one Ray task per "
+        "run (pip install 'mad3pg[ray]'; see docs/cluster.md)",
+    )
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="the Ray cluster to run on (auto: the one this machine is part of); without it a "
+        "local Ray instance of jobs x threads CPUs is started and stopped. The output folder "
+        "must be on storage every node sees",
+    )
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; given the subcommand about to run, the train options (built
@@ -558,6 +587,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="a reduced grid: quick (the README's main job, about 10 "
         "minutes on 2 cores) or tiny (a seconds-long smoke test)",
     )
+    _add_backend_options(reproduce)
     reproduce.set_defaults(handler=_reproduce)
 
     sweep = commands.add_parser(
@@ -573,6 +603,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     sweep.add_argument("--jobs", type=int, default=None, help="runs at a time")
     sweep.add_argument("--threads", type=int, default=None, help="torch threads per run")
     sweep.add_argument("--dry-run", action="store_true", help="list the runs and write nothing")
+    _add_backend_options(sweep)
     sweep.set_defaults(handler=_sweep)
 
     plot = commands.add_parser(

@@ -178,7 +178,8 @@ def write_trajectories(run_dir: Path) -> Path:
         for _ in range(env.episode_length):
             obs, *_ = env.step(policy(obs))
             trail.append(env.pos[0].cpu().clone())
-        positions[str(episode)] = torch.stack(trail).round(decimals=4).tolist()
+        # rounded in float64: float32 values of 4 decimals print with 17 digits in JSON
+        positions[str(episode)] = torch.stack(trail).double().round(decimals=4).tolist()
     data = {
         "graph": config.graph.to_json(),
         "seed": config.eval_seed,
@@ -201,13 +202,18 @@ def run_grid(
     device: str = "cpu",
     keep_checkpoints: bool = False,
     log=print,
+    **backend,
 ) -> list[dict]:
     """Run every spec not finished in ``out/runs`` (J at a time) and return what each
-    finished run reported; finished runs are skipped, unfinished ones resumed."""
+    finished run reported; finished runs are skipped, unfinished ones resumed. ``backend``:
+    ``execute_runs``'s backend, ray_address and retries."""
     runs = Path(out) / "runs"
     named = {runs / spec.name: run_config(spec, episodes, num_envs, device) for spec in specs}
     return execute_runs(named, jobs=jobs, threads=threads, keep_checkpoints=keep_checkpoints,
-                        log=log)  # fmt: skip
+                        log=log, **backend)  # fmt: skip
+
+
+BACKENDS = ("local", "ray")
 
 
 def execute_runs(
@@ -217,15 +223,25 @@ def execute_runs(
     threads: int = 1,
     keep_checkpoints: bool = False,
     log=print,
+    backend: str = "local",
+    ray_address: str | None = None,
+    retries: int = 2,
 ) -> list[dict]:
-    """The local executor of ``reproduce`` and ``sweep``: bring every run folder -> config to
-    its end, J worker processes at a time, the costliest first; finished runs are skipped,
-    unfinished ones resumed, a folder holding another config is refused before any starts.
-    Logs one line per finished run with done / running / failed counts and the time left.
-    Returns what each run reported; a failed run is logged and re-raised at the end."""
+    """The executor of ``reproduce`` and ``sweep``: bring every run folder -> config to its
+    end, the costliest first; finished runs are skipped, unfinished ones resumed, a folder
+    holding another config is refused before any starts. ``backend="local"``: J worker
+    processes here; ``"ray"``: one Ray task per run (``mad3pg.reproduce.ray_executor``), a dead
+    worker's task retried up to ``retries`` times. Logs one line per finished run with done /
+    running / failed counts and the time left. Returns what each run reported; a failed run is
+    logged and re-raised at the end."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if backend == "ray":
+        from mad3pg.reproduce.ray_executor import require_ray
+
+        require_ray()  # before any folder is touched
     todo = []
     for run_dir, config in runs.items():
-        run_dir.parent.mkdir(parents=True, exist_ok=True)
         state = run_state(run_dir, config)
         trained_only = (run_dir / "policies").exists() and not keep_checkpoints
         if state == "finished" and not trained_only:
@@ -235,44 +251,64 @@ def execute_runs(
             task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
             todo.append((cost, task))
     todo = [task for _, task in sorted(todo, key=lambda item: -item[0])]  # longest first
+    where = "on Ray" if backend == "ray" else f"{jobs} at a time"
     log(
         f"{len(runs) - len(todo)} of {len(runs)} runs already finished; {len(todo)} to run, "
-        f"{jobs} at a time, {threads} thread(s) each"
+        f"{where}, {threads} thread(s) each"
     )
-    done, failed = [], []
-    started = time.perf_counter()
+    for run_dir in runs:
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+    progress = Progress(len(todo), jobs, log)
+    if backend == "ray" and todo:
+        from mad3pg.reproduce.ray_executor import run_on_ray
 
-    def report(name: str, result: dict | None, error: BaseException | None = None) -> None:
-        (failed if error else done).append(result or name)
-        elapsed = time.perf_counter() - started
-        finished = len(done) + len(failed)
-        left = len(todo) - finished
-        eta = elapsed / finished * left  # wall time per finished run so far, J at a time
+        run_on_ray(todo, progress, jobs=jobs, address=ray_address, retries=retries)
+    elif jobs == 1:
+        for task in todo:
+            try:
+                progress.report(Path(task[0]).name, _execute(*task))
+            except Exception as error:  # noqa: BLE001 - reported, then re-raised below
+                progress.report(Path(task[0]).name, None, error)
+    elif todo:
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_execute, *task): Path(task[0]).name for task in todo}
+            for future in as_completed(futures):
+                error = future.exception()
+                progress.report(futures[future], None if error else future.result(), error)
+    if progress.failed:
+        raise RunsFailedError(
+            f"{len(progress.failed)} run(s) failed: {', '.join(progress.failed)}"
+        )
+    return progress.done
+
+
+class Progress:
+    """The grid's live progress: one log line per finished or failed run."""
+
+    def __init__(self, total: int, jobs: int, log) -> None:
+        self.total, self.jobs, self.log = total, jobs, log
+        self.done: list[dict] = []
+        self.failed: list[str] = []
+        self.started = time.perf_counter()
+
+    def report(self, name: str, result: dict | None, error: BaseException | None = None) -> None:
+        if error:
+            self.failed.append(name)
+        else:
+            self.done.append(result)
+        elapsed = time.perf_counter() - self.started
+        finished = len(self.done) + len(self.failed)
+        left = self.total - finished
+        eta = elapsed / finished * left  # wall time per finished run so far
         what = (
             f"failed: {type(error).__name__}: {error}"
             if error
             else f"tracking reward {result['tracking_reward']:.4f}, {result['seconds']:.0f} s"
         )
-        log(
-            f"[{len(done)} done, {min(jobs, left)} running, {len(failed)} failed of "
-            f"{len(todo)}] {name}: {what} (elapsed {elapsed:.0f} s, about {eta:.0f} s left)"
+        self.log(
+            f"[{len(self.done)} done, {min(self.jobs, left)} running, {len(self.failed)} failed "
+            f"of {self.total}] {name}: {what} (elapsed {elapsed:.0f} s, about {eta:.0f} s left)"
         )
-
-    if jobs == 1:
-        for task in todo:
-            try:
-                report(Path(task[0]).name, _execute(*task))
-            except Exception as error:  # noqa: BLE001 - reported, then re-raised below
-                report(Path(task[0]).name, None, error)
-    else:
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_execute, *task): Path(task[0]).name for task in todo}
-            for future in as_completed(futures):
-                error = future.exception()
-                report(futures[future], None if error else future.result(), error)
-    if failed:
-        raise RunsFailedError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
-    return done
 
 
 class RunsFailedError(Exception):
