@@ -142,7 +142,7 @@ def test_a_gpu_grid_on_a_cluster_without_gpus_is_refused(tmp_path, local_ray):
     config = config_from_options({"algo": "ppo", "episodes": 8, "num_envs": 4})
     run_dir = tmp_path / "runs" / run_name(config)
     task = (str(run_dir), {**config.to_dict(), "device": "cuda"}, "new", 1, False)
-    with pytest.raises(RuntimeError, match="no GPU"):
+    with pytest.raises(ValueError, match="no GPU"):
         ray_executor.run_on_ray([task], Progress(1, 1, print), jobs=1, address=None, retries=0)
     assert not run_dir.exists()
 
@@ -155,6 +155,8 @@ def test_backend_options_are_checked(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
     with pytest.raises(ImportError, match=r"pip install 'mad3pg\[ray\]'"):
         execute_runs({}, backend="ray")
+    assert main(["sweep", str(SMOKE), "--out", str(tmp_path / "o"), "--backend", "ray"]) == 2
+    assert "needs Ray: pip install 'mad3pg[ray]'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -383,6 +383,10 @@ def _plot(args: argparse.Namespace) -> int:
 def _check_backend(args: argparse.Namespace) -> None:
     if args.ray_address is not None and args.backend != "ray":
         raise ValueError("--ray-address needs --backend ray")
+    if args.backend == "ray":
+        from mad3pg.reproduce.ray_executor import require_ray
+
+        require_ray()  # before anything is written
 
 
 def _add_backend_options(parser: argparse.ArgumentParser) -> None:
@@ -627,7 +631,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.command_line = " ".join(["mad3pg", *argv])
     try:
         return args.handler(args)
-    except (ValueError, OSError, MemoryError) as error:  # TopologyError, RunFileError too
+    except (ValueError, OSError, MemoryError, ImportError) as error:  # TopologyError, RunFileError,
+        # SharedStorageError too; ImportError: an optional extra that is not installed
         print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
         return 2
 

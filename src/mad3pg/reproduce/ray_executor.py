@@ -21,7 +21,7 @@ from pathlib import Path
 from mad3pg.reproduce.runner import Progress, _execute
 
 
-class SharedStorageError(RuntimeError):
+class SharedStorageError(OSError):
     """A Ray worker cannot read or write the grid's output folder."""
 
 
@@ -63,7 +63,7 @@ def run_on_ray(
         resources = ray.cluster_resources()
         gpu_runs = [Path(t[0]).name for t in todo if _uses_gpu(t)]
         if gpu_runs and not resources.get("GPU"):
-            raise RuntimeError(
+            raise ValueError(
                 f"{len(gpu_runs)} run(s) want a CUDA device but the Ray cluster has no GPU "
                 f"(first: {gpu_runs[0]}); they would wait forever. Use --device cpu, or add "
                 "GPU nodes"
