@@ -102,7 +102,15 @@ def _optional(kind):
     return parse
 
 
+def _bool_or_none(text: str) -> bool | None:
+    words = {"true": True, "on": True, "false": False, "off": False, "none": None, "auto": None}
+    if text.lower() not in words:
+        raise argparse.ArgumentTypeError(f"expected true, false or none, got {text!r}")
+    return words[text.lower()]
+
+
 _TYPES = {
+    "bool | None": _bool_or_none,
     "int": int,
     "float": float,
     "str": str,

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 
 from mad3pg.env import physics
+from mad3pg.env.links import LinkModel, uses_link_model
 from mad3pg.env.rng import StreamRNG, as_seed, fold_in, seed_keys
 from mad3pg.env.target import TARGET_MOTIONS, TargetParams
 from mad3pg.memory import available_memory
@@ -88,6 +89,25 @@ class TrackingConfig:
     """``sine``: sideways amplitude."""
     target_period: float = 4.0
     """``sine``: sway period in seconds."""
+    comm_range: float | None = None
+    """Range-limited links: a link is up only while its two ends (agents, or agent and
+    target) are at most this far apart; None: no limit (see ``mad3pg.env.links``)."""
+    comm_base: str = "graph"
+    """The links that range and failures act on: ``graph`` (the run's) or ``complete`` (every
+    agent pair and every agent-target pair, weight 1)."""
+    link_failure: float = 0.0
+    """Probability that a link (A or B) is down, drawn per slot and copy."""
+    failure_scope: str = "step"
+    """When failures are drawn: every ``step``, or once per ``episode``."""
+    delay: int = 0
+    """Neighbour information arrives this many steps late (the target's does not)."""
+    switch_graphs: str = ""
+    """Comma-separated graphs (names or JSON files, all with N trackers) used in turn."""
+    switch_every: int = 0
+    """Steps between graph switches (with ``switch_graphs``)."""
+    link_flags: bool | None = None
+    """One 0/1 entry per observation slot: 1 when its link is up. None: on whenever links can
+    change (range, failures, switches)."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
@@ -123,6 +143,24 @@ class TrackingConfig:
             raise ValueError(f"option damping must be in [0, 1), got {self.damping!r}")
         if self.max_speed is not None and not self.max_speed > 0:
             raise ValueError(f"option max_speed must be positive or None, got {self.max_speed!r}")
+        self._check_links()
+
+    def _check_links(self) -> None:
+        from mad3pg.env.links import COMM_BASES, FAILURE_SCOPES
+
+        require_choice(self, "comm_base", COMM_BASES)
+        require_choice(self, "failure_scope", FAILURE_SCOPES)
+        require_non_negative(self, ("delay", "switch_every"))
+        if self.comm_range is not None and not self.comm_range > 0:
+            raise ValueError(f"option comm_range must be positive or None, got {self.comm_range!r}")
+        if not 0 <= self.link_failure <= 1:
+            raise ValueError(f"option link_failure must be in [0, 1], got {self.link_failure!r}")
+        if bool(self.switch_graphs) != (self.switch_every > 0):
+            raise ValueError("options switch_graphs and switch_every go together: a list of "
+                             "graphs and the steps between switches")  # fmt: skip
+        if self.switch_graphs and self.comm_base != "graph":
+            raise ValueError("option comm_base=complete replaces the graph; it cannot be "
+                             "combined with switch_graphs")  # fmt: skip
 
     @classmethod
     def from_options(cls, base: TrackingConfig | None = None, **options) -> TrackingConfig:
@@ -357,8 +395,11 @@ class TrackingEnv:
         self.readouts = Readouts.build(
             self.topology, self.config.reward_k, self.config.reward_m, self.device
         )
-        self.obs_sizes = self.readouts.sizes
-        self.obs_dim = self.readouts.obs_dim
+        self.links: LinkModel | None = None  # None: the fixed, perfect graph of the paper
+        if uses_link_model(self.config):
+            self.links = LinkModel(self.topology, self.config, num_envs, self.device)
+        source = self.links or self.readouts
+        self.obs_sizes, self.obs_dim = source.sizes, source.obs_dim
         self._contacts = self.config.contacts and self.num_agents > 1
         if self._contacts:
             self._pairs = physics.ContactPairs.build(self.num_agents, self.device)
@@ -420,6 +461,8 @@ class TrackingEnv:
         self._target.reset(self._rng, self.state[n, :2], self.state[n, 2:])
         self.t = 0
         self._needs_reset = False
+        if self.links is not None:
+            self.links.start(fold_in(self._base_keys, self._episode), self.state)
         return self.observe()
 
     def step(self, actions: torch.Tensor):
@@ -454,7 +497,11 @@ class TrackingEnv:
         self._target.step(self._rng, self.state[n, :2], self.state[n, 2:], self.t)
         self.t += 1
 
-        obs, private, distance = observations_rewards_distances(self.state, self.readouts)
+        if self.links is None:
+            obs, private, distance = observations_rewards_distances(self.state, self.readouts)
+        else:
+            self.links.advance(self.state)
+            obs, private, distance = self.links.readouts(self.state)
         if cfg.reward == "shared":
             rewards = private.mean(dim=1, keepdim=True).expand(-1, n)
         else:
@@ -462,12 +509,29 @@ class TrackingEnv:
         truncated = self.t >= self.episode_length
         self._needs_reset = truncated
         info = {"private_reward": private, "distance": distance}
+        if self.links is not None:
+            info["link_up"] = self.links.up  # [E, N, K] bool
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         return obs, rewards, terminated, torch.full_like(terminated, truncated), info
 
     def observe(self) -> torch.Tensor:
         """Eq. (8) observations of the current state.  # [E, N, D]"""
+        if self.links is not None:
+            return self.links.readouts(self.state)[0]
         return observations(self.state, self.readouts)
+
+    def set_state(self, states: torch.Tensor) -> None:
+        """Place the world by hand, mid-episode: ``states  # [E, N+1, 4]`` (x, y, vx, vy of the
+        trackers, then the target). The link state is recomputed for it (range, and a fresh
+        per-step failure draw); ``observe()`` and the next ``step`` start from it."""
+        if self._needs_reset:
+            raise RuntimeError("set_state needs a running episode: call reset() first")
+        expected = (self.num_envs, self.num_agents + 1, 4)
+        if tuple(states.shape) != expected:
+            raise ValueError(f"states must have shape {expected}, got {tuple(states.shape)}")
+        self.state.copy_(states.permute(1, 2, 0))
+        if self.links is not None:
+            self.links.refresh(self.state)
 
     def physical_state(self) -> torch.Tensor:
         """A copy of the state, copies first: what the replay stores.  # [E, N+1, 4]"""
@@ -476,6 +540,11 @@ class TrackingEnv:
     def observe_states(self, states: torch.Tensor) -> torch.Tensor:
         """Eq. (8) observations of stored states, by the same readout as ``step``, so they are
         the numbers ``step`` returned for them.  states [B, N+1, 4] -> [B, N, D]"""
+        if self.links is not None:
+            raise RuntimeError(
+                "with range, failures, delay or switches the observations depend on the link "
+                "state, not on the physical state alone: store the observations"
+            )
         return observations_rewards_distances(states.permute(1, 2, 0).contiguous(), self.readouts)[
             0
         ]

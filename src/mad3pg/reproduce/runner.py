@@ -24,7 +24,7 @@ from mad3pg.files import FolderLock, atomic_write_text, atomic_write_with, read_
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, run
 from mad3pg.training.config import config_from_options, default_num_envs
-from mad3pg.training.loop import load_trusted
+from mad3pg.training.loop import flat_options, load_trusted
 
 # rough relative cost per agent of a run, to start the longest runs first
 RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
@@ -75,7 +75,8 @@ def run_state(run_dir: Path, config: TrainConfig) -> str:
     saved = run_dir / "config.json"
     if not saved.exists():
         return "new"
-    before, now = _flat(TrainConfig.load(saved).to_dict()), _flat(config.to_dict())
+    before = flat_options(TrainConfig.load(saved).to_dict())
+    now = flat_options(config.to_dict())
     differences = [
         f"{key}: {before.get(key)!r} (saved) vs {now.get(key)!r}"
         for key in sorted(set(before) | set(now))
@@ -91,17 +92,6 @@ def run_state(run_dir: Path, config: TrainConfig) -> str:
     if (run_dir / "eval.json").exists() or (run_dir / "checkpoint.pt").exists():
         return "unfinished"
     return "new"
-
-
-def _flat(data: dict, prefix: str = "") -> dict:
-    """Nested config dict -> {"env.reward": ..., "learner.lr": ...}."""
-    flat = {}
-    for key, value in data.items():
-        if isinstance(value, dict) and key != "topology":
-            flat.update(_flat(value, f"{prefix}{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
 
 
 def _execute(

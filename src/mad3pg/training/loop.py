@@ -218,10 +218,31 @@ def run(
 
 def run_name(config: TrainConfig) -> str:
     """A deterministic folder name for a config: ``GRAPH__REWARD__ALGO__seedS__HASH``, the
-    hash (8 hex digits of SHA-256) over the whole config, so that two configs differing in
-    any option get different folders."""
-    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()
+    hash (8 hex digits of SHA-256) over the graph and every option that differs from its
+    algorithm's default, so that two configs differing in any option get different folders,
+    and an option added to the package later (at its default) leaves the names alone."""
+    defaults = flat_options(TrainConfig(algo=config.algo).to_dict())
+    changed = {
+        key: value
+        for key, value in flat_options(config.to_dict()).items()
+        if key == "topology" or defaults.get(key, _MISSING) != value
+    }
+    digest = hashlib.sha256(json.dumps(changed, sort_keys=True).encode()).hexdigest()
     return f"{default_run_dir(config).name}__{digest[:8]}"
+
+
+_MISSING = object()
+
+
+def flat_options(data: dict, prefix: str = "") -> dict:
+    """Nested config dict -> {"env.reward": ..., "learner.lr_actor": ...}; the graph whole."""
+    flat = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and key != "topology":
+            flat.update(flat_options(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
 
 
 def check_runnable(config: TrainConfig) -> None:
@@ -239,6 +260,12 @@ def check_runnable(config: TrainConfig) -> None:
         )
 
 
+def replay_obs_shape(env: TrackingEnv) -> tuple[int, ...]:
+    """A transition's stored state: ``[N+1, 4]``, or the ``[N, D]`` observations when links
+    vary (eq. (8) then depends on more than the physical state)."""
+    return (env.num_agents, env.obs_dim) if env.links else (env.num_agents + 1, 4)
+
+
 def memory_estimate(config: TrainConfig) -> dict[str, int]:
     """Bytes the run's largest parts take: replay (or PPO's rollout), one step of the widest
     env batch (training or evaluation), and the networks with their gradients, Adam moments
@@ -251,7 +278,7 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
     if config.algorithm.training == registry.OFF_POLICY:
         action_dtype = torch.long if probe.discrete else torch.float32
         per_transition = ReplayBuffer.transition_bytes(
-            n, (n + 1, 4), probe.action_shape[2:], action_dtype
+            n, replay_obs_shape(probe), probe.action_shape[2:], action_dtype
         )
         parts["replay"] = learner.buffer_size * per_transition
         # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
@@ -376,15 +403,16 @@ class _Trainer:
         self.training = config.algorithm.training
         self.buffer = None
         if self.training == registry.OFF_POLICY:
-            # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py)
+            # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py), unless
+            # links vary: then eq. (8) depends on the link state too and is stored as it was
             self.buffer = ReplayBuffer(
                 config.learner.buffer_size,
                 self.env.num_agents,
-                (self.env.num_agents + 1, 4),
+                replay_obs_shape(self.env),
                 self.env.action_shape[2:],
                 torch.long if self.env.discrete else torch.float32,
                 device=device,
-                decode=self.env.observe_states,
+                decode=None if self.env.links else self.env.observe_states,
             )
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
@@ -463,6 +491,10 @@ class _Trainer:
             if hasattr(callback, event):
                 getattr(callback, event)(data)
 
+    def _replay_view(self, obs: torch.Tensor) -> torch.Tensor:
+        """What the replay keeps of a step: the physical state, or the observations."""
+        return obs if self.env.links else self.env.physical_state()
+
     def _train_round(self, round_index: int) -> tuple[list[list], list | None]:
         """E episodes in lock-step. Off-policy: updates interleaved as the transition count
         requires; on-policy: the round's transitions are one rollout, learnt at its end.
@@ -470,7 +502,8 @@ class _Trainer:
         env, cfg = self.env, self.config
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
         off_policy = self.training == registry.OFF_POLICY
-        state = env.physical_state() if off_policy else None  # [E, N+1, 4]
+        stored = self._replay_view if off_policy else None
+        state = stored(obs) if off_policy else None  # [E, N+1, 4] or, with links, [E, N, D]
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
         exploration = self.learner.exploration(self.episode / cfg.episodes)
@@ -479,7 +512,7 @@ class _Trainer:
             actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
             if off_policy:
-                next_state = env.physical_state()
+                next_state = stored(next_obs)
                 self.buffer.add(
                     Transitions(state, actions, rewards, next_state, terminated, truncated)
                 )
