@@ -2,6 +2,7 @@
 failures, delays and switching graphs, checked against hand-worked states and recorded
 trajectories."""
 
+import json
 import math
 import warnings
 
@@ -205,3 +206,34 @@ def test_run_names_change_with_a_link_option_and_not_with_a_default_spelled_out(
     spelled = config_from_options({"algo": "mad3pg", "link_failure": 0.0, "delay": 0})
     faulty = config_from_options({"algo": "mad3pg", "link_failure": 0.1})
     assert run_name(plain) == run_name(spelled) != run_name(faulty)
+
+
+def test_a_policy_trained_on_the_static_graph_is_evaluated_under_failures(tmp_path, capsys):
+    from mad3pg.cli import main
+
+    config = config_from_options({"algo": "ppo", "topology": "paper-n5-a2", "episodes": 8,
+                                  "num_envs": 4, "eval_every": 8, "eval_episodes": 4,
+                                  "final_eval_episodes": 20})  # fmt: skip
+    run = train(config, tmp_path / "run", progress=False)
+    static = json.loads((run / "eval.json").read_text())
+
+    assert main(["evaluate", str(run), "--link-failure", "0.5"]) == 2  # eval.json is the run's
+    assert "needs --out FILE" in capsys.readouterr().err
+    out = tmp_path / "p05.json"
+    assert main(["evaluate", str(run), "--link-failure", "0.5", "--out", str(out)]) == 0
+    faulty = json.loads(out.read_text())
+    assert faulty["communication"]["link_failure"] == 0.5
+    assert faulty["communication"]["link_flags"] is False  # read as the policy was trained
+    assert faulty["episodes"] == static["episodes"] and faulty["seed"] == static["seed"]
+    assert faulty["episode_rewards"] != static["episode_rewards"]
+    assert json.loads((run / "eval.json").read_text()) == static  # the run's own untouched
+
+    # p = 0 is the static evaluation again, and a layout the policy cannot read is refused
+    same = tmp_path / "p0.json"
+    assert main(["evaluate", str(run), "--link-failure", "0", "--out", str(same)]) == 0
+    assert json.loads(same.read_text())["episode_rewards"] == static["episode_rewards"]
+    flagged = ["evaluate", str(run), "--link-failure", "0.2", "--link-flags", "true",
+               "--out", str(tmp_path / "x.json")]  # fmt: skip
+    assert main(flagged) == 2
+    assert "policy reads observations of sizes" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

@@ -138,11 +138,15 @@ def _add_option(group, field, doc: str, default_text: str) -> None:
         )
 
 
-def _add_config_options(parser: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
+def _add_config_options(
+    parser: argparse.ArgumentParser, cls, title: str, skip=(), only=None
+) -> None:
     group = parser.add_argument_group(title)
     docs = _field_docs(cls)
     for field in dataclasses.fields(cls):
         if field.name in skip or field.name in _HIDDEN_OPTIONS:
+            continue
+        if only is not None and field.name not in only:
             continue
         _add_option(group, field, docs.get(field.name, ""), str(field.default))
 
@@ -245,11 +249,14 @@ def _config_file(path: str):
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from mad3pg.env.links import COMM_OPTIONS
     from mad3pg.training import evaluate_run
 
+    communication = {name: getattr(args, name) for name in COMM_OPTIONS if hasattr(args, name)}
     result, path = evaluate_run(
-        args.run_dir, args.episodes, args.seed, out=args.out, overwrite=args.overwrite
-    )
+        args.run_dir, args.episodes, args.seed, out=args.out, overwrite=args.overwrite,
+        communication=communication,
+    )  # fmt: skip
     print(
         f"wrote {path}: tracking reward {result['tracking_reward']:.4f}, "
         f"E(r) {result['episode_reward_mean']:.4g}, D(r) {result['episode_reward_var']:.3g}, "
@@ -547,6 +554,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--out", default=None, help="JSON file (default: RUN_DIR/eval.json, or FILE.eval.json)"
     )
     evaluate.add_argument("--overwrite", action="store_true", help="replace a different eval.json")
+    from mad3pg.env.links import COMM_OPTIONS
+    from mad3pg.env.tracking import TrackingConfig
+
+    _add_config_options(
+        evaluate,
+        TrackingConfig,
+        "communication to evaluate under (default: the run's own; needs --out)",
+        only=COMM_OPTIONS,
+    )
     evaluate.set_defaults(handler=_evaluate)
 
     from mad3pg.reproduce.grid import PRESETS

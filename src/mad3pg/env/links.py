@@ -35,6 +35,11 @@ FAILURE_SCOPES = ("step", "episode")
 _LINK_STREAM = 0x51ED27  # salt of the failure stream, apart from the starts' and the target's
 
 
+# the TrackingConfig options of this module: ``evaluate`` may set them apart from training
+COMM_OPTIONS = ("comm_range", "comm_base", "link_failure", "failure_scope", "delay",
+                "switch_graphs", "switch_every", "link_flags")  # fmt: skip
+
+
 def links_can_change(config) -> bool:
     return config.comm_range is not None or config.link_failure > 0 or bool(config.switch_graphs)
 
@@ -46,6 +51,19 @@ def uses_link_model(config) -> bool:
 
 def flags_on(config) -> bool:
     return links_can_change(config) if config.link_flags is None else config.link_flags
+
+
+def evaluation_task(trained, overrides: dict):
+    """The training task (a ``TrackingConfig``) under other communication ``overrides``,
+    observed as the trained policy reads it: the slot flags stay as in training unless
+    ``link_flags`` is given."""
+    unknown = sorted(set(overrides) - set(COMM_OPTIONS))
+    if unknown:
+        raise ValueError(f"not a communication option: {unknown[0]!r}; "
+                         f"choose from {', '.join(COMM_OPTIONS)}")  # fmt: skip
+    if "link_flags" not in overrides:
+        overrides = {**overrides, "link_flags": flags_on(trained)}
+    return type(trained).from_options(trained, **overrides)
 
 
 def link_graphs(topology: Topology, config) -> list[Topology]:

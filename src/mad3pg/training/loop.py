@@ -38,8 +38,9 @@ from tqdm import tqdm
 
 from mad3pg.algorithms import registry
 from mad3pg.buffers import ReplayBuffer, Transitions
+from mad3pg.env.links import COMM_OPTIONS, evaluation_task
 from mad3pg.env.rng import MASK32, as_seed, hash32, mix32, mix32_int
-from mad3pg.env.tracking import TrackingEnv, step_memory_bytes
+from mad3pg.env.tracking import TrackingConfig, TrackingEnv, step_memory_bytes
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.files import (
     LOCK_NAME,
@@ -781,17 +782,25 @@ def evaluate_run(
     seed: int | None = None,
     out: str | Path | None = None,
     overwrite: bool = False,
+    communication: dict | None = None,
 ) -> tuple[dict, Path]:
     """Evaluate a run's final policy and write the result (default ``run_dir/eval.json``).
 
     A finished run's ``eval.json`` is rewritten only when the request matches it (the same
     episodes and seed give the same numbers) or with ``overwrite``; an unfinished run's
     evaluation must go to another file (``out``), since ``eval.json`` marks a run finished.
-    ``out`` may not be one of the files training writes.
+    ``out`` may not be one of the files training writes. ``communication``: link options
+    (``mad3pg.env.links.COMM_OPTIONS``) to evaluate under instead of the training ones; the
+    result then goes to ``out``, which must be given, and records them.
     """
     run_dir = Path(run_dir)
+    if communication and out is None:
+        raise RunFolderError(
+            "an evaluation under other communication options needs --out FILE: eval.json "
+            "holds the run's evaluation under its own"
+        )
     if run_dir.is_file():  # a policy file: its evaluation goes beside it by default
-        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite)
+        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite, communication)
     path = Path(out) if out is not None else run_dir / "eval.json"
     inside = path.resolve().parent == run_dir.resolve()
     if inside and path.name in TRAINING_FILES or _is_within(path, run_dir / "policies"):
@@ -817,8 +826,11 @@ def evaluate_run(
                 f"{path} holds an evaluation with episodes={previous.get('episodes')} and "
                 f"seed={previous.get('seed')}; pass --overwrite to replace it"
             )
+    task = _evaluation_task(config, communication)
     with FolderLock(run_dir) if inside else contextlib.nullcontext():
-        result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
+        result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
+        if communication:
+            result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
         kept = {k: v for k, v in (previous or {}).items() if k not in result}
         result = {**result, **kept, "policy_episode": policy.episode}
         atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
@@ -829,9 +841,26 @@ def _is_within(path: Path, folder: Path) -> bool:
     return path.resolve().is_relative_to(folder.resolve())
 
 
+def _evaluation_task(config: TrainConfig, communication: dict | None) -> TrackingConfig:
+    """The run's task, or it under other communication options, refused if the policy would
+    read observations of another layout."""
+    if not communication:
+        return config.env
+    task = evaluation_task(config.env, communication)
+    trained = TrackingEnv(config.graph, config=config.env).obs_sizes
+    now = TrackingEnv(config.graph, config=task).obs_sizes
+    if now != trained:
+        raise ValueError(
+            f"the policy reads observations of sizes {list(trained)}; under these options "
+            f"they would be {list(now)} (link_flags and comm_base change the layout)"
+        )
+    return task
+
+
 def _evaluate_policy_file(
-    file: Path, episodes: int | None, seed: int | None, out, overwrite: bool
-) -> tuple[dict, Path]:
+    file: Path, episodes: int | None, seed: int | None, out, overwrite: bool,
+    communication: dict | None = None,
+) -> tuple[dict, Path]:  # fmt: skip
     policy = load_policy(file)
     config = policy.config
     path = Path(out) if out is not None else file.with_suffix(".eval.json")
@@ -841,7 +870,10 @@ def _evaluate_policy_file(
         raise RunFolderError(f"{path} exists; pass --overwrite to replace it")
     episodes = config.final_eval_episodes if episodes is None else episodes
     seed = config.eval_seed if seed is None else seed
-    result = evaluate_policy(policy, config.graph, config.env, episodes, seed, config.device)
+    task = _evaluation_task(config, communication)
+    result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
+    if communication:
+        result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
     result["policy_episode"] = policy.episode
     atomic_write_text(path, json_text(result, f"the evaluation of {file}"))
     return result, path
