@@ -4,6 +4,7 @@ trajectories."""
 
 import json
 import math
+import time
 import warnings
 
 import pytest
@@ -237,3 +238,74 @@ def test_a_policy_trained_on_the_static_graph_is_evaluated_under_failures(tmp_pa
     assert main(flagged) == 2
     assert "policy reads observations of sizes" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def _critic_q(learner, obs, actions, links):
+    return learner.critic(learner.critic_input(obs, actions, links)).squeeze(-1)  # [N, B]
+
+
+def test_the_mad3pg_critic_ignores_a_neighbour_whose_link_was_down():
+    from mad3pg.algorithms.ddpg_family import DDPGFamily
+
+    env = TrackingEnv("paper-n3", num_envs=1, link_failure=0.5)  # 1 ← 0, 2 ← 1, 0 ← target
+    learner = DDPGFamily(env.topology, env.obs_sizes, env.obs_dim, "neighbours",
+                         generator=torch.Generator().manual_seed(0),
+                         link_slots=env.links.slots)  # fmt: skip
+    generator = torch.Generator().manual_seed(1)
+    obs = torch.rand(6, 3, env.obs_dim, generator=generator)
+    actions = torch.rand(6, 3, 2, generator=generator)
+    links = torch.ones(6, 3, 1, dtype=torch.bool)
+    links[:3, 1, 0] = False  # in transitions 0-2 the link 1 ← 0 was down
+    other_obs, other_actions = obs.clone(), actions.clone()
+    other_obs[:, 0] += 1.0  # agent 0's data changes everywhere
+    other_actions[:, 0] -= 0.5
+    before = _critic_q(learner, obs, actions, links)
+    after = _critic_q(learner, other_obs, other_actions, links)
+    assert torch.equal(before[1, :3], after[1, :3])  # critic 1 did not hear agent 0 there
+    assert not torch.allclose(before[1, 3:], after[1, 3:])  # and did where the link was up
+    assert torch.equal(before[2], after[2])  # critic 2 never hears agent 0
+
+
+def test_maddpg_and_ddpg_critics_read_as_before_under_varying_links():
+    from mad3pg.algorithms.ddpg_family import DDPGFamily
+
+    env = TrackingEnv("paper-n3", num_envs=1, link_failure=0.5)
+    for view in ("all", "self"):
+        learner = DDPGFamily(env.topology, env.obs_sizes, env.obs_dim, view,
+                             link_slots=env.links.slots)  # fmt: skip
+        obs, actions = torch.rand(4, 3, env.obs_dim), torch.rand(4, 3, 2)
+        down = torch.zeros(4, 3, 1, dtype=torch.bool)
+        assert torch.equal(learner.critic_input(obs, actions, down),
+                           learner.critic_input(obs, actions))  # fmt: skip
+
+
+def test_the_replay_keeps_the_link_state_of_each_transition(tmp_path):
+    from mad3pg.training.loop import _Trainer
+
+    config = config_from_options({"algo": "mad3pg", "episodes": 4, "num_envs": 4,
+                                  "link_failure": 0.5, "learning_starts": 10_000})  # fmt: skip
+    trainer = _Trainer(config, tmp_path / "run")
+    trainer.started = time.perf_counter()
+    trainer._train_round(0)
+    buffer = trainer.buffer
+    assert buffer.storage.links.shape == (buffer.capacity, 3, 1)
+    stored = buffer.storage.links[: buffer.size]
+    assert 0.3 < stored.float().mean().item() < 0.7  # p = 0.5 of them down
+    # next_links of a step is links of the next one (same copy, E = 4 transitions apart)
+    assert torch.equal(buffer.storage.next_links[: buffer.size - 4], stored[4:])
+
+
+def test_the_consensus_law_reads_flagged_slots_and_only_the_links_that_are_up():
+    from mad3pg.algorithms.consensus import consensus_action
+
+    env = TrackingEnv("paper-n5-a2", num_envs=1, comm_range=0.5, contacts=False)
+    env.reset(seed=0)
+    env.set_state(hand_placed())
+    obs = env.observe()
+    assert env.slot_width == 5
+    action = consensus_action(obs, 4.0, 1.0, slot_width=5)
+    state = hand_placed()[0]
+    for i, j, up in [(0, 2, False), (1, 2, True), (2, 3, True), (3, 4, False), (4, 5, True)]:
+        relative = (state[j] - state[i]) if up else torch.zeros(4)
+        expected = (4.0 * relative[:2] + 1.0 * relative[2:]).clamp(-1, 1)
+        assert torch.allclose(action[0, i], expected, atol=1e-6), (i, j)

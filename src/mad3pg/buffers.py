@@ -27,6 +27,8 @@ class Transitions(NamedTuple):
     next_obs: torch.Tensor  # [B, N, D]
     terminated: torch.Tensor  # [B] bool: no bootstrapping past this step
     truncated: torch.Tensor  # [B] bool: time limit; learning targets still bootstrap
+    links: torch.Tensor | None = None  # [B, N, K] bool: link state at obs (varying links only)
+    next_links: torch.Tensor | None = None  # [B, N, K] bool: at next_obs
 
 
 Decode = Callable[[torch.Tensor], torch.Tensor]  # stored [B, *obs_shape] -> obs [B, N, D]
@@ -49,6 +51,7 @@ class ReplayBuffer:
         action_dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
         decode: Decode | None = None,
+        link_shape: tuple[int, int] | None = None,
     ) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
@@ -56,7 +59,7 @@ class ReplayBuffer:
         self.device = torch.device(device)
         self.decode = decode
         self.bytes_per_transition = self.transition_bytes(
-            num_agents, obs_shape, action_shape, action_dtype
+            num_agents, obs_shape, action_shape, action_dtype, link_shape
         )
         _check_fits(capacity, self.bytes_per_transition, self.device)
 
@@ -70,6 +73,8 @@ class ReplayBuffer:
             next_obs=storage(*obs_shape),
             terminated=storage(dtype=torch.bool),
             truncated=storage(dtype=torch.bool),
+            links=None if link_shape is None else storage(*link_shape, dtype=torch.bool),
+            next_links=None if link_shape is None else storage(*link_shape, dtype=torch.bool),
         )
         self.position = 0  # where the next transition goes
         self.size = 0
@@ -83,12 +88,15 @@ class ReplayBuffer:
         obs_shape: tuple[int, ...],
         action_shape: tuple[int, ...],
         action_dtype: torch.dtype,
+        link_shape: tuple[int, int] | None = None,
     ) -> int:
-        """Bytes one stored transition takes: obs and next obs, actions, rewards, two flags."""
+        """Bytes one stored transition takes: obs and next obs, actions, rewards, two flags,
+        and the two link states when links vary."""
         action_bytes = torch.empty(0, dtype=action_dtype).element_size()
+        link_bytes = 0 if link_shape is None else 2 * math.prod(link_shape)
         return (
             4 * 2 * math.prod(obs_shape) + action_bytes * num_agents * math.prod(action_shape)
-            + 4 * num_agents + 2
+            + 4 * num_agents + 2 + link_bytes
         )  # fmt: skip
 
     def add(self, batch: Transitions) -> None:
@@ -97,12 +105,17 @@ class ReplayBuffer:
         if count > self.capacity:
             raise ValueError(f"cannot add {count} transitions to a buffer of {self.capacity}")
         for name, stored, new in zip(Transitions._fields, self.storage, batch):
-            if tuple(new.shape) != (count, *stored.shape[1:]):
+            if (stored is None) != (new is None):
+                held = "holds" if stored is not None else "holds no"
+                raise ValueError(f"this buffer {held} {name}; the transitions do not match")
+            if stored is not None and tuple(new.shape) != (count, *stored.shape[1:]):
                 raise ValueError(
                     f"{name} must have shape {(count, *stored.shape[1:])}, got {tuple(new.shape)}"
                 )
         first = min(count, self.capacity - self.position)  # up to the end, the rest from 0
         for stored, new in zip(self.storage, batch):
+            if stored is None:
+                continue
             stored[self.position : self.position + first] = new[:first]
             if count > first:
                 stored[: count - first] = new[first:]
@@ -116,7 +129,7 @@ class ReplayBuffer:
         index = torch.randint(
             self.size, (batch_size,), generator=generator, device=generator.device
         ).to(self.device)
-        sample = Transitions(*(stored[index] for stored in self.storage))
+        sample = Transitions(*(None if s is None else s[index] for s in self.storage))
         if self.decode is None:
             return sample
         both = self.decode(torch.cat([sample.obs, sample.next_obs]))  # one call for the two
@@ -132,6 +145,7 @@ class ReplayBuffer:
             **{
                 name: stored if full else stored[: self.size].clone()
                 for name, stored in self.storage._asdict().items()
+                if stored is not None
             },
         }
 
@@ -140,6 +154,8 @@ class ReplayBuffer:
         if size > self.capacity:
             raise ValueError(f"a saved buffer of {size} does not fit a capacity of {self.capacity}")
         for name, stored in self.storage._asdict().items():
+            if stored is None:
+                continue
             saved = state[name]
             if tuple(saved.shape[1:]) != tuple(stored.shape[1:]):
                 raise ValueError(

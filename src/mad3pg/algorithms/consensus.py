@@ -42,24 +42,29 @@ class ConsensusConfig:
         require_non_negative(self, ("gain_p", "gain_d"))
 
 
-def consensus_action(obs: torch.Tensor, gain_p: float, gain_d: float) -> torch.Tensor:
-    """The law above on observations [E, N, D] -> actions [E, N, 2]."""
-    slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)  # [E, N, 4]: Σ weighted X̃
+def consensus_action(
+    obs: torch.Tensor, gain_p: float, gain_d: float, slot_width: int = 4
+) -> torch.Tensor:
+    """The law above on observations [E, N, D] -> actions [E, N, 2]. ``slot_width`` 5: each
+    slot ends with a link flag (``mad3pg.env.links``); a down link's slot is zero, so the sum
+    runs over the links that are up."""
+    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., :4].sum(dim=-2)  # [E, N, 4]
     return (gain_p * slots[..., :2] + gain_d * slots[..., 2:]).clamp(-1.0, 1.0)
 
 
 class Consensus:
     """The controller behind the learner interface: it acts and never learns."""
 
-    def __init__(self, config: ConsensusConfig | None = None) -> None:
+    def __init__(self, config: ConsensusConfig | None = None, slot_width: int = 4) -> None:
         self.config = config or ConsensusConfig()
+        self.slot_width = slot_width
 
     def exploration(self, progress: float) -> float:
         return 0.0
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
-        return consensus_action(obs, self.config.gain_p, self.config.gain_d)
+        return consensus_action(obs, self.config.gain_p, self.config.gain_d, self.slot_width)
 
     def policy_state(self) -> dict:
         return {}

@@ -163,6 +163,42 @@ def gathered_input(obs: torch.Tensor, actions: torch.Tensor, index: torch.Tensor
     return gathered.view(batch, n, -1).transpose(0, 1)
 
 
+def linked_view(link_slots, num_agents: int) -> torch.Tensor:
+    """MAD3PG's view when links vary: {i} ∪ every agent i could hear (the env's agent slots,
+    the union of the graphs in use).  # [N, N] bool"""
+    view = torch.eye(num_agents, dtype=torch.bool)
+    for i, count in enumerate(link_slots.counts):
+        for j in link_slots.index[i, :count].tolist():
+            if j < num_agents:  # not the target
+                view[i, j] = True
+    return view
+
+
+def critic_link_slots(critic_index: torch.Tensor, valid: torch.Tensor, link_slots) -> torch.Tensor:
+    """For critic i's slot v, the position in the flattened env link state ``[N·K]`` of the
+    link i ← critic_index[i, v]; N·K (an always-up column) for its own slot and padding."""
+    n, width = link_slots.index.shape
+    where = torch.full(critic_index.shape, n * width, dtype=torch.long)
+    env_index = link_slots.index.cpu()
+    for i in range(n):
+        for v in range(1, critic_index.shape[1]):
+            if valid[i, v]:
+                (s,) = (env_index[i, : link_slots.counts[i]] == critic_index[i, v]).nonzero()[0]
+                where[i, v] = i * width + int(s)
+    return where
+
+
+def masked_by_links(inputs: torch.Tensor, links: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+    """``inputs  # [N, B, V·F]`` with ``[o_j, a_j]`` zeroed where the link i ← j was down in
+    the transition (``links  # [B, N, K]`` bool, the env's link state)."""
+    batch = links.shape[0]
+    up = torch.cat([links.reshape(batch, -1), links.new_ones(batch, 1)], dim=1)  # [B, N·K+1]
+    mask = up[:, where.flatten()].view(batch, *where.shape).permute(1, 0, 2)  # [N, B, V]
+    n, _, width = inputs.shape
+    per_slot = inputs.view(n, batch, where.shape[1], -1) * mask[..., None].to(inputs.dtype)
+    return per_slot.view(n, batch, width)
+
+
 def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> torch.Tensor:
     """``inputs  # [N, B, V·F]`` with a_i, in critic i's own (first) slot, replaced by
     ``own  # [N, B, A]``; gradients reach ``own`` through the critic."""
@@ -184,11 +220,17 @@ class DDPGFamily:
         *,
         device: str | torch.device = "cpu",
         generator: torch.Generator | None = None,
+        link_slots=None,
     ) -> None:
         self.config = config or DDPGConfig()
         self.device = torch.device(device)
         self.view_name = view
         self.view = critic_view(topology, view)  # [N, N]
+        # links that vary: MAD3PG's critic i reads the agents it could hear, each only in the
+        # transitions where the link was up; MADDPG (all) and DDPG (self) read as before
+        masks_links = link_slots is not None and view == "neighbours"
+        if masks_links:
+            self.view = linked_view(link_slots, topology.num_agents)
         hidden = self.config.hidden
         # weights drawn on the CPU so a seed gives the same networks on every device
         self.actor = StackedMLP(
@@ -216,6 +258,10 @@ class DDPGFamily:
         self.critic_optimizer = torch.optim.Adam(
             [self.critic.params], lr=self.config.lr_critic, fused=True
         )
+        self.link_where = None
+        if masks_links:
+            where = critic_link_slots(self.critic_index, valid, link_slots)
+            self.link_where = where.to(self.device)
         self.critic_index = self.critic_index.to(self.device)
         self.obs_dim = obs_dim
 
@@ -252,12 +298,14 @@ class DDPGFamily:
             # Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i}))
             # next actions from the *target* actors; a time-limit truncation still bootstraps
             next_actions = self.actor(batch.next_obs.transpose(0, 1), self.actor_target)
-            next_input = self.critic_input(batch.next_obs, next_actions.transpose(0, 1))
+            next_input = self.critic_input(
+                batch.next_obs, next_actions.transpose(0, 1), batch.next_links
+            )
             q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
             target = batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
 
         # line 15: L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
-        replayed = self.critic_input(batch.obs, batch.actions)  # [N, B, V·F]
+        replayed = self.critic_input(batch.obs, batch.actions, batch.links)  # [N, B, V·F]
         q = self.critic(replayed).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
         critic_grad_norm = self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
@@ -267,7 +315,7 @@ class DDPGFamily:
         # out of saturation (MADDPG code)
         actions, pre = self.actor.forward_with_preactivation(obs)  # [N, B, A]
         if cfg.other_actions == "current":
-            replayed = self.critic_input(batch.obs, actions.detach().transpose(0, 1))
+            replayed = self.critic_input(batch.obs, actions.detach().transpose(0, 1), batch.links)
         critic_input = with_own_action(replayed, actions, self.obs_dim)  # a_i ← μ_i(o_i)
         q_policy = self.critic(critic_input).squeeze(-1)  # [N, B]
         actor_loss = -q_policy.mean(dim=1) + cfg.actor_reg * pre.square().mean(dim=(1, 2))
@@ -285,9 +333,16 @@ class DDPGFamily:
             "actor_grad_norm": actor_grad_norm,
         }
 
-    def critic_input(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """obs [B, N, D], actions [B, N, A] -> every critic's gathered input.  # [N, B, V·F]"""
-        return gathered_input(obs, actions, self.critic_index)
+    def critic_input(
+        self, obs: torch.Tensor, actions: torch.Tensor, links: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """obs [B, N, D], actions [B, N, A] -> every critic's gathered input.  # [N, B, V·F]
+        ``links  # [B, N, K]``: the env's link state of these transitions (MAD3PG masks the
+        neighbours whose link was down)."""
+        inputs = gathered_input(obs, actions, self.critic_index)
+        if self.link_where is not None and links is not None:
+            inputs = masked_by_links(inputs, links, self.link_where)
+        return inputs
 
     def _descend(self, net: StackedMLP, optimizer: torch.optim.Optimizer, loss) -> torch.Tensor:
         """One clipped Adam step of ``net`` alone: the sum of the agents' losses has agent i's

@@ -42,16 +42,17 @@ class Algorithm:
 
 
 def _ddpg_family(view: str):
-    def build(topology, obs_sizes, obs_dim, config, device, generator):
+    def build(topology, obs_sizes, obs_dim, config, device, generator, layout):
         return DDPGFamily(
-            topology, obs_sizes, obs_dim, view, config, device=device, generator=generator
-        )
+            topology, obs_sizes, obs_dim, view, config, device=device, generator=generator,
+            link_slots=layout.link_slots,
+        )  # fmt: skip
 
     return build
 
 
 def _build(cls):
-    def build(topology, obs_sizes, obs_dim, config, device, generator):
+    def build(topology, obs_sizes, obs_dim, config, device, generator, layout):
         return cls(topology, obs_sizes, obs_dim, config, device=device, generator=generator)
 
     return build
@@ -92,7 +93,9 @@ ALGORITHMS: dict[str, Algorithm] = {
             "consensus",
             "distributed consensus-tracking controller (no learning), a yardstick",
             FIXED, "continuous", None, ConsensusConfig,
-            lambda topology, obs_sizes, obs_dim, config, device, generator: Consensus(config),
+            lambda topology, obs_sizes, obs_dim, config, device, generator, layout: Consensus(
+                config, slot_width=layout.slot_width
+            ),
         ),
     )
 }  # fmt: skip
@@ -113,12 +116,23 @@ def build(
     *,
     device: str | torch.device = "cpu",
     generator: torch.Generator | None = None,
+    layout: ObservationLayout | None = None,
 ):
-    """The learner ``name`` with its initial weights drawn from ``generator``."""
+    """The learner ``name`` with its initial weights drawn from ``generator``; ``layout``: how
+    the env's observations are laid out when its links vary (default: the fixed graph's)."""
     algorithm = get_algorithm(name)
     config = config if config is not None else algorithm.config_class()
     if not isinstance(config, algorithm.config_class):
         raise ValueError(
             f"{name} takes a {algorithm.config_class.__name__}, got {type(config).__name__}"
         )
-    return algorithm.build(topology, obs_sizes, obs_dim, config, device, generator)
+    layout = layout or ObservationLayout()
+    return algorithm.build(topology, obs_sizes, obs_dim, config, device, generator, layout)
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """What a learner must know of an env whose links vary (``mad3pg.env.links``)."""
+
+    slot_width: int = 4  # entries per observation slot: 4, or 5 with a link flag
+    link_slots: object | None = None  # the env's LinkSlots: slot -> entity, per agent

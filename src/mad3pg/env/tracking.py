@@ -426,6 +426,12 @@ class TrackingEnv:
         return self.state[:, 2:].permute(2, 0, 1)
 
     @property
+    def slot_width(self) -> int:
+        """Entries per observation slot after the agent's own 4: the weighted relative state,
+        and with link flags its 0/1 flag."""
+        return 5 if self.links is not None and self.links.flags else 4
+
+    @property
     def action_shape(self) -> tuple[int, ...]:
         """Expected shape of ``step``'s actions: ``(E, N, 2)`` floats or ``(E, N)`` ints."""
         if self.discrete:

@@ -278,8 +278,9 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
     probe = TrackingEnv(graph, config=env)
     if config.algorithm.training == registry.OFF_POLICY:
         action_dtype = torch.long if probe.discrete else torch.float32
+        link_shape = tuple(probe.links.up.shape[1:]) if probe.links else None
         per_transition = ReplayBuffer.transition_bytes(
-            n, replay_obs_shape(probe), probe.action_shape[2:], action_dtype
+            n, replay_obs_shape(probe), probe.action_shape[2:], action_dtype, link_shape
         )
         parts["replay"] = learner.buffer_size * per_transition
         # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
@@ -342,7 +343,10 @@ def _clear(run_dir: Path) -> None:
 
 def build_learner(config: TrainConfig):
     """The run's learner with its initial weights (drawn from ``config.seed``)."""
-    env = TrackingEnv(config.graph, config=config.env)  # for the observation sizes
+    env = TrackingEnv(config.graph, config=config.env)  # for the observation layout
+    layout = registry.ObservationLayout(
+        slot_width=env.slot_width, link_slots=env.links.slots if env.links else None
+    )
     return registry.build(
         config.algo,
         config.graph,
@@ -351,6 +355,7 @@ def build_learner(config: TrainConfig):
         config.learner,
         device=config.device,
         generator=torch.Generator().manual_seed(config.seed),
+        layout=layout,
     )
 
 
@@ -414,6 +419,7 @@ class _Trainer:
                 torch.long if self.env.discrete else torch.float32,
                 device=device,
                 decode=None if self.env.links else self.env.observe_states,
+                link_shape=tuple(self.env.links.up.shape[1:]) if self.env.links else None,
             )
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
@@ -505,6 +511,7 @@ class _Trainer:
         off_policy = self.training == registry.OFF_POLICY
         stored = self._replay_view if off_policy else None
         state = stored(obs) if off_policy else None  # [E, N+1, 4] or, with links, [E, N, D]
+        links = env.links.up if env.links else None  # [E, N, K] at obs
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
         exploration = self.learner.exploration(self.episode / cfg.episodes)
@@ -514,10 +521,12 @@ class _Trainer:
             next_obs, rewards, terminated, truncated, info = env.step(actions)
             if off_policy:
                 next_state = stored(next_obs)
+                next_links = info.get("link_up")
                 self.buffer.add(
-                    Transitions(state, actions, rewards, next_state, terminated, truncated)
+                    Transitions(state, actions, rewards, next_state, terminated, truncated,
+                                links, next_links)  # fmt: skip
                 )
-                state = next_state
+                state, links = next_state, next_links
             elif self.training == registry.ON_POLICY:
                 # fresh tensors every step; stacked at the end
                 rollout.append(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
@@ -531,7 +540,7 @@ class _Trainer:
                     self.updates += 1
             obs = next_obs
         if rollout:  # fields [T, E, ...]
-            stacked = Transitions(*(torch.stack(field) for field in zip(*rollout)))
+            stacked = Transitions(*(torch.stack(field) for field in list(zip(*rollout))[:6]))
             learnt = self.learner.learn(stacked, self.generator)
             self.updates += learnt.pop("updates")
             diagnostics.add(learnt)
