@@ -309,3 +309,16 @@ def test_the_consensus_law_reads_flagged_slots_and_only_the_links_that_are_up():
         relative = (state[j] - state[i]) if up else torch.zeros(4)
         expected = (4.0 * relative[:2] + 1.0 * relative[2:]).clamp(-1, 1)
         assert torch.allclose(action[0, i], expected, atol=1e-6), (i, j)
+
+
+def test_the_graph_reward_is_the_objective_over_every_link_up_or_down():
+    plain = TrackingEnv("paper-n5-a2", num_envs=3)
+    limited = TrackingEnv("paper-n5-a2", num_envs=3, comm_range=0.3)
+    plain.reset(seed=2), limited.reset(seed=2)
+    dropped = False
+    for actions in random_actions(15, (3, 5, 2)):
+        _, _, _, _, full = plain.step(actions)
+        _, _, _, _, info = limited.step(actions)
+        assert torch.allclose(info["graph_reward"], full["private_reward"], atol=1e-7)
+        dropped |= not torch.allclose(info["private_reward"], full["private_reward"])
+    assert dropped  # the training reward did lose the terms of down links

@@ -265,7 +265,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = ("render", "train", "evaluate", "reproduce", "sweep", "plot")
+_COMMANDS = ("render", "train", "evaluate", "reproduce", "sweep", "plot", "robustness")
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -374,6 +374,31 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"mad3pg sweep: error: {error}", file=sys.stderr)
         return 1
     print(f"wrote {write_summary(out, sweep, runs)}")
+    return 0
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected numbers separated by commas, got {text!r}"
+        ) from None
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    from mad3pg.robustness import evaluate_grid, refuse_existing, settings, write
+
+    grid = settings(args.link_failure, args.comm_range)
+    runs = [Path(run) for run in args.runs]
+    missing = [str(run) for run in runs if not run.exists()]
+    if missing:
+        raise ValueError(f"no such run folder or policy file: {', '.join(missing)}")
+    out = Path(args.out)
+    refuse_existing(out, args.overwrite)  # before the evaluations, not after
+    rows = evaluate_grid(runs, grid, failure_scope=args.failure_scope, episodes=args.episodes)
+    for path in write(out, rows, grid, args.overwrite):
+        print(f"wrote {path}")
     return 0
 
 
@@ -644,6 +669,36 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "dir", help="a reproduction folder (holding runs/), or one run folder (-> DIR/curves.png)"
     )
     plot.set_defaults(handler=_plot)
+
+    robustness = commands.add_parser(
+        "robustness",
+        help="evaluate trained policies over a grid of communication faults",
+        description="Evaluate each run's final policy (a run folder, a compact record or a "
+        "policy file) on its run's evaluation starts under each link failure rate (no range "
+        "limit) and each communication range (no failures); write OUT/robustness.csv, .md "
+        "(mean per method), .png (tracking reward and final distance against p and r, a line "
+        "per method) and .json.",
+    )
+    robustness.add_argument("runs", nargs="+", help="run folders or policy files")
+    robustness.add_argument(
+        "--link-failure", type=_float_list, default=[], metavar="P,P,...",
+        help="link failure rates to evaluate at, e.g. 0,0.1,0.2,0.4",
+    )  # fmt: skip
+    robustness.add_argument(
+        "--comm-range", type=_float_list, default=[], metavar="R,R,...",
+        help="communication ranges to evaluate at, e.g. 0.5,1.0",
+    )  # fmt: skip
+    robustness.add_argument(
+        "--failure-scope", choices=("step", "episode"), default="step",
+        help="failures drawn every step (default) or once per episode",
+    )  # fmt: skip
+    robustness.add_argument(
+        "--episodes", type=int, default=None,
+        help="evaluation episodes per setting (default: each run's final evaluation, 1000)",
+    )  # fmt: skip
+    robustness.add_argument("--out", default="robustness", help="output folder")
+    robustness.add_argument("--overwrite", action="store_true", help="replace an earlier result")
+    robustness.set_defaults(handler=_robustness)
     return parser
 
 

@@ -46,7 +46,8 @@ def links_can_change(config) -> bool:
 
 def uses_link_model(config) -> bool:
     """Whether a ``TrackingConfig`` asks for anything beyond today's fixed, perfect graph."""
-    return links_can_change(config) or config.delay > 0 or config.comm_base != "graph"
+    return (links_can_change(config) or config.delay > 0 or config.comm_base != "graph"
+            or config.link_flags is True)  # fmt: skip
 
 
 def flags_on(config) -> bool:

@@ -480,6 +480,9 @@ class TrackingEnv:
         Returns ``(obs [E, N, D], rewards [E, N], terminated [E], truncated [E], info)``;
         ``info["private_reward"]`` is eq. (9)'s r_i whatever the scheme, and
         ``info["distance"]`` each tracker's distance to the target.  # [E, N]
+        With varying links (``mad3pg.env.links``) r_i drops the terms of down links, and
+        ``info["graph_reward"]`` is r_i over every link of the run's graph, up or down (what
+        evaluations report), and ``info["link_up"]`` the link state.  # [E, N, K]
         """
         if self._needs_reset:
             raise RuntimeError("the episode is over (or never began): call reset() first")
@@ -517,6 +520,8 @@ class TrackingEnv:
         info = {"private_reward": private, "distance": distance}
         if self.links is not None:
             info["link_up"] = self.links.up  # [E, N, K] bool
+            # the objective whatever the links: eq. (9) over every link of the run's graph
+            info["graph_reward"] = observations_rewards_distances(self.state, self.readouts)[1]
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         return obs, rewards, terminated, torch.full_like(terminated, truncated), info
 

@@ -1,0 +1,193 @@
+"""``mad3pg robustness RUN…``: trained policies evaluated over a grid of communication settings
+(``mad3pg.env.links``), written as ``OUT/robustness.csv``, a markdown table and a figure of
+tracking reward and final distance against the failure rate and the range, one line per method.
+
+Each setting changes one thing from the run's own task: a link failure rate p (ranges off), or
+a communication range r (no failures). Every policy is evaluated on the same starts (its run's
+evaluation seed), so the settings differ only in their links. A policy keeps the observation
+layout it was trained with: one trained on the static graph sees no link flags.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from mad3pg.env.links import evaluation_task
+from mad3pg.evaluation import evaluate_policy
+from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
+from mad3pg.training.loop import load_policy
+
+COLUMNS = ("run", "method", "graph", "seed", "trained_link_failure", "setting", "link_failure",
+           "comm_range", "tracking_reward", "final_distance_mean", "episodes")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One communication setting: ``link_failure`` p with no range limit, or ``comm_range`` r
+    with no failures."""
+
+    link_failure: float = 0.0
+    comm_range: float | None = None
+
+    @property
+    def name(self) -> str:
+        if self.comm_range is not None:
+            return f"range {self.comm_range:g}"
+        return f"p = {self.link_failure:g}"
+
+    def options(self, failure_scope: str) -> dict:
+        return {"link_failure": self.link_failure, "comm_range": self.comm_range,
+                "failure_scope": failure_scope}  # fmt: skip
+
+
+def settings(failures: list[float], ranges: list[float]) -> list[Setting]:
+    if not failures and not ranges:
+        raise ValueError("give --link-failure and/or --comm-range values to evaluate under")
+    for p in failures:
+        if not 0 <= p <= 1:
+            raise ValueError(f"--link-failure values must lie in [0, 1], got {p:g}")
+    for r in ranges:
+        if not r > 0:
+            raise ValueError(f"--comm-range values must be positive, got {r:g}")
+    return [Setting(link_failure=p) for p in failures] + [Setting(comm_range=r) for r in ranges]
+
+
+def method_label(config) -> str:
+    """The algorithm, marked with the failure rate it was trained under, if any."""
+    p = config.env.link_failure
+    return config.algo if p == 0 else f"{config.algo} (trained p = {p:g})"
+
+
+def evaluate_grid(
+    runs: list[Path],
+    grid: list[Setting],
+    *,
+    failure_scope: str = "step",
+    episodes: int | None = None,
+    log=print,
+) -> list[dict]:
+    """One row per run and setting (see ``COLUMNS``)."""
+    policies = [(run, load_policy(run)) for run in runs]  # every run loads before any evaluates
+    rows = []
+    for run, policy in policies:
+        config = policy.config
+        count = config.final_eval_episodes if episodes is None else episodes
+        for setting in grid:
+            task = evaluation_task(config.env, setting.options(failure_scope))
+            result = evaluate_policy(policy, config.graph, task, count, config.eval_seed,
+                                     config.device)  # fmt: skip
+            rows.append({
+                "run": run.name if run.is_dir() else run.stem,
+                "method": method_label(config),
+                "graph": config.graph.name,
+                "seed": config.seed,
+                "trained_link_failure": config.env.link_failure,
+                "setting": setting.name,
+                "link_failure": setting.link_failure,
+                "comm_range": "" if setting.comm_range is None else setting.comm_range,
+                "tracking_reward": result["tracking_reward"],
+                "final_distance_mean": result["final_distance_mean"],
+                "episodes": count,
+            })  # fmt: skip
+        log(f"evaluated {run} under {len(grid)} settings")
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    """(graph, method, setting) -> (mean tracking reward, mean final distance, runs)."""
+    groups = defaultdict(list)
+    for row in rows:
+        groups[(row["graph"], row["method"], row["setting"])].append(row)
+    return {
+        key: (
+            sum(r["tracking_reward"] for r in group) / len(group),
+            sum(r["final_distance_mean"] for r in group) / len(group),
+            len(group),
+        )
+        for key, group in groups.items()
+    }
+
+
+def markdown_table(rows: list[dict], grid: list[Setting]) -> str:
+    """Per graph, a row per method and a column per setting: mean tracking reward (and final
+    distance) over the method's runs."""
+    means = summary(rows)
+    lines = ["# Robustness to communication faults", "",
+             "Tracking reward (final distance) per setting, the mean over each method's runs "
+             "(n = runs); every policy on its run's evaluation starts.", ""]  # fmt: skip
+    for graph in sorted({r["graph"] for r in rows}):
+        methods = sorted({m for g, m, _ in means if g == graph})
+        lines += [f"## {graph}", "", "| method | n | " + " | ".join(s.name for s in grid) + " |",
+                  "| --- | --- | " + " | ".join("---" for _ in grid) + " |"]  # fmt: skip
+        for method in methods:
+            cells = []
+            for setting in grid:
+                reward, distance, n = means[(graph, method, setting.name)]
+                cells.append(f"{reward:.4f} ({distance:.3f})")
+            lines.append(f"| {method} | {n} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def draw(rows: list[dict], grid: list[Setting], path: Path) -> None:
+    """Per graph: tracking reward and final distance against p, and against the range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    means = summary(rows)
+    graphs = sorted({r["graph"] for r in rows})
+    axes_of = [
+        (key, label)
+        for key, label in (("link_failure", "link failure rate p"),
+                           ("comm_range", "communication range r"))
+        if any((s.comm_range is not None) == (key == "comm_range") for s in grid)
+    ]  # fmt: skip
+    cols = 2 * len(axes_of)
+    figure, axes = plt.subplots(len(graphs), cols, figsize=(4 * cols, 3.2 * len(graphs)),
+                                squeeze=False)  # fmt: skip
+    for row, graph in enumerate(graphs):
+        methods = sorted({m for g, m, _ in means if g == graph})
+        for a, (key, label) in enumerate(axes_of):
+            points = [s for s in grid if (s.comm_range is not None) == (key == "comm_range")]
+            x = [s.comm_range if key == "comm_range" else s.link_failure for s in points]
+            for method in methods:
+                reward = [means[(graph, method, s.name)][0] for s in points]
+                distance = [means[(graph, method, s.name)][1] for s in points]
+                axes[row, 2 * a].plot(x, reward, marker="o", label=method)
+                axes[row, 2 * a + 1].plot(x, distance, marker="o", label=method)
+            axes[row, 2 * a].set(xlabel=label, ylabel="tracking reward", title=graph)
+            axes[row, 2 * a + 1].set(xlabel=label, ylabel="final distance", title=graph)
+            axes[row, 2 * a].set_yscale("symlog", linthresh=1e-3)
+    axes[0, 0].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def outputs(out: Path) -> list[Path]:
+    return [out / f"robustness.{ext}" for ext in ("csv", "md", "png", "json")]
+
+
+def refuse_existing(out: Path, overwrite: bool) -> None:
+    """An earlier result is replaced only with ``overwrite``; a symlink never."""
+    for path in outputs(out):
+        refuse_symlink(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass --overwrite to replace it")
+
+
+def write(out: Path, rows: list[dict], grid: list[Setting], overwrite: bool) -> list[Path]:
+    """``out/robustness.csv``, ``.md``, ``.png`` and ``.json`` (the rows)."""
+    refuse_existing(out, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = outputs(out)
+    atomic_write_text(paths[0], csv_text([list(COLUMNS)] + [[r[c] for c in COLUMNS] for r in rows]))
+    atomic_write_text(paths[1], markdown_table(rows, grid) + "\n")
+    draw(rows, grid, paths[2])
+    atomic_write_text(paths[3], json.dumps(rows, indent=1) + "\n")
+    return paths
