@@ -81,3 +81,26 @@ def test_a_missing_run_is_named(tmp_path, capsys):
     args = ["robustness", str(tmp_path / "nope"), "--link-failure", "0"]
     assert main([*args, "--out", str(tmp_path / "o")]) == 2
     assert "no such run folder or policy file" in capsys.readouterr().err
+
+
+def test_the_study_trains_the_reproductions_cells_with_failures_on():
+    import importlib.util
+    from pathlib import Path
+
+    from mad3pg.reproduce.grid import RunSpec
+    from mad3pg.reproduce.runner import run_config
+
+    path = Path(__file__).parents[1] / "experiments" / "robustness.py"
+    spec = importlib.util.spec_from_file_location("robustness_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    runs = study.fault_trained_runs(seeds=1)
+    assert sorted(p.name for p in runs) == [
+        "paper-n3__private__mad3pg__seed0__p0.2", "paper-n3__private__ppo__seed0__p0.2",
+        "paper-n5-a1__private__mad3pg__seed0__p0.2", "paper-n5-a1__private__ppo__seed0__p0.2",
+    ]  # fmt: skip
+    for run, config in runs.items():
+        graph, _, algo, _, _ = run.name.split("__")
+        static = run_config(RunSpec(algo, graph, "private", 0), 25_000, None, "cpu")
+        assert config.env.link_failure == 0.2
+        assert config.to_dict() | {"env": None} == static.to_dict() | {"env": None}
