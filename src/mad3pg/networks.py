@@ -39,8 +39,10 @@ class StackedMLP(nn.Module):
         tanh_output: bool = False,
         init: str = "torch",
         generator: torch.Generator | None = None,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
+        self.layer_norm = layer_norm  # normalise each hidden layer's units (no learned scale)
         if init not in INITS:
             raise ValueError(f"init must be one of {', '.join(INITS)}, got {init!r}")
         input_mask = torch.as_tensor(input_mask, dtype=torch.bool).cpu()
@@ -110,7 +112,10 @@ class StackedMLP(nn.Module):
         hidden = x
         for w, b in hidden_layers:
             # in place on the product: one fresh [N, B, hidden] tensor per layer, not three
-            hidden = torch.bmm(hidden, w).add_(b).relu_()
+            hidden = torch.bmm(hidden, w).add_(b)
+            if self.layer_norm:
+                hidden = nn.functional.layer_norm(hidden, hidden.shape[-1:])
+            hidden = hidden.relu_()
         pre = torch.baddbmm(bias, hidden, weight)
         return (torch.tanh(pre) if self.tanh_output else pre), pre
 

@@ -91,6 +91,17 @@ class DDPGConfig:
     other_actions: str = "buffer"
     """Actor step: the other viewed agents' actions from the ``buffer`` (the paper), or from
     their ``current`` policies (detached, so no gradient reaches the other actors)."""
+    twin_critics: bool = False
+    """TD3's clipped double Q: two critics per agent, trained alike; the learning target takes
+    the smaller of their target networks' values, the actor follows the first."""
+    target_noise: float = 0.0
+    """TD3's target policy smoothing: σ of the Gaussian noise on the target actions."""
+    target_noise_clip: float = 0.5
+    """Bound of that noise, before the actions are clipped to [-1, 1]."""
+    policy_delay: int = 1
+    """Actor and target updates once per this many critic updates (TD3: 2)."""
+    critic_layer_norm: bool = False
+    """Layer normalisation, without learned scale, of the critics' hidden units."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -105,7 +116,8 @@ class DDPGConfig:
         require_positive(self, ("lr_actor", "lr_critic", "grad_clip"))
         require_unit_interval(self, ("gamma",))
         require_rate(self, ("tau",))
-        require_non_negative(self, ("actor_reg", "noise_std"))
+        require_non_negative(self, ("actor_reg", "noise_std", "target_noise", "target_noise_clip"))
+        require_integers(self, ("policy_delay",))
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
@@ -242,15 +254,24 @@ class DDPGFamily:
             generator=generator,
         ).to(self.device)
         self.critic_index, valid = critic_slots(self.view)  # [N, V]
-        self.critic = StackedMLP(
-            critic_input_mask(self.critic_index, valid, obs_sizes, obs_dim),
-            1,
-            hidden=hidden,
-            init=self.config.init,
-            generator=generator,
-        ).to(self.device)
+        critic_mask = critic_input_mask(self.critic_index, valid, obs_sizes, obs_dim)
+
+        def new_critic() -> StackedMLP:
+            return StackedMLP(critic_mask, 1, hidden=hidden, init=self.config.init,
+                              generator=generator,
+                              layer_norm=self.config.critic_layer_norm).to(self.device)  # fmt: skip
+
+        self.critic = new_critic()
         self.actor_target = self.actor.params.detach().clone()  # [N, P_actor]
         self.critic_target = self.critic.params.detach().clone()  # [N, P_critic]
+        # TD3's options draw from the construction generator only when they are on, so the
+        # defaults keep their initial weights
+        self.critic2 = new_critic() if self.config.twin_critics else None
+        self.noise_generator = None
+        if self.config.target_noise > 0:
+            seed = int(torch.randint(2**62, (1,), generator=generator))
+            self.noise_generator = torch.Generator(self.device).manual_seed(seed)
+        self.critic_updates = 0
         # one fused kernel per step (2× to 7× faster than the default at N = 3 to 100)
         self.actor_optimizer = torch.optim.Adam(
             [self.actor.params], lr=self.config.lr_actor, fused=True
@@ -258,6 +279,11 @@ class DDPGFamily:
         self.critic_optimizer = torch.optim.Adam(
             [self.critic.params], lr=self.config.lr_critic, fused=True
         )
+        if self.critic2 is not None:
+            self.critic2_target = self.critic2.params.detach().clone()
+            self.critic2_optimizer = torch.optim.Adam(
+                [self.critic2.params], lr=self.config.lr_critic, fused=True
+            )
         self.link_where = None
         if masks_links:
             where = critic_link_slots(self.critic_index, valid, link_slots)
@@ -294,21 +320,21 @@ class DDPGFamily:
         the targets move after every update, as in the MADDPG code, SPEC §5)."""
         cfg = self.config
         obs = batch.obs.transpose(0, 1)  # [N, B, D]: actor i reads o_i and nothing else
-        with torch.no_grad():
-            # Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i}))
-            # next actions from the *target* actors; a time-limit truncation still bootstraps
-            next_actions = self.actor(batch.next_obs.transpose(0, 1), self.actor_target)
-            next_input = self.critic_input(
-                batch.next_obs, next_actions.transpose(0, 1), batch.next_links
-            )
-            q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
-            target = batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
+        target = self.td_target(batch)  # [N, B]
 
         # line 15: L(θ_i) = mean_b (y_i − Q_i(o_{i∪N_i}, a_{i∪N_i}))², each critic its own
         replayed = self.critic_input(batch.obs, batch.actions, batch.links)  # [N, B, V·F]
         q = self.critic(replayed).squeeze(-1)  # [N, B]
         critic_loss = (target - q).square().mean(dim=1)  # [N]
         critic_grad_norm = self._descend(self.critic, self.critic_optimizer, critic_loss.sum())
+        if self.critic2 is not None:
+            q2 = self.critic2(replayed).squeeze(-1)
+            loss2 = (target - q2).square().mean(dim=1).sum()
+            self._descend(self.critic2, self.critic2_optimizer, loss2)
+        self.critic_updates += 1
+        if (self.critic_updates - 1) % cfg.policy_delay:  # TD3: the actor and targets wait
+            return {**self._last_actor, "critic_loss": critic_loss.detach(),
+                    "q": q.detach().mean(dim=1), "critic_grad_norm": critic_grad_norm}  # fmt: skip
 
         # line 16: actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
@@ -325,13 +351,44 @@ class DDPGFamily:
         # θ' ← (1 − τ)·θ' + τ·θ, every agent at once
         self.actor_target.lerp_(self.actor.params.detach(), cfg.tau)
         self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
+        if self.critic2 is not None:
+            self.critic2_target.lerp_(self.critic2.params.detach(), cfg.tau)
+        # with a policy delay, the updates between report the last actor step's values
+        self._last_actor = {"actor_loss": actor_loss.detach(), "actor_grad_norm": actor_grad_norm}
         return {  # each [N], what losses.csv logs (DIAGNOSTICS)
             "critic_loss": critic_loss.detach(),
-            "actor_loss": actor_loss.detach(),
             "q": q.detach().mean(dim=1),
             "critic_grad_norm": critic_grad_norm,
-            "actor_grad_norm": actor_grad_norm,
+            **self._last_actor,
         }
+
+    @torch.no_grad()
+    def target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """μ'(o'), plus TD3's clipped noise when ``target_noise`` is set.  [B, N, D] -> [N, B, A]"""
+        cfg = self.config
+        actions = self.actor(next_obs.transpose(0, 1), self.actor_target)
+        if self.noise_generator is not None:
+            noise = torch.randn(actions.shape, generator=self.noise_generator,
+                                device=actions.device, dtype=actions.dtype)  # fmt: skip
+            noise = (cfg.target_noise * noise).clamp_(-cfg.target_noise_clip, cfg.target_noise_clip)
+            actions = (actions + noise).clamp_(-1.0, 1.0)
+        return actions
+
+    @torch.no_grad()
+    def td_target(self, batch: Transitions) -> torch.Tensor:
+        """Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i})),
+        next actions from the *target* actors (a time-limit truncation still bootstraps); with
+        TD3's options, those actions smoothed by clipped noise and Q' the smaller of two.
+        -> [N, B]"""
+        cfg = self.config
+        next_actions = self.target_actions(batch.next_obs)
+        next_input = self.critic_input(batch.next_obs, next_actions.transpose(0, 1),
+                                       batch.next_links)  # fmt: skip
+        q_next = self.critic(next_input, self.critic_target).squeeze(-1)  # [N, B]
+        if self.critic2 is not None:
+            q2_next = self.critic2(next_input, self.critic2_target).squeeze(-1)
+            q_next = torch.minimum(q_next, q2_next)
+        return batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
 
     def critic_input(
         self, obs: torch.Tensor, actions: torch.Tensor, links: torch.Tensor | None = None
@@ -367,7 +424,7 @@ class DDPGFamily:
             self.actor.params.copy_(state["actor"])
 
     def state_dict(self) -> dict:
-        return {
+        state = {
             "actor": self.actor.params.detach().clone(),
             "critic": self.critic.params.detach().clone(),
             "actor_target": self.actor_target.clone(),
@@ -375,6 +432,16 @@ class DDPGFamily:
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(),
         }
+        if self.critic2 is not None:
+            state["critic2"] = self.critic2.params.detach().clone()
+            state["critic2_target"] = self.critic2_target.clone()
+            state["critic2_optimizer"] = self.critic2_optimizer.state_dict()
+        if self.noise_generator is not None:
+            state["noise_generator"] = self.noise_generator.get_state()
+        if self.config.policy_delay > 1:
+            state["critic_updates"] = self.critic_updates
+            state["last_actor"] = getattr(self, "_last_actor", None)  # None before any update
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         with torch.no_grad():
@@ -384,3 +451,14 @@ class DDPGFamily:
             self.critic_target.copy_(state["critic_target"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        if self.critic2 is not None:
+            with torch.no_grad():
+                self.critic2.params.copy_(state["critic2"])
+                self.critic2_target.copy_(state["critic2_target"])
+            self.critic2_optimizer.load_state_dict(state["critic2_optimizer"])
+        if self.noise_generator is not None:
+            self.noise_generator.set_state(state["noise_generator"])
+        if self.config.policy_delay > 1:
+            self.critic_updates = state["critic_updates"]
+            if state["last_actor"] is not None:
+                self._last_actor = state["last_actor"]

@@ -1,0 +1,97 @@
+"""TD3's options for the DDPG family (beside the paper's defaults, issue 12): twin critics with
+the clipped double-Q target, target policy smoothing, a policy delay, and layer norm in the
+critics; each against a by-hand computation, and resumed bit for bit."""
+
+import copy
+import json
+
+import pytest
+import torch
+from test_ddpg_family import make_learner, random_batch
+
+from mad3pg.networks import StackedMLP
+from mad3pg.training import train
+from mad3pg.training.config import config_from_options
+
+TD3 = {"twin_critics": True, "target_noise": 0.2, "target_noise_clip": 0.5, "policy_delay": 2,
+       "critic_layer_norm": True}  # fmt: skip
+
+
+@pytest.mark.parametrize("view", ["neighbours", "all", "self"])
+def test_the_twin_target_is_the_smaller_target_critic(view):
+    learner = make_learner(view, twin_critics=True)
+    batch = random_batch(learner)
+    next_actions = learner.target_actions(batch.next_obs).transpose(0, 1)  # no noise: μ'(o')
+    inputs = learner.critic_input(batch.next_obs, next_actions)
+    q1 = learner.critic(inputs, learner.critic_target).squeeze(-1)
+    q2 = learner.critic2(inputs, learner.critic2_target).squeeze(-1)
+    assert not torch.equal(q1, q2)  # two critics, drawn apart
+    expected = batch.rewards.T + learner.config.gamma * torch.minimum(q1, q2)
+    assert torch.allclose(learner.td_target(batch), expected)
+
+
+def test_target_smoothing_noise_is_clipped_then_the_actions_are():
+    learner = make_learner("neighbours", target_noise=10.0, target_noise_clip=0.3)
+    batch = random_batch(learner, batch=256)
+    plain = learner.actor(batch.next_obs.transpose(0, 1), learner.actor_target)
+    smoothed = learner.target_actions(batch.next_obs)
+    inside = (plain.abs() < 0.7) & (smoothed.abs() < 1.0)  # where the final clip cannot act
+    deviation = (smoothed - plain)[inside].abs()
+    assert deviation.max() <= 0.3 + 1e-6
+    assert (deviation > 0.3 - 1e-6).float().mean() > 0.95  # σ ≫ clip: nearly all at the bound
+    assert smoothed.abs().max() <= 1.0
+    again = learner.target_actions(batch.next_obs)
+    assert not torch.equal(again, smoothed)  # fresh noise each call, from its own stream
+
+
+def test_the_actor_and_targets_move_once_per_policy_delay():
+    learner = make_learner("neighbours", policy_delay=2)
+    batch = random_batch(learner)
+    moved = []
+    for _ in range(4):
+        actor, target = learner.actor.params.detach().clone(), learner.critic_target.clone()
+        critic = learner.critic.params.detach().clone()
+        learner.update(batch)
+        assert not torch.equal(critic, learner.critic.params)  # the critic moves every time
+        moved.append((not torch.equal(actor, learner.actor.params),
+                      not torch.equal(target, learner.critic_target)))  # fmt: skip
+    assert moved == [(True, True), (False, False), (True, True), (False, False)]
+
+
+def test_critic_layer_norm_normalises_each_hidden_layer():
+    mask = torch.ones(2, 5, dtype=torch.bool)
+    net = StackedMLP(mask, 1, hidden=8, layer_norm=True, generator=torch.Generator().manual_seed(0))
+    x = torch.randn(2, 4, 5)
+    (w1, b1), (w2, b2), (w3, b3) = net.layers()
+    ln = torch.nn.functional.layer_norm
+    h = ln(x @ w1 + b1, (8,)).relu()
+    h = ln(h @ w2 + b2, (8,)).relu()
+    assert torch.allclose(net(x), h @ w3 + b3, atol=1e-6)
+
+
+def test_a_learner_with_every_option_resumes_from_its_state_bit_for_bit():
+    learner = make_learner("neighbours", **TD3)
+    batch = random_batch(learner)
+    learner.update(batch)
+    twin = make_learner("neighbours", **TD3)
+    twin.load_state_dict(copy.deepcopy(learner.state_dict()))  # as from disk: nothing shared
+    for _ in range(3):
+        a, b = learner.update(batch), twin.update(batch)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(learner.critic2.params, twin.critic2.params)
+
+
+def test_a_td3_run_trains_resumes_and_differs_from_the_default(tmp_path):
+    options = {"algo": "mad3pg", "episodes": 20, "num_envs": 4, "eval_every": 8,
+               "eval_episodes": 4, "final_eval_episodes": 8, "learning_starts": 300,
+               "checkpoint_every": 8, "batch_size": 64, **TD3}  # fmt: skip
+    config = config_from_options(options)
+    whole = train(config, tmp_path / "whole", progress=False)
+    train(config, tmp_path / "cut", progress=False, stop_after_episodes=8)
+    resumed = train(config, tmp_path / "cut", progress=False, resume=True)
+    rewards = [json.loads((r / "eval.json").read_text())["episode_rewards"]
+               for r in (whole, resumed)]  # fmt: skip
+    assert rewards[0] == rewards[1]
+    plain = {k: v for k, v in options.items() if k not in TD3}
+    default = train(config_from_options(plain), tmp_path / "plain", progress=False)
+    assert json.loads((default / "eval.json").read_text())["episode_rewards"] != rewards[0]
