@@ -95,3 +95,37 @@ def test_a_td3_run_trains_resumes_and_differs_from_the_default(tmp_path):
     plain = {k: v for k, v in options.items() if k not in TD3}
     default = train(config_from_options(plain), tmp_path / "plain", progress=False)
     assert json.loads((default / "eval.json").read_text())["episode_rewards"] != rewards[0]
+
+
+def _study():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "experiments" / "ddpg_tuned.py"
+    spec = importlib.util.spec_from_file_location("ddpg_tuned_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    return study
+
+
+def test_the_tuned_study_changes_only_its_variants_options():
+    from mad3pg.reproduce.grid import RunSpec
+    from mad3pg.reproduce.runner import run_config
+
+    study = _study()
+    base = run_config(RunSpec("maddpg", "paper-n5-a1", "private", 3), 25_000, None, "cpu")
+    for variant, (options, _) in study.VARIANTS.items():
+        config = study.variant_config(variant, "maddpg", "paper-n5-a1", 3)
+        learner = config.learner
+        assert {k: getattr(learner, k) for k in options} == options
+        changed = {k for k, v in vars(learner).items() if getattr(base.learner, k) != v}
+        assert changed == {k for k, v in options.items() if getattr(base.learner, k) != v}
+        assert config.to_dict() | {"learner": None} == base.to_dict() | {"learner": None}
+    assert study.record("default", "mad3pg", "paper-n3", 0).parent == study.REPRODUCTION
+
+
+def test_the_curve_check_reads_the_worst_bin_after_the_first_thousand(tmp_path):
+    curve = tmp_path / "curve.csv"
+    curve.write_text("episode,reward_mean,distance_mean,wall_seconds\n"
+                     "500,-0.9,1,1\n1000,-0.8,1,1\n1500,-0.02,1,1\n2000,-0.05,1,1\n")  # fmt: skip
+    assert _study().worst_after(curve) == -0.05
