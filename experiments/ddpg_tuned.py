@@ -51,6 +51,7 @@ VARIANTS: dict[str, tuple[dict, str]] = {
     "td3_lr1e-3": ({**LR3, **TD3}, "lr 1e-3, TD3: twin critics, target noise 0.2, delay 2"),
     "td3_lr1e-3_ln": ({**LR3, **TD3, "critic_layer_norm": True}, "the same with layer norm"),
     "lr1e-3_utd2": ({**LR3, "update_every": 50}, "lr 1e-3, twice the updates per transition"),
+    "lr1e-3_n3": ({**LR3, "n_step": 3}, "lr 1e-3, 3-step returns"),
 }
 
 

@@ -129,3 +129,76 @@ def test_the_curve_check_reads_the_worst_bin_after_the_first_thousand(tmp_path):
     curve.write_text("episode,reward_mean,distance_mean,wall_seconds\n"
                      "500,-0.9,1,1\n1000,-0.8,1,1\n1500,-0.02,1,1\n2000,-0.05,1,1\n")  # fmt: skip
     assert _study().worst_after(curve) == -0.05
+
+
+def _steps(rewards, terminated=None):
+    """One-step transitions of 2 copies × 1 agent: obs = step index, next_obs = index + 1."""
+    from mad3pg.buffers import Transitions
+
+    steps = []
+    for t, r in enumerate(rewards):
+        term = torch.tensor(terminated[t] if terminated else [False, False])
+        steps.append(Transitions(
+            obs=torch.full((2, 1, 1), float(t)), actions=torch.zeros(2, 1, 2),
+            rewards=torch.tensor(r, dtype=torch.float32)[:, None],
+            next_obs=torch.full((2, 1, 1), float(t + 1)), terminated=term,
+            truncated=torch.tensor([t == len(rewards) - 1] * 2)))  # fmt: skip
+    return steps
+
+
+def test_n_step_returns_by_hand_with_the_episode_end_and_a_termination():
+    from mad3pg.buffers import NStepReturns
+
+    g = 0.5
+    rewards = [[1.0, 1.0], [2.0, 2.0], [4.0, 4.0], [8.0, 8.0]]
+    terminated = [[False, False], [False, True], [False, False], [False, False]]
+    returns = NStepReturns(3, g)
+    out = []
+    for step in _steps(rewards, terminated):
+        out += returns.push(step)
+    assert len(out) == 2  # steps 0 and 1 are complete after 3 and 4 steps
+    out += returns.flush()  # steps 2 and 3: 2 and 1 steps left in the episode
+    first = out[0]
+    assert first.rewards[:, 0].tolist() == [1 + g * 2 + g * g * 4, 1 + g * 2]  # copy 1 ends
+    assert first.terminated.tolist() == [False, True]
+    assert first.next_obs[:, 0, 0].tolist() == [3.0, 3.0]
+    assert first.discount.tolist() == [g**3, g**3]
+    tail = out[-1]
+    assert tail.rewards[:, 0].tolist() == [8.0, 8.0] and tail.discount.tolist() == [g, g]
+    assert tail.next_obs[:, 0, 0].tolist() == [4.0, 4.0] and bool(tail.truncated.all())
+    assert [t.obs[0, 0, 0].item() for t in out] == [0.0, 1.0, 2.0, 3.0]
+
+
+def test_the_target_discounts_an_m_step_transition_by_its_own_gamma_power():
+    learner = make_learner("neighbours")
+    batch = random_batch(learner)
+    one_step = learner.td_target(batch)
+    q_next = (one_step - batch.rewards.T) / learner.config.gamma
+    discount = torch.linspace(0.1, 0.9, batch.obs.shape[0])
+    n_step = learner.td_target(batch._replace(discount=discount))
+    assert torch.allclose(n_step, batch.rewards.T + discount[None, :] * q_next, atol=1e-5)
+
+
+def test_an_n_step_run_fills_the_replay_with_discounts_and_resumes(tmp_path):
+    options = {"algo": "ddpg", "episodes": 12, "num_envs": 4, "eval_every": 4,
+               "eval_episodes": 4, "final_eval_episodes": 8, "learning_starts": 300,
+               "checkpoint_every": 4, "batch_size": 64, "n_step": 3}  # fmt: skip
+    config = config_from_options(options)
+    whole = train(config, tmp_path / "whole", progress=False)
+    train(config, tmp_path / "cut", progress=False, stop_after_episodes=4)
+    resumed = train(config, tmp_path / "cut", progress=False, resume=True)
+    rewards = [json.loads((r / "eval.json").read_text())["episode_rewards"]
+               for r in (whole, resumed)]  # fmt: skip
+    assert rewards[0] == rewards[1]
+    state = torch.load(whole / "checkpoint.pt", weights_only=True)
+    discounts = next(v for k, v in _flat_items(state) if k.endswith("discount"))
+    gamma = config.learner.gamma
+    assert torch.allclose(discounts.unique(), torch.tensor([gamma**3, gamma**2, gamma]))
+
+
+def _flat_items(state, prefix=""):
+    for key, value in state.items():
+        if isinstance(value, dict):
+            yield from _flat_items(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value

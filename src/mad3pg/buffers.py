@@ -29,6 +29,7 @@ class Transitions(NamedTuple):
     truncated: torch.Tensor  # [B] bool: time limit; learning targets still bootstrap
     links: torch.Tensor | None = None  # [B, N, K] bool: link state at obs (varying links only)
     next_links: torch.Tensor | None = None  # [B, N, K] bool: at next_obs
+    discount: torch.Tensor | None = None  # [B]: γ^m of an m-step transition (n-step returns)
 
 
 Decode = Callable[[torch.Tensor], torch.Tensor]  # stored [B, *obs_shape] -> obs [B, N, D]
@@ -52,6 +53,7 @@ class ReplayBuffer:
         device: str | torch.device = "cpu",
         decode: Decode | None = None,
         link_shape: tuple[int, int] | None = None,
+        discounts: bool = False,
     ) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
@@ -60,7 +62,7 @@ class ReplayBuffer:
         self.decode = decode
         self.bytes_per_transition = self.transition_bytes(
             num_agents, obs_shape, action_shape, action_dtype, link_shape
-        )
+        ) + (4 if discounts else 0)
         _check_fits(capacity, self.bytes_per_transition, self.device)
 
         def storage(*shape: int, dtype=torch.float32) -> torch.Tensor:
@@ -75,6 +77,7 @@ class ReplayBuffer:
             truncated=storage(dtype=torch.bool),
             links=None if link_shape is None else storage(*link_shape, dtype=torch.bool),
             next_links=None if link_shape is None else storage(*link_shape, dtype=torch.bool),
+            discount=storage() if discounts else None,
         )
         self.position = 0  # where the next transition goes
         self.size = 0
@@ -179,3 +182,47 @@ def _check_fits(capacity: int, bytes_per_transition: int, device: torch.device) 
             f"needs {needed / 2**30:.1f} GiB, more than the {available / 2**30:.1f} GiB "
             "available: lower buffer_size"
         )
+
+
+class NStepReturns:
+    """Turns one-step transitions of E lock-step copies into n-step ones: from step t,
+    ``R = Σ_{k<m} γ^k r_{t+k}`` over m = n steps (fewer at the episode's end, or up to a
+    termination), the observation m steps on, and ``discount = γ^m``; a termination inside
+    the window makes the transition terminal. ``push`` returns what is complete after a step,
+    ``flush`` the rest at the episode's end."""
+
+    def __init__(self, n: int, gamma: float) -> None:
+        self.n, self.gamma = n, gamma
+        self.window: list[Transitions] = []
+
+    def push(self, step: Transitions) -> list[Transitions]:
+        self.window.append(step)
+        if len(self.window) < self.n:
+            return []
+        ready = self._first()
+        self.window.pop(0)
+        return [ready]
+
+    def flush(self) -> list[Transitions]:
+        ready = []
+        while self.window:
+            ready.append(self._first())
+            self.window.pop(0)
+        return ready
+
+    def _first(self) -> Transitions:
+        """The n-step transition of the window's first step (the window's length m ≤ n)."""
+        first = self.window[0]
+        reward = torch.zeros_like(first.rewards)  # [E, N]
+        alive = torch.ones_like(first.terminated, dtype=first.rewards.dtype)  # [E]
+        discount = torch.ones_like(alive)
+        last = first
+        for step in self.window:
+            reward += (discount * alive)[:, None] * step.rewards
+            discount = discount * self.gamma
+            last = step
+            alive = alive * (~step.terminated).to(alive.dtype)
+        terminated = alive == 0
+        return first._replace(rewards=reward, next_obs=last.next_obs, terminated=terminated,
+                              truncated=last.truncated, next_links=last.next_links,
+                              discount=discount)  # fmt: skip

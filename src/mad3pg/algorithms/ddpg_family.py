@@ -102,6 +102,8 @@ class DDPGConfig:
     """Actor and target updates once per this many critic updates (TD3: 2)."""
     critic_layer_norm: bool = False
     """Layer normalisation, without learned scale, of the critics' hidden units."""
+    n_step: int = 1
+    """Learning targets from returns over this many steps, then γ^n·Q' (1: the paper's)."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -117,7 +119,7 @@ class DDPGConfig:
         require_unit_interval(self, ("gamma",))
         require_rate(self, ("tau",))
         require_non_negative(self, ("actor_reg", "noise_std", "target_noise", "target_noise_clip"))
-        require_integers(self, ("policy_delay",))
+        require_integers(self, ("policy_delay", "n_step"))
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
@@ -378,8 +380,8 @@ class DDPGFamily:
     def td_target(self, batch: Transitions) -> torch.Tensor:
         """Algorithm 1, line 14: y_i = r_i + γ·(1 − terminal)·Q'_i(o'_{i∪N_i}, μ'(o'_{i∪N_i})),
         next actions from the *target* actors (a time-limit truncation still bootstraps); with
-        TD3's options, those actions smoothed by clipped noise and Q' the smaller of two.
-        -> [N, B]"""
+        TD3's options, those actions smoothed by clipped noise and Q' the smaller of two; with
+        n-step returns, r the discounted sum and γ the transition's γ^m.  -> [N, B]"""
         cfg = self.config
         next_actions = self.target_actions(batch.next_obs)
         next_input = self.critic_input(batch.next_obs, next_actions.transpose(0, 1),
@@ -388,7 +390,8 @@ class DDPGFamily:
         if self.critic2 is not None:
             q2_next = self.critic2(next_input, self.critic2_target).squeeze(-1)
             q_next = torch.minimum(q_next, q2_next)
-        return batch.rewards.T + cfg.gamma * (~batch.terminated).float() * q_next
+        gamma = cfg.gamma if batch.discount is None else batch.discount[None, :]  # n-step: γ^m
+        return batch.rewards.T + gamma * (~batch.terminated).float() * q_next
 
     def critic_input(
         self, obs: torch.Tensor, actions: torch.Tensor, links: torch.Tensor | None = None

@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from mad3pg.algorithms import registry
-from mad3pg.buffers import ReplayBuffer, Transitions
+from mad3pg.buffers import NStepReturns, ReplayBuffer, Transitions
 from mad3pg.env.links import COMM_OPTIONS, evaluation_task
 from mad3pg.env.rng import MASK32, as_seed, hash32, mix32, mix32_int
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv, step_memory_bytes
@@ -408,6 +408,7 @@ class _Trainer:
         self.learner = build_learner(config)
         self.training = config.algorithm.training
         self.buffer = None
+        self.n_step = getattr(config.learner, "n_step", 1)
         if self.training == registry.OFF_POLICY:
             # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py), unless
             # links vary: then eq. (8) depends on the link state too and is stored as it was
@@ -420,6 +421,7 @@ class _Trainer:
                 device=device,
                 decode=None if self.env.links else self.env.observe_states,
                 link_shape=tuple(self.env.links.up.shape[1:]) if self.env.links else None,
+                discounts=self.n_step > 1,
             )
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
@@ -516,16 +518,17 @@ class _Trainer:
         distance_sum = torch.zeros_like(reward_sum)
         exploration = self.learner.exploration(self.episode / cfg.episodes)
         rollout, diagnostics, updates_before = [], Diagnostics(), self.updates
+        returns = NStepReturns(self.n_step, cfg.learner.gamma) if self.n_step > 1 else None
         for _ in range(env.episode_length):
             actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
             if off_policy:
                 next_state = stored(next_obs)
                 next_links = info.get("link_up")
-                self.buffer.add(
-                    Transitions(state, actions, rewards, next_state, terminated, truncated,
-                                links, next_links)  # fmt: skip
-                )
+                step = Transitions(state, actions, rewards, next_state, terminated, truncated,
+                                   links, next_links)  # fmt: skip
+                for transition in returns.push(step) if returns else [step]:
+                    self.buffer.add(transition)
                 state, links = next_state, next_links
             elif self.training == registry.ON_POLICY:
                 # fresh tensors every step; stacked at the end
@@ -539,6 +542,8 @@ class _Trainer:
                     diagnostics.add(self.learner.update(batch))
                     self.updates += 1
             obs = next_obs
+        for transition in returns.flush() if returns else []:  # the episode's last steps
+            self.buffer.add(transition)
         if rollout:  # fields [T, E, ...]
             stacked = Transitions(*(torch.stack(field) for field in list(zip(*rollout))[:6]))
             learnt = self.learner.learn(stacked, self.generator)
