@@ -94,7 +94,7 @@ def test_a_down_link_zeroes_its_slot_and_reward_term_and_sets_its_flag():
     env = TrackingEnv("paper-n5-a2", num_envs=1, comm_range=0.5, contacts=False)
     env.reset(seed=0)
     env.set_state(hand_placed())
-    obs, rewards, _ = env.links.readouts(env.state)
+    obs, rewards = env.links.readouts(env.state)
     state = hand_placed()[0]
     k = m = 0.1
     assert env.obs_dim == 9  # own 4, one slot of 4 + its flag

@@ -41,8 +41,7 @@ def evaluate_policy(
     reward_sum = torch.zeros(episodes, env.num_agents, device=env.device)  # [E, N]
     for _ in range(env.episode_length):
         obs, _, _, _, info = env.step(policy(obs))
-        # with varying links, the objective over every link of the graph, not only those up
-        reward_sum += info.get("graph_reward", info["private_reward"])
+        reward_sum += info["graph_reward"]  # every link of the graph, up or down
     per_step = reward_sum / env.episode_length  # [E, N]: each agent's tracking reward
     episode_reward = per_step.mean(dim=1)  # [E]
     final_distance = info["distance"]  # [E, N]

@@ -182,27 +182,26 @@ class LinkModel:
         self.up = up
 
     def readouts(self, state: torch.Tensor):
-        """Eq. (8) through the links, eq. (9)'s r_i over the up links, distances to the target.
-        state  # [N+1, 4, E]  ->  obs [E, N, D], rewards [E, N], distances [E, N]"""
+        """Eq. (8) through the links, and eq. (9)'s r_i over the up links.
+        state  # [N+1, 4, E]  ->  obs [E, N, D], rewards [E, N]"""
         n, num_envs = self.n, state.shape[-1]
-        index, weight = self.slots.index, self.slots.weight[self.graph_at(self.t)]
+        graph, index = self.graph_at(self.t), self.slots.index
         own = state[:n]  # [N, 4, E]
-        seen = state
+        ends = state.index_select(0, index.flatten()).view(*index.shape, 4, num_envs)
+        seen = ends  # what each slot holds: now, or with a delay k steps ago
         if self.config.delay:
-            seen = self._history[0].clone()  # k steps ago (or the episode's first state)
-            seen[n] = state[n]  # the target is sensed now, not relayed
+            seen = self._history[0].index_select(0, index.flatten()).view_as(ends)
+            is_target = (index == n)[:, :, None, None]
+            seen = torch.where(is_target, ends, seen)  # the target is sensed now, not relayed
         up = self.up.permute(1, 2, 0).to(state.dtype)  # [N, K, E]
-        relative = seen.index_select(0, index.flatten()).view(*index.shape, 4, num_envs)
-        relative = (relative - own[:, None]) * (weight[:, :, None, None] * up[:, :, None])
+        weight = self.slots.weight[graph][:, :, None, None]
+        relative = (seen - own[:, None]) * (weight * up[:, :, None])
         if self.flags:
             relative = torch.cat([relative, up[:, :, None]], dim=2)  # [N, K, 5, E]
         obs = torch.cat([own, relative.reshape(n, -1, num_envs)], dim=1)  # [N, D, E]
-        now = state.index_select(0, index.flatten())[:, :2].view(*index.shape, 2, num_envs)
-        squared = (now - own[:, None, :2]).square().sum(dim=2)  # [N, K, E], current positions
-        rewards = (squared * self.slots.reward_weight[self.graph_at(self.t)][:, :, None] * up)
-        to_target = state[n, :2] - state[:n, :2]  # [N, 2, E]
-        distance = to_target.square().sum(dim=1).sqrt().T  # [E, N]
-        return obs.permute(2, 0, 1), rewards.sum(dim=1).T, distance
+        squared = (ends[:, :, :2] - own[:, None, :2]).square().sum(dim=2)  # [N, K, E]
+        rewards = (squared * self.slots.reward_weight[graph][:, :, None] * up).sum(dim=1)
+        return obs.permute(2, 0, 1), rewards.T
 
 
 def within_range(state: torch.Tensor, index: torch.Tensor, radius: float) -> torch.Tensor:

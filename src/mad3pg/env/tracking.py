@@ -480,9 +480,9 @@ class TrackingEnv:
         Returns ``(obs [E, N, D], rewards [E, N], terminated [E], truncated [E], info)``;
         ``info["private_reward"]`` is eq. (9)'s r_i whatever the scheme, and
         ``info["distance"]`` each tracker's distance to the target.  # [E, N]
-        With varying links (``mad3pg.env.links``) r_i drops the terms of down links, and
-        ``info["graph_reward"]`` is r_i over every link of the run's graph, up or down (what
-        evaluations report), and ``info["link_up"]`` the link state.  # [E, N, K]
+        ``info["graph_reward"]`` is r_i over every link of the run's graph, what evaluations
+        report; it is ``private_reward`` unless links vary (``mad3pg.env.links``), when r_i
+        drops the terms of down links and ``info["link_up"]`` is the link state.  # [E, N, K]
         """
         if self._needs_reset:
             raise RuntimeError("the episode is over (or never began): call reset() first")
@@ -506,22 +506,20 @@ class TrackingEnv:
         self._target.step(self._rng, self.state[n, :2], self.state[n, 2:], self.t)
         self.t += 1
 
-        if self.links is None:
-            obs, private, distance = observations_rewards_distances(self.state, self.readouts)
-        else:
+        obs, private, distance = observations_rewards_distances(self.state, self.readouts)
+        graph_reward = private  # eq. (9) over every link of the run's graph: the objective
+        if self.links is not None:
             self.links.advance(self.state)
-            obs, private, distance = self.links.readouts(self.state)
+            obs, private = self.links.readouts(self.state)  # through the links that are up
         if cfg.reward == "shared":
             rewards = private.mean(dim=1, keepdim=True).expand(-1, n)
         else:
             rewards = private
         truncated = self.t >= self.episode_length
         self._needs_reset = truncated
-        info = {"private_reward": private, "distance": distance}
+        info = {"private_reward": private, "graph_reward": graph_reward, "distance": distance}
         if self.links is not None:
             info["link_up"] = self.links.up  # [E, N, K] bool
-            # the objective whatever the links: eq. (9) over every link of the run's graph
-            info["graph_reward"] = observations_rewards_distances(self.state, self.readouts)[1]
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         return obs, rewards, terminated, torch.full_like(terminated, truncated), info
 

@@ -533,7 +533,7 @@ class _Trainer:
             elif self.training == registry.ON_POLICY:
                 # fresh tensors every step; stacked at the end
                 rollout.append(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
-            reward_sum += info.get("graph_reward", info["private_reward"])  # see evaluation.py
+            reward_sum += info["graph_reward"]  # every link of the graph, up or down
             distance_sum += info["distance"]
             self.transitions += env.num_envs
             if off_policy:
