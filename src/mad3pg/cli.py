@@ -12,7 +12,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from mad3pg.env.target import TARGET_MOTIONS
@@ -54,15 +53,11 @@ def _render(args: argparse.Namespace) -> int:
         seed = 0 if args.seed is None else args.seed
         policy = _random_policy(env, torch.Generator().manual_seed(seed))
         who = "random policy"
-    obs = env.reset(seed=seed)
-    trail, rewards = [env.pos[0].cpu().clone()], []
-    with torch.no_grad():
-        for _ in range(env.episode_length):
-            obs, _, _, _, info = env.step(policy(obs))
-            trail.append(env.pos[0].cpu().clone())
-            rewards.append(info["private_reward"])
-    tracking_reward = torch.stack(rewards).mean().item()
-    trail = np.stack([p.numpy() for p in trail])  # [T+1, N+1, 2]
+    from mad3pg.evaluation import episode_positions
+
+    positions, rewards = episode_positions(policy, env, seed)
+    tracking_reward = rewards.mean().item()
+    trail = positions.numpy()  # [T+1, N+1, 2]
     title = f"{who} on {env.topology.name}, seed {seed}: tracking reward {tracking_reward:.4f}"
     from mad3pg.env.render import save_trajectory_gif, save_trajectory_plot
 

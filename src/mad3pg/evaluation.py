@@ -74,3 +74,17 @@ def random_policy(generator: torch.Generator) -> Policy:
         return torch.rand(shape, generator=generator, device=obs.device) * 2 - 1
 
     return act
+
+
+@torch.no_grad()
+def episode_positions(policy: Policy, env: TrackingEnv, seed: int):
+    """One episode of the env's copy 0 from ``reset(seed=seed)``: where the trackers and the
+    target are at each step, and each agent's eq. (9) reward (``graph_reward``) per step, for
+    plots and animations.  -> positions [T+1, N+1, 2] (CPU), rewards [T, N]"""
+    obs = env.reset(seed=seed)
+    trail, rewards = [env.pos[0].cpu().clone()], []
+    for _ in range(env.episode_length):
+        obs, _, _, _, info = env.step(policy(obs))
+        trail.append(env.pos[0].cpu().clone())
+        rewards.append(info["graph_reward"][0])
+    return torch.stack(trail), torch.stack(rewards)

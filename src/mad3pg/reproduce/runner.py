@@ -155,6 +155,7 @@ def write_trajectories(run_dir: Path) -> Path:
     saved policies nearest to Fig. 6's points of training, as ``{"episodes": [...],
     "positions": {episode: ...}}``."""
     from mad3pg.env.tracking import TrackingEnv
+    from mad3pg.evaluation import episode_positions
 
     config = TrainConfig.load(run_dir / "config.json")
     saved = sorted(int(p.stem.split("_")[1]) for p in (run_dir / "policies").glob("episode_*.pt"))
@@ -163,13 +164,9 @@ def write_trajectories(run_dir: Path) -> Path:
     for episode in chosen:
         policy = load_policy(run_dir, episode)
         env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
-        obs = env.reset(seed=config.eval_seed)
-        trail = [env.pos[0].cpu().clone()]
-        for _ in range(env.episode_length):
-            obs, *_ = env.step(policy(obs))
-            trail.append(env.pos[0].cpu().clone())
+        trail, _ = episode_positions(policy, env, config.eval_seed)
         # rounded in float64: float32 values of 4 decimals print with 17 digits in JSON
-        positions[str(episode)] = torch.stack(trail).double().round(decimals=4).tolist()
+        positions[str(episode)] = trail.double().round(decimals=4).tolist()
     data = {
         "graph": config.graph.to_json(),
         "seed": config.eval_seed,

@@ -41,7 +41,7 @@ from mad3pg.buffers import NStepReturns, ReplayBuffer, Transitions
 from mad3pg.env.links import COMM_OPTIONS, evaluation_task
 from mad3pg.env.rng import MASK32, as_seed, hash32, mix32, mix32_int
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv, step_memory_bytes
-from mad3pg.evaluation import evaluate_policy
+from mad3pg.evaluation import episode_positions, evaluate_policy
 from mad3pg.files import (
     LOCK_NAME,
     FolderLock,
@@ -611,17 +611,13 @@ class _Trainer:
 
         cfg = self.config
         env = TrackingEnv(cfg.graph, num_envs=1, device=cfg.device, config=cfg.env)
-        obs = env.reset(seed=cfg.eval_seed)  # the evaluation's episode 0
-        trail = [env.pos[0].cpu().clone()]
-        for _ in range(env.episode_length):
-            obs, *_ = env.step(self.learner.act(obs))
-            trail.append(env.pos[0].cpu().clone())
+        trail, _ = episode_positions(self.learner.act, env, cfg.eval_seed)  # its episode 0
         folder = self.run_dir / "gifs"
         refuse_symlink(folder)
         folder.mkdir(exist_ok=True)
         title = f"{cfg.algo} after {self.episode} episodes"
         path = folder / f"episode_{self.episode:06d}.gif"
-        save_trajectory_gif(torch.stack(trail).numpy(), cfg.graph, path, title)
+        save_trajectory_gif(trail.numpy(), cfg.graph, path, title)
 
     def evaluate(self, episodes: int) -> dict:
         cfg = self.config
