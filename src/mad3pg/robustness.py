@@ -15,10 +15,8 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from mad3pg.env.links import evaluation_task
-from mad3pg.evaluation import evaluate_policy
 from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
-from mad3pg.training.loop import load_policy
+from mad3pg.training.loop import evaluate_under, load_policy
 
 COLUMNS = ("run", "method", "graph", "seed", "trained_link_failure", "setting", "link_failure",
            "comm_range", "tracking_reward", "final_distance_mean", "episodes")  # fmt: skip
@@ -76,9 +74,8 @@ def evaluate_grid(
         config = policy.config
         count = config.final_eval_episodes if episodes is None else episodes
         for setting in grid:
-            task = evaluation_task(config.env, setting.options(failure_scope))
-            result = evaluate_policy(policy, config.graph, task, count, config.eval_seed,
-                                     config.device)  # fmt: skip
+            result = evaluate_under(policy, setting.options(failure_scope), count,
+                                    config.eval_seed)  # fmt: skip
             rows.append({
                 "run": run.name if run.is_dir() else run.stem,
                 "method": method_label(config),

@@ -836,11 +836,8 @@ def evaluate_run(
                 f"{path} holds an evaluation with episodes={previous.get('episodes')} and "
                 f"seed={previous.get('seed')}; pass --overwrite to replace it"
             )
-    task = _evaluation_task(config, communication)
     with FolderLock(run_dir) if inside else contextlib.nullcontext():
-        result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
-        if communication:
-            result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
+        result = evaluate_under(policy, communication, episodes, seed)
         kept = {k: v for k, v in (previous or {}).items() if k not in result}
         result = {**result, **kept, "policy_episode": policy.episode}
         atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
@@ -849,6 +846,20 @@ def evaluate_run(
 
 def _is_within(path: Path, folder: Path) -> bool:
     return path.resolve().is_relative_to(folder.resolve())
+
+
+def evaluate_under(
+    policy: TrainedPolicy, communication: dict | None, episodes: int, seed: int
+) -> dict:
+    """``evaluate_policy`` of a trained policy on its run's task or, with ``communication``
+    (``mad3pg.env.links.COMM_OPTIONS``), under those link options, recorded in the result
+    under ``"communication"``; a layout the policy cannot read is refused."""
+    config = policy.config
+    task = _evaluation_task(config, communication)
+    result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
+    if communication:
+        result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
+    return result
 
 
 def _evaluation_task(config: TrainConfig, communication: dict | None) -> TrackingConfig:
@@ -880,10 +891,7 @@ def _evaluate_policy_file(
         raise RunFolderError(f"{path} exists; pass --overwrite to replace it")
     episodes = config.final_eval_episodes if episodes is None else episodes
     seed = config.eval_seed if seed is None else seed
-    task = _evaluation_task(config, communication)
-    result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
-    if communication:
-        result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
+    result = evaluate_under(policy, communication, episodes, seed)
     result["policy_episode"] = policy.episode
     atomic_write_text(path, json_text(result, f"the evaluation of {file}"))
     return result, path
