@@ -261,10 +261,13 @@ def check_runnable(config: TrainConfig) -> None:
         )
 
 
-def replay_obs_shape(env: TrackingEnv) -> tuple[int, ...]:
-    """A transition's stored state: ``[N+1, 4]``, or the ``[N, D]`` observations when links
-    vary (eq. (8) then depends on more than the physical state)."""
-    return (env.num_agents, env.obs_dim) if env.links else (env.num_agents + 1, 4)
+def replay_layout(env: TrackingEnv) -> tuple[tuple[int, ...], tuple[int, int] | None]:
+    """What a transition stores: the state ``[N+1, 4]`` and no link state or, when links
+    vary (eq. (8) then depends on more than the physical state), the observations ``[N, D]``
+    and the link state ``[N, K]``."""
+    if env.links is None:
+        return (env.num_agents + 1, 4), None
+    return (env.num_agents, env.obs_dim), tuple(env.links.up.shape[1:])
 
 
 def memory_estimate(config: TrainConfig) -> dict[str, int]:
@@ -278,9 +281,9 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
     probe = TrackingEnv(graph, config=env)
     if config.algorithm.training == registry.OFF_POLICY:
         action_dtype = torch.long if probe.discrete else torch.float32
-        link_shape = tuple(probe.links.up.shape[1:]) if probe.links else None
+        obs_shape, link_shape = replay_layout(probe)
         per_transition = ReplayBuffer.transition_bytes(
-            n, replay_obs_shape(probe), probe.action_shape[2:], action_dtype, link_shape
+            n, obs_shape, probe.action_shape[2:], action_dtype, link_shape
         )
         parts["replay"] = learner.buffer_size * per_transition
         # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
@@ -412,15 +415,16 @@ class _Trainer:
         if self.training == registry.OFF_POLICY:
             # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py), unless
             # links vary: then eq. (8) depends on the link state too and is stored as it was
+            obs_shape, link_shape = replay_layout(self.env)
             self.buffer = ReplayBuffer(
                 config.learner.buffer_size,
                 self.env.num_agents,
-                replay_obs_shape(self.env),
+                obs_shape,
                 self.env.action_shape[2:],
                 torch.long if self.env.discrete else torch.float32,
                 device=device,
                 decode=None if self.env.links else self.env.observe_states,
-                link_shape=tuple(self.env.links.up.shape[1:]) if self.env.links else None,
+                link_shape=link_shape,
                 discounts=self.n_step > 1,
             )
         # exploration noise and replay sampling; its state is checkpointed
@@ -461,9 +465,10 @@ class _Trainer:
             while self.episode < cfg.episodes:
                 rows, losses = self._train_round(self.episode // cfg.num_envs)
                 self._append_rows("metrics.csv", rows)
+                named = dict(zip(self.loss_columns[1:], losses[1:])) if losses else {}
                 if losses:
                     self._append_rows("losses.csv", [losses])
-                    self.last_losses = dict(zip(self.loss_columns[1:], losses[1:]))
+                    self.last_losses = named
                 self._tell(
                     "on_round",
                     {
@@ -471,7 +476,7 @@ class _Trainer:
                         "transitions": self.transitions,
                         "reward_mean": sum(r[3] for r in rows) / len(rows),
                         "distance_mean": sum(r[-2] for r in rows) / len(rows),
-                        "losses": dict(zip(self.loss_columns[1:], losses[1:])) if losses else {},
+                        "losses": dict(named),
                     },
                 )
                 previous, self.episode = self.episode, self.episode + cfg.num_envs
