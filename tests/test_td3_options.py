@@ -81,20 +81,27 @@ def test_a_learner_with_every_option_resumes_from_its_state_bit_for_bit():
     assert torch.equal(learner.critic2.params, twin.critic2.params)
 
 
+def trained_whole_and_resumed(config, tmp_path, stop_after: int):
+    """Train ``config`` once through and once killed after ``stop_after`` episodes and
+    resumed; assert both end with the same evaluation. -> (the whole run, its rewards)"""
+    whole = train(config, tmp_path / "whole", progress=False)
+    train(config, tmp_path / "cut", progress=False, stop_after_episodes=stop_after)
+    resumed = train(config, tmp_path / "cut", progress=False, resume=True)
+    rewards = [json.loads((r / "eval.json").read_text())["episode_rewards"]
+               for r in (whole, resumed)]  # fmt: skip
+    assert rewards[0] == rewards[1]
+    return whole, rewards[0]
+
+
 def test_a_td3_run_trains_resumes_and_differs_from_the_default(tmp_path):
     options = {"algo": "mad3pg", "episodes": 20, "num_envs": 4, "eval_every": 8,
                "eval_episodes": 4, "final_eval_episodes": 8, "learning_starts": 300,
                "checkpoint_every": 8, "batch_size": 64, **TD3}  # fmt: skip
     config = config_from_options(options)
-    whole = train(config, tmp_path / "whole", progress=False)
-    train(config, tmp_path / "cut", progress=False, stop_after_episodes=8)
-    resumed = train(config, tmp_path / "cut", progress=False, resume=True)
-    rewards = [json.loads((r / "eval.json").read_text())["episode_rewards"]
-               for r in (whole, resumed)]  # fmt: skip
-    assert rewards[0] == rewards[1]
+    _, rewards = trained_whole_and_resumed(config, tmp_path, stop_after=8)
     plain = {k: v for k, v in options.items() if k not in TD3}
     default = train(config_from_options(plain), tmp_path / "plain", progress=False)
-    assert json.loads((default / "eval.json").read_text())["episode_rewards"] != rewards[0]
+    assert json.loads((default / "eval.json").read_text())["episode_rewards"] != rewards
 
 
 def _study():
@@ -184,12 +191,7 @@ def test_an_n_step_run_fills_the_replay_with_discounts_and_resumes(tmp_path):
                "eval_episodes": 4, "final_eval_episodes": 8, "learning_starts": 300,
                "checkpoint_every": 4, "batch_size": 64, "n_step": 3}  # fmt: skip
     config = config_from_options(options)
-    whole = train(config, tmp_path / "whole", progress=False)
-    train(config, tmp_path / "cut", progress=False, stop_after_episodes=4)
-    resumed = train(config, tmp_path / "cut", progress=False, resume=True)
-    rewards = [json.loads((r / "eval.json").read_text())["episode_rewards"]
-               for r in (whole, resumed)]  # fmt: skip
-    assert rewards[0] == rewards[1]
+    whole, _ = trained_whole_and_resumed(config, tmp_path, stop_after=4)
     state = torch.load(whole / "checkpoint.pt", weights_only=True)
     discounts = next(v for k, v in _flat_items(state) if k.endswith("discount"))
     gamma = config.learner.gamma

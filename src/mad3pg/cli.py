@@ -665,6 +665,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     plot.set_defaults(handler=_plot)
 
+    from mad3pg.env.links import FAILURE_SCOPES
+
     robustness = commands.add_parser(
         "robustness",
         help="evaluate trained policies over a grid of communication faults",
@@ -684,7 +686,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="communication ranges to evaluate at, e.g. 0.5,1.0",
     )  # fmt: skip
     robustness.add_argument(
-        "--failure-scope", choices=("step", "episode"), default="step",
+        "--failure-scope", choices=FAILURE_SCOPES, default="step",
         help="failures drawn every step (default) or once per episode",
     )  # fmt: skip
     robustness.add_argument(
