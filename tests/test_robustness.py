@@ -7,6 +7,7 @@ import json
 import pytest
 
 from mad3pg.cli import main
+from mad3pg.robustness import markdown_table, settings
 from mad3pg.training import evaluate_run, train
 from mad3pg.training.config import config_from_options
 
@@ -104,3 +105,15 @@ def test_the_study_trains_the_reproductions_cells_with_failures_on():
         static = run_config(RunSpec(algo, graph, "private", 0), 25_000, None, "cpu")
         assert config.env.link_failure == 0.2
         assert config.to_dict() | {"env": None} == static.to_dict() | {"env": None}
+
+
+def test_the_table_gives_each_method_its_mean_and_t_interval_over_runs():
+    def row(method, seed, reward, distance):
+        return {"graph": "g", "method": method, "seed": seed, "setting": "p = 0",
+                "tracking_reward": reward, "final_distance_mean": distance}  # fmt: skip
+
+    rows = [row("a", 0, -0.01, 0.2), row("a", 1, -0.03, 0.4), row("b", 0, -0.05, 1.0)]
+    table = markdown_table(rows, settings([0.0], []))
+    # two runs: mean -0.02, half-width t(0.975, 1) * s / sqrt(2) = 12.7062 * 0.014142 / 1.41421
+    assert "| a | 2 | -0.0200 ± 0.1271 (0.300) |" in table
+    assert "| b | 1 | -0.0500 (1.000) |" in table  # one run: no interval

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
+from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training.loop import evaluate_under, load_policy
 
 COLUMNS = ("run", "method", "graph", "seed", "trained_link_failure", "setting", "link_failure",
@@ -94,15 +95,15 @@ def evaluate_grid(
 
 
 def summary(rows: list[dict]) -> dict:
-    """(graph, method, setting) -> (mean tracking reward, mean final distance, runs)."""
+    """(graph, method, setting) -> (tracking reward's mean and 95% t-interval over the runs,
+    mean final distance)."""
     groups = defaultdict(list)
     for row in rows:
         groups[(row["graph"], row["method"], row["setting"])].append(row)
     return {
         key: (
-            sum(r["tracking_reward"] for r in group) / len(group),
+            mean_ci(r["tracking_reward"] for r in group),
             sum(r["final_distance_mean"] for r in group) / len(group),
-            len(group),
         )
         for key, group in groups.items()
     }
@@ -113,8 +114,9 @@ def markdown_table(rows: list[dict], grid: list[Setting]) -> str:
     distance) over the method's runs."""
     means = summary(rows)
     lines = ["# Robustness to communication faults", "",
-             "Tracking reward (final distance) per setting, the mean over each method's runs "
-             "(n = runs); every policy on its run's evaluation starts.", ""]  # fmt: skip
+             "Tracking reward per setting: the mean over each method's n runs ± its 95% "
+             "t-interval, and the mean final distance in brackets; every policy on its run's "
+             "evaluation starts.", ""]  # fmt: skip
     for graph in sorted({r["graph"] for r in rows}):
         methods = sorted({m for g, m, _ in means if g == graph})
         lines += [f"## {graph}", "", "| method | n | " + " | ".join(s.name for s in grid) + " |",
@@ -122,9 +124,10 @@ def markdown_table(rows: list[dict], grid: list[Setting]) -> str:
         for method in methods:
             cells = []
             for setting in grid:
-                reward, distance, n = means[(graph, method, setting.name)]
-                cells.append(f"{reward:.4f} ({distance:.3f})")
-            lines.append(f"| {method} | {n} | " + " | ".join(cells) + " |")
+                reward, distance = means[(graph, method, setting.name)]
+                interval = "" if reward.n < 2 else f" ± {reward.half_width:.4f}"
+                cells.append(f"{reward.mean:.4f}{interval} ({distance:.3f})")
+            lines.append(f"| {method} | {reward.n} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -153,7 +156,7 @@ def draw(rows: list[dict], grid: list[Setting], path: Path) -> None:
             points = [s for s in grid if (s.comm_range is not None) == (key == "comm_range")]
             x = [s.comm_range if key == "comm_range" else s.link_failure for s in points]
             for method in methods:
-                reward = [means[(graph, method, s.name)][0] for s in points]
+                reward = [means[(graph, method, s.name)][0].mean for s in points]
                 distance = [means[(graph, method, s.name)][1] for s in points]
                 axes[row, 2 * a].plot(x, reward, marker="o", label=method)
                 axes[row, 2 * a + 1].plot(x, distance, marker="o", label=method)
