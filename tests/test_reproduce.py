@@ -54,8 +54,10 @@ def test_mean_and_confidence_interval_by_hand():
     assert one.mean == 0.5 and math.isnan(one.half_width) and one.format() == "0.5000 (n=1)"
 
 
-def _fake_run(root, algo, graph, reward, seed, tracking, var, seconds, episodes=100):
-    folder = root / "runs" / f"{graph}__{reward}__{algo}__seed{seed}"
+def _fake_run(
+    root, algo, graph, reward, seed, tracking, var, seconds, episodes=100, learner=None, name=None
+):
+    folder = root / "runs" / f"{graph}__{reward}__{name or algo}__seed{seed}"
     folder.mkdir(parents=True)
     config = {
         "algo": algo,
@@ -63,6 +65,7 @@ def _fake_run(root, algo, graph, reward, seed, tracking, var, seconds, episodes=
         "env": {"reward": reward},
         "seed": seed,
         "episodes": episodes,
+        "learner": learner or {},
     }
     (folder / "config.json").write_text(json.dumps(config))
     result = {

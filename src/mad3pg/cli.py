@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from mad3pg.algorithms.presets import LEARNER_PRESETS, describe
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import ACTION_MODES, TrackingEnv
 from mad3pg.files import FolderLock, atomic_write_text
@@ -167,7 +168,8 @@ def _add_learner_options(parser: argparse.ArgumentParser) -> None:
 
 def _config_options(args: argparse.Namespace) -> dict:
     own = {"command", "handler", "out", "resume", "overwrite", "threads", "progress"}
-    own |= {"paper_hparams", "command_line", "config", "print_config", "tensorboard", "eval_gif"}
+    own |= {"paper_hparams", "preset", "command_line", "config", "print_config", "tensorboard",
+            "eval_gif"}  # fmt: skip
     return {k: v for k, v in vars(args).items() if k not in own}
 
 
@@ -183,17 +185,19 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.out is None:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
-        if options or args.paper_hparams or args.config or args.print_config:
-            names = sorted(options) + [
-                name for name in ("paper_hparams", "config", "print_config") if getattr(args, name)
-            ]
+        own = ("paper_hparams", "preset", "config", "print_config")
+        if options or any(getattr(args, name) for name in own):
+            names = sorted(options) + [name for name in own if getattr(args, name)]
             given = ", ".join("--" + name.replace("_", "-") for name in names)
             raise ValueError(f"--resume takes every option from DIR/config.json; drop {given}")
         config = None
     else:
         base, file_options = _config_file(args.config) if args.config else (None, {})
         paper_hparams = args.paper_hparams or bool(file_options.pop("paper_hparams", False))
-        config = config_from_options({**file_options, **options}, base, paper_hparams=paper_hparams)
+        preset = args.preset or file_options.pop("preset", None)
+        config = config_from_options(
+            {**file_options, **options}, base, paper_hparams=paper_hparams, preset=preset
+        )
         if args.print_config:
             print(json.dumps(config.to_dict(), indent=2))
             return 0
@@ -264,25 +268,16 @@ _COMMANDS = ("render", "train", "evaluate", "reproduce", "sweep", "plot", "robus
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from mad3pg.reproduce.grid import PRESETS, TABLES, grid
+    from mad3pg.reproduce.grid import FULL_GRID, PRESETS, TABLES, grid
     from mad3pg.reproduce.report import write_report
 
     _check_backend(args)
-    tables = TABLES if args.which == "all" else (args.which,)
-    if args.preset is not None:
-        preset = PRESETS[args.preset]
-        tables = tuple(t for t in preset.tables if t in tables)
-        rewards, graphs, table4_methods = preset.rewards, preset.graphs, preset.table4_methods
-        seeds = preset.seeds if args.seeds is None else args.seeds
-        episodes = preset.episodes if args.episodes is None else args.episodes
-        budget = f"preset {args.preset}: {preset.description}"
-    else:
-        from mad3pg.reproduce.grid import METHODS, REWARDS, TABLE4_GRAPHS
-
-        rewards, graphs, table4_methods = tuple(REWARDS), TABLE4_GRAPHS, METHODS
-        seeds = 3 if args.seeds is None else args.seeds
-        episodes = 25_000 if args.episodes is None else args.episodes
-        budget = "no preset"
+    preset = FULL_GRID if args.preset is None else PRESETS[args.preset]
+    which = TABLES if args.which == "all" else (args.which,)
+    tables = tuple(t for t in preset.tables if t in which)
+    seeds = preset.seeds if args.seeds is None else args.seeds
+    episodes = preset.episodes if args.episodes is None else args.episodes
+    budget = "no preset" if args.preset is None else f"preset {args.preset}: {preset.description}"
     for name, value in (
         ("--seeds", seeds),
         ("--episodes", episodes),
@@ -297,7 +292,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             f"--episodes ({episodes}) must be a multiple of --num-envs ({args.num_envs})"
         )
     check_device(args.device)
-    specs = grid(tables, seeds, rewards, graphs, table4_methods)
+    specs = grid(tables, seeds, preset.rewards, preset.graphs, preset.table4_methods,
+                 preset.table3_methods, preset.learner_preset)  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with FolderLock(out):
@@ -542,6 +538,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="the paper's Table 2 values where the learner has them (lr 0.01, gamma 0.95, "
         "hidden 64), before the other options; for PPO and DQN, whose defaults differ",
     )
+    train.add_argument(
+        "--preset",
+        default=None,
+        choices=tuple(LEARNER_PRESETS),
+        help="named learner settings beside the paper's defaults, before the other options "
+        "(an explicit flag overrides them): tuned = the DDPG family's settings from "
+        f"results/ddpg_tuned.md ({describe('tuned')})",
+    )
     if command in (None, "train"):
         from mad3pg.env.tracking import TrackingConfig
         from mad3pg.training.config import TrainConfig
@@ -632,8 +636,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--preset",
         choices=tuple(PRESETS),
         default=None,
-        help="a reduced grid: quick (the README's main job, about 10 "
-        "minutes on 2 cores) or tiny (a seconds-long smoke test)",
+        help="a reduced grid: quick (the README's main job, about 10 minutes on 2 cores) or "
+        "tiny (a seconds-long smoke test); or tuned: the DDPG family with the learner preset "
+        "tuned (as train --preset tuned), Table 3's POSG column and Table 4, 5 seeds, into "
+        "the same folder beside the faithful runs, which it reports as rows of their own",
     )
     _add_backend_options(reproduce)
     reproduce.set_defaults(handler=_reproduce)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from mad3pg.algorithms.presets import preset_of
 from mad3pg.files import read_json_lines, read_table
 from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK
 
@@ -22,6 +23,7 @@ class Run:
 
     path: Path
     algo: str
+    method: str  # the table row: the algorithm, or ALGO-PRESET with a learner preset
     graph: str
     reward: str
     seed: int
@@ -43,9 +45,11 @@ def read_run(path: Path) -> Run | None:
     if not (path / "eval.json").exists():
         return None
     config = json.loads((path / "config.json").read_text())
+    preset = preset_of(config["algo"], config.get("learner", {}))
     return Run(
         path=path,
         algo=config["algo"],
+        method=config["algo"] if preset is None else f"{config['algo']}-{preset}",
         graph=config["topology"]["name"],
         reward=config["env"]["reward"],
         seed=config["seed"],
@@ -99,7 +103,7 @@ def method_scores(runs: list[Run], cells: dict[str, dict]) -> dict[str, dict[str
     scores: dict[str, dict[str, list[float]]] = {}
     for task, where in cells.items():
         for run in select(runs, **where):
-            scores.setdefault(run.algo, {}).setdefault(task, []).append(run.tracking_reward)
+            scores.setdefault(run.method, {}).setdefault(task, []).append(run.tracking_reward)
     return scores
 
 
@@ -109,7 +113,7 @@ def table3(runs: list[Run], methods, rewards, graph: str) -> dict:
     for method in methods:
         table[method] = {}
         for reward in rewards:
-            cell = select(runs, algo=method, reward=reward, graph=graph)
+            cell = select(runs, method=method, reward=reward, graph=graph)
             table[method][reward] = {
                 "reward": mean_ci(r.tracking_reward for r in cell),
                 "seconds": mean_ci(r.wall_seconds for r in cell),
@@ -126,7 +130,7 @@ def table4(runs: list[Run], methods, graphs) -> dict:
     for method in methods:
         table[method] = {}
         for graph in graphs:
-            cell = select(runs, algo=method, graph=graph, reward="private")
+            cell = select(runs, method=method, graph=graph, reward="private")
             table[method][graph] = {
                 "mean": mean_ci(r.result["episode_reward_mean"] for r in cell),
                 "var": mean_ci(r.result["episode_reward_var"] for r in cell),
@@ -165,14 +169,16 @@ def _short(values: list[float]) -> list[float]:
 
 def marl_eval_block(run: Run) -> str:
     """The marl-eval environment block of a run: its checker wants every algorithm of a block
-    on every task with the same number of runs, so the tables and the yardstick are apart."""
+    on every task with the same number of runs, so the tables, the yardstick and the runs of a
+    learner preset (a subset of the methods and tasks) are apart."""
     if run.algo == YARDSTICK:
         return "mad3pg_tracking_consensus"
+    preset = "" if run.method == run.algo else run.method.split("-", 1)[1] + "_"
     if run.graph == TABLE3_GRAPH:
-        return "mad3pg_tracking_table3"
+        return f"mad3pg_tracking_{preset}table3"
     if run.graph in TABLE4_GRAPHS:
-        return "mad3pg_tracking_table4"
-    return "mad3pg_tracking_other"
+        return f"mad3pg_tracking_{preset}table4"
+    return f"mad3pg_tracking_{preset}other"
 
 
 def marl_eval_json(runs: list[Run]) -> dict:
@@ -194,7 +200,7 @@ def marl_eval_json(runs: list[Run]) -> dict:
                 }
         final = _short(run.result.get("episode_rewards", []))
         entry["absolute_metrics"] = {"tracking_reward": final}
-        task.setdefault(run.algo, {})[f"run_{run.seed}"] = entry
+        task.setdefault(run.method, {})[f"run_{run.seed}"] = entry
     return data
 
 

@@ -36,6 +36,9 @@ METHOD_COLOURS = {
     "ppo": "tab:purple",
     "dqn": "tab:orange",
     "consensus": "black",
+    "mad3pg-tuned": "darkred",  # the learner preset tuned: dashed lines in Fig. 5
+    "maddpg-tuned": "navy",
+    "ddpg-tuned": "darkgreen",
 }
 REWARD_MARKERS = {"shared": "s", "private": "o"}
 
@@ -141,7 +144,7 @@ def fig5_learning_curves(runs: list[Run], panels: list[tuple[str, str]], path: P
     for k, (graph, reward) in enumerate(panels):
         ax = figure.add_subplot(rows, columns, k + 1)
         for method in METHOD_COLOURS:
-            cell = select(runs, algo=method, graph=graph, reward=reward)
+            cell = select(runs, method=method, graph=graph, reward=reward)
             if not cell:
                 continue
             curves = [learning_curve(run) for run in cell]
@@ -153,6 +156,7 @@ def fig5_learning_curves(runs: list[Run], panels: list[tuple[str, str]], path: P
                 episodes,
                 values.mean(axis=0),
                 color=colour,
+                ls="--" if method.endswith("-tuned") else "-",
                 label=f"{LABELS[method]} ({len(cell)} seed{'s' if len(cell) > 1 else ''})",
             )
             if len(cell) > 1:
@@ -192,7 +196,7 @@ def fig6_trajectories(run: Run, path: Path) -> Path | None:
         if k == 0:
             ax.legend(fontsize=7, loc="best")
     figure.suptitle(
-        f"Fig. 6: {LABELS[run.algo]} on {run.graph}, {REWARDS[run.reward]}, "
+        f"Fig. 6: {LABELS[run.method]} on {run.graph}, {REWARDS[run.reward]}, "
         f"seed {run.seed} (target in red)"
     )
     return _save(figure, path)
@@ -213,7 +217,7 @@ def fig7_trajectories(runs: list[Run], path: Path) -> Path | None:
             ax,
             np.asarray(data["positions"][last]),
             _graph(data),
-            f"{LABELS[run.algo]}, {run.graph}, after {last} episodes",
+            f"{LABELS[run.method]}, {run.graph}, after {last} episodes",
         )
         if k == 0:
             ax.legend(fontsize=7, loc="best")

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mad3pg.algorithms.presets import DDPG_FAMILY
+
 METHODS = ("mad3pg", "maddpg", "ddpg", "ppo", "dqn")  # the paper's five, in its order
 YARDSTICK = "consensus"  # the control-law row every table gets (ours)
 LABELS = {
@@ -17,7 +19,9 @@ LABELS = {
     "ppo": "PPO",
     "dqn": "DQN",
     "consensus": "consensus law",
-}
+    **{f"{algo}-tuned": f"{name} (tuned)" for algo, name in (("mad3pg", "MAD3PG"),
+       ("maddpg", "MADDPG"), ("ddpg", "DDPG"))},  # the learner preset tuned (issue 12)
+}  # fmt: skip
 REWARDS = {"shared": "Dec-POMDP", "private": "POSG"}  # Table 3's two columns
 TABLE3_GRAPH = "paper-n3"
 TABLE4_GRAPHS = ("paper-n5-a1", "paper-n5-a2", "paper-n5-a3", "paper-n5-a4")
@@ -44,16 +48,23 @@ TRAJECTORY_FRACTIONS = (1 / 25, 5 / 25, 10 / 25, 15 / 25, 20 / 25, 1.0)
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of the grid; ``name`` is its folder under ``DIR/runs``."""
+    """One run of the grid; ``name`` is its folder under ``DIR/runs``. ``preset``: a named
+    learner preset (``mad3pg.algorithms.presets``) on top of the algorithm's defaults."""
 
     algo: str
     graph: str
     reward: str
     seed: int
+    preset: str | None = None
+
+    @property
+    def method(self) -> str:
+        """The table row: the algorithm, or ``ALGO-PRESET``."""
+        return self.algo if self.preset is None else f"{self.algo}-{self.preset}"
 
     @property
     def name(self) -> str:
-        return f"{self.graph}__{self.reward}__{self.algo}__seed{self.seed}"
+        return f"{self.graph}__{self.reward}__{self.method}__seed{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -67,8 +78,13 @@ class Preset:
     seeds: int
     episodes: int
     table4_methods: tuple[str, ...] = METHODS
+    table3_methods: tuple[str, ...] = METHODS
+    learner_preset: str | None = None  # every learning run with these learner settings
 
 
+FULL_GRID = Preset(
+    "the paper's whole grid", TABLES, tuple(REWARDS), TABLE4_GRAPHS, seeds=3, episodes=25_000
+)
 PRESETS = {
     "quick": Preset(
         "the paper's 25,000 episodes per run, one seed, on a cut grid: Table 3's POSG column "
@@ -88,6 +104,18 @@ PRESETS = {
         seeds=1,
         episodes=100,
     ),
+    "tuned": Preset(
+        "the DDPG family with the learner preset tuned (mad3pg train --preset tuned), beside "
+        "the faithful runs: Table 3's POSG column and Table 4, 5 seeds, 25,000 episodes",
+        tables=TABLES,
+        rewards=("private",),
+        graphs=TABLE4_GRAPHS,
+        seeds=5,
+        episodes=25_000,
+        table4_methods=DDPG_FAMILY,
+        table3_methods=DDPG_FAMILY,
+        learner_preset="tuned",
+    ),
 }
 
 
@@ -97,21 +125,26 @@ def grid(
     rewards: tuple[str, ...] = tuple(REWARDS),
     graphs: tuple[str, ...] = TABLE4_GRAPHS,
     table4_methods: tuple[str, ...] = METHODS,
+    table3_methods: tuple[str, ...] = METHODS,
+    learner_preset: str | None = None,
 ) -> list[RunSpec]:
-    """Every run of the chosen tables: the methods with ``seeds`` seeds each, and the consensus
-    law once per cell (it does not learn: its evaluation is the same for every seed). Table 4
-    trains on the private (POSG) reward. Runs shared by two tables appear once."""
+    """Every run of the chosen tables: the methods with ``seeds`` seeds each (with the learner
+    preset, if given), and the consensus law once per cell (it does not learn: its evaluation
+    is the same for every seed). Table 4 trains on the private (POSG) reward. Runs shared by
+    two tables appear once."""
     for table in tables:
         if table not in TABLES:
             raise ValueError(f"unknown table {table!r}; choose from {', '.join(TABLES)}")
     cells = []
     if "table3" in tables:
-        cells += [(TABLE3_GRAPH, reward, METHODS) for reward in rewards]
+        cells += [(TABLE3_GRAPH, reward, table3_methods) for reward in rewards]
     if "table4" in tables:
         cells += [(graph, "private", table4_methods) for graph in graphs]
     specs = []
     for graph, reward, methods in cells:
-        specs += [RunSpec(a, graph, reward, s) for s in range(seeds) for a in methods]
+        specs += [
+            RunSpec(a, graph, reward, s, learner_preset) for s in range(seeds) for a in methods
+        ]
         specs.append(RunSpec(YARDSTICK, graph, reward, 0))
     return list(dict.fromkeys(specs))
 

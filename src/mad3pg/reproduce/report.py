@@ -47,7 +47,7 @@ from mad3pg.reproduce.grid import (
 )
 from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement
 
-ROWS = (*METHODS, YARDSTICK)
+ROWS = (*METHODS, YARDSTICK)  # the faithful rows; a learner preset's follow when it has runs
 
 
 def _number(value: float) -> float | None:
@@ -58,12 +58,18 @@ def _summary_json(summary: Summary) -> dict:
     return {"mean": _number(summary.mean), "ci95": _number(summary.half_width), "n": summary.n}
 
 
+def table_rows(runs: list[Run]) -> list[str]:
+    """The five methods and the consensus law, then each learner preset's rows that have runs."""
+    return [*ROWS, *(m for m in LABELS if m not in ROWS and any(r.method == m for r in runs))]
+
+
 def build_tables(runs: list[Run]) -> tuple[dict, list[str], dict, list[str]]:
     """Table 3 over the reward schemes present on paper-n3, Table 4 over the N = 5 graphs
-    present; rows: the five methods and the consensus law."""
+    present; rows: ``table_rows``."""
     rewards = [r for r in REWARDS if any(x.graph == TABLE3_GRAPH and x.reward == r for x in runs)]
     graphs = [g for g in TABLE4_GRAPHS if any(x.graph == g for x in runs)]
-    return table3(runs, ROWS, rewards, TABLE3_GRAPH), rewards, table4(runs, ROWS, graphs), graphs
+    rows = table_rows(runs)
+    return table3(runs, rows, rewards, TABLE3_GRAPH), rewards, table4(runs, rows, graphs), graphs
 
 
 def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
@@ -71,7 +77,7 @@ def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
     for reward in rewards:
         header += [f"{REWARDS[reward]} reward", "paper", "time (s)", "paper time (s)"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for method in ROWS:
+    for method in table:
         cells = [LABELS[method]]
         for reward in rewards:
             cell = table[method][reward]
@@ -92,7 +98,7 @@ def _table4_markdown(table: dict, graphs: list[str]) -> list[str]:
         header += [f"{graph[-2:].upper()} E(r)", f"{graph[-2:].upper()} D(r)"]
     header += ["paper E(r)", "paper D(r)"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for method in ROWS:
+    for method in table:
         cells = [LABELS[method]]
         for graph in graphs:
             cell = table[method][graph]
@@ -109,7 +115,7 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
 
 def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> None:
     rows3, rows4 = [], []
-    for method in ROWS:
+    for method in t3:
         for reward in rewards:
             c = t3[method][reward]
             paper = PAPER_TABLE3.get(method, {}).get(reward, (None, None))
@@ -177,8 +183,8 @@ def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list
         return {k: (_summary_json(v) if isinstance(v, Summary) else v) for k, v in cell.items()}
 
     tables = {
-        "table3": {m: {r: cell_json(t3[m][r]) for r in rewards} for m in ROWS},
-        "table4": {m: {g: cell_json(t4[m][g]) for g in graphs} for m in ROWS},
+        "table3": {m: {r: cell_json(t3[m][r]) for r in rewards} for m in t3},
+        "table4": {m: {g: cell_json(t4[m][g]) for g in graphs} for m in t4},
         "paper": {"table3": PAPER_TABLE3, "table4": PAPER_TABLE4},
     }
     atomic_write_text(out / "tables.json", json.dumps(tables, indent=2) + "\n")
@@ -197,15 +203,16 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
     if panels:
         written.append(fig5_learning_curves(runs, panels, figures / FIGURES["fig5"]))
     mad3pg_n3 = sorted(
-        (r for r in runs if r.algo == "mad3pg" and r.graph == TABLE3_GRAPH),
+        (r for r in runs if r.method == "mad3pg" and r.graph == TABLE3_GRAPH),
         key=lambda r: (r.reward != "private", r.seed),
     )
     if mad3pg_n3 and fig6_trajectories(mad3pg_n3[0], figures / FIGURES["fig6"]):
         written.append(figures / FIGURES["fig6"])
-    n5 = [
+    n5 = [  # the faithful MAD3PG and, beside it, the tuned one
         min(c, key=lambda r: r.seed)
         for g in graphs
-        if (c := [r for r in runs if r.algo == "mad3pg" and r.graph == g])
+        for method in ("mad3pg", "mad3pg-tuned")
+        if (c := [r for r in runs if r.method == method and r.graph == g])
     ]
     if n5 and fig7_trajectories(n5, figures / FIGURES["fig7"]):
         written.append(figures / FIGURES["fig7"])
@@ -213,7 +220,11 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
 
 
 def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
-    """Table title -> method -> task -> scores, for the robust statistics and profiles."""
+    """Table title -> method -> task -> scores, for the robust statistics and profiles: the
+    faithful methods per table, and the DDPG family faithful against tuned on the tasks the
+    tuned runs cover."""
+    tuned = [r for r in runs if r.method.endswith("-tuned")]
+    runs = [r for r in runs if r.method in ROWS]
     panels = {}
     if rewards:
         cells = {f"{TABLE3_GRAPH} {r}": {"graph": TABLE3_GRAPH, "reward": r} for r in rewards}
@@ -221,6 +232,11 @@ def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
     if graphs:
         cells = {g: {"graph": g, "reward": "private"} for g in graphs}
         panels["Table 4 (N = 5, A1-A4)"] = method_scores(runs, cells)
+    if tuned:
+        family = [r for r in runs if r.algo in {t.algo for t in tuned}]
+        tasks = sorted({(r.graph, r.reward) for r in tuned})
+        cells = {f"{g} {r}": {"graph": g, "reward": r} for g, r in tasks}
+        panels["DDPG family, faithful and tuned"] = method_scores(family + tuned, cells)
     return {title: scores for title, scores in panels.items() if scores}
 
 
@@ -243,7 +259,7 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
             "| method | runs | IQM | 95% interval | P(MAD3PG > method) |",
             "| --- | --- | --- | --- | --- |",
         ]
-        for method in [m for m in ROWS if m in scores]:
+        for method in [m for m in LABELS if m in scores]:
             iqm, low, high = iqm_interval(scores[method])
             runs = sum(len(v) for v in scores[method].values())
             improvement = (

@@ -47,8 +47,9 @@ def machine_description() -> str:
 
 
 def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) -> TrainConfig:
-    """The run's config: the defaults of its algorithm with the grid's graph, reward, seed and
-    budget; periodic evaluations and policy snapshots at 1/25 of the run (Fig. 5, Fig. 6).
+    """The run's config: the defaults of its algorithm (and learner preset) with the grid's
+    graph, reward, seed and budget; periodic evaluations and policy snapshots at 1/25 of the
+    run (Fig. 5, Fig. 6).
     ``num_envs`` None: the algorithm's own default E (capped at the episodes)."""
     if num_envs is None:
         num_envs = default_num_envs(get_algorithm(spec.algo), episodes)
@@ -65,7 +66,8 @@ def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) 
             "eval_every": step,
             "snapshot_every": step,
             "checkpoint_every": max(step, episodes // 5 // num_envs * num_envs),
-        }
+        },
+        preset=spec.preset,
     )
 
 

@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from mad3pg.algorithms.presets import preset_options
 from mad3pg.algorithms.registry import ALGORITHMS, PAPER_HPARAMS, Algorithm, get_algorithm
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.files import atomic_write_text, json_text
@@ -200,16 +201,22 @@ def learner_option_owners() -> dict[str, list[str]]:
 
 
 def config_from_options(
-    options: dict, base: TrainConfig | None = None, *, paper_hparams: bool = False
+    options: dict,
+    base: TrainConfig | None = None,
+    *,
+    paper_hparams: bool = False,
+    preset: str | None = None,
 ) -> TrainConfig:
     """``base`` (or the defaults) with flat ``options`` routed to the run, the task
     (``TrackingConfig``) or the learner by name; unknown names, and learner options the chosen
     algorithm does not have, are refused. A change of algorithm starts from its own learner
     defaults, action mode and (unless ``base`` set another) number of env copies.
     ``paper_hparams``: the paper's Table 2 values (``PAPER_HPARAMS``) where the learner has
-    them, before ``options``."""
+    them, before ``options``. ``preset``: a named learner preset (``mad3pg.algorithms.presets``,
+    ``tuned``), after those and before ``options``, so an explicit option overrides it."""
     base = base or TrainConfig()
     algorithm = get_algorithm(options.get("algo", base.algo))
+    preset_values = {} if preset is None else preset_options(preset, algorithm.name)
     learner_owners = learner_option_owners()
     run_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"env", "learner"}
     env_fields = {f.name for f in dataclasses.fields(TrackingConfig)}
@@ -241,6 +248,7 @@ def config_from_options(
         learner = dataclasses.replace(
             learner, **{k: v for k, v in PAPER_HPARAMS.items() if k in learner_fields}
         )
+    learner = dataclasses.replace(learner, **preset_values)
     return dataclasses.replace(
         base,
         **groups["run"],

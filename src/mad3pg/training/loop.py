@@ -783,7 +783,8 @@ def pretrained_policy(
     root: str | Path = "results/reproduction",
 ) -> TrainedPolicy:
     """A committed reproduction policy by graph, algorithm and seed (from a clone of the
-    repository: ``root/policies/GRAPH__REWARD__ALGO__seedS.pt``)."""
+    repository: ``root/policies/GRAPH__REWARD__ALGO__seedS.pt``); ``algo`` ``mad3pg-tuned``
+    and the like name a run of the learner preset ``tuned``."""
     path = Path(root) / "policies" / f"{graph}__{reward}__{algo}__seed{seed}.pt"
     if not path.exists():
         have = sorted(p.stem for p in path.parent.glob("*.pt"))

@@ -1,0 +1,102 @@
+"""The learner preset ``tuned`` (issue 12): it resolves to the values the README documents, an
+explicit flag overrides it, it is refused where it does not apply, and the reproduction runs
+and reports it as rows of its own."""
+
+import json
+
+import pytest
+
+from mad3pg.algorithms.presets import preset_of
+from mad3pg.cli import main
+from mad3pg.reproduce.aggregate import marl_eval_json, marl_eval_problems, read_runs
+from mad3pg.reproduce.grid import PRESETS, grid
+from mad3pg.reproduce.report import write_report
+from mad3pg.reproduce.runner import run_config
+from mad3pg.training.config import config_from_options
+from tests.test_reproduce import _fake_run
+
+# restated from the README's "Beyond the paper: --preset tuned" (not read from the code)
+DOCUMENTED = {"lr_actor": 1e-3, "lr_critic": 1e-3, "critic_layer_norm": True}
+
+
+def _printed_config(capsys, *flags) -> dict:
+    assert main(["train", *flags, "--print-config"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("algo", ["mad3pg", "maddpg", "ddpg"])
+def test_the_preset_resolves_to_the_documented_values(algo, capsys):
+    faithful = _printed_config(capsys, "--algo", algo)["learner"]
+    tuned = _printed_config(capsys, "--algo", algo, "--preset", "tuned")["learner"]
+    assert {k: tuned[k] for k in DOCUMENTED} == DOCUMENTED
+    assert {k: v for k, v in tuned.items() if k not in DOCUMENTED} == {
+        k: v for k, v in faithful.items() if k not in DOCUMENTED
+    }  # nothing else changes
+    assert faithful["lr_actor"] == 0.01  # the paper's Table 2 default is left alone
+
+
+def test_an_explicit_flag_overrides_the_preset(capsys, tmp_path):
+    learner = _printed_config(capsys, "--preset", "tuned", "--lr-critic", "0.005")["learner"]
+    assert learner["lr_critic"] == 0.005 and learner["lr_actor"] == DOCUMENTED["lr_actor"]
+    config_file = tmp_path / "c.yaml"
+    config_file.write_text("preset: tuned\nlr_actor: 0.002\n")
+    learner = _printed_config(capsys, "--config", str(config_file))["learner"]
+    assert learner["lr_actor"] == 0.002 and learner["lr_critic"] == DOCUMENTED["lr_critic"]
+
+
+def test_the_preset_is_refused_where_it_does_not_apply(capsys, tmp_path):
+    assert main(["train", "--algo", "ppo", "--preset", "tuned", "--print-config"]) == 2
+    assert "applies to mad3pg, maddpg, ddpg, not ppo" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
+        config_from_options({}, preset="fast")
+    with pytest.raises(SystemExit):
+        main(["train", "--preset", "fast"])
+    out = tmp_path / "run"
+    assert main(["train", "--resume", "--out", str(out), "--preset", "tuned"]) == 2
+    assert "drop --preset" in capsys.readouterr().err and not out.exists()
+
+
+def test_the_tuned_grid_is_the_ddpg_family_with_the_preset_beside_the_faithful_runs():
+    preset = PRESETS["tuned"]
+    specs = grid(preset.tables, preset.seeds, preset.rewards, preset.graphs,
+                 preset.table4_methods, preset.table3_methods, preset.learner_preset)  # fmt: skip
+    learners = [s for s in specs if s.algo != "consensus"]
+    assert len(learners) == 5 * 3 * 5  # paper-n3 POSG and A1-A4, three methods, five seeds
+    assert {s.algo for s in learners} == {"mad3pg", "maddpg", "ddpg"}
+    assert specs[0].name == "paper-n3__private__mad3pg-tuned__seed0"
+    config = run_config(specs[0], 25_000, None, "cpu")
+    assert {k: getattr(config.learner, k) for k in DOCUMENTED} == DOCUMENTED
+    assert preset_of(config.algo, config.to_dict()["learner"]) == "tuned"
+    faithful = run_config(grid(("table3",), 1)[0], 25_000, None, "cpu")
+    assert preset_of(faithful.algo, faithful.to_dict()["learner"]) is None
+
+
+def test_the_report_gives_tuned_runs_rows_and_a_marl_eval_block_of_their_own(tmp_path):
+    for seed, (faithful, tuned) in enumerate([(-0.010, -0.004), (-0.030, -0.006)]):
+        _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, faithful, 1e-5, 100)
+        _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, tuned, 1e-5, 90,
+                  learner=DOCUMENTED, name="mad3pg-tuned")  # fmt: skip
+    runs = read_runs(tmp_path)
+    assert sorted(r.method for r in runs) == ["mad3pg", "mad3pg", "mad3pg-tuned", "mad3pg-tuned"]
+    text = write_report(tmp_path).read_text()
+    assert "| MAD3PG | -0.0200 ± 0.1271 |" in text  # t(0.975, 1)·0.01
+    assert "| MAD3PG (tuned) | -0.0050 ± 0.0127 |" in text
+    assert "### DDPG family, faithful and tuned" in text
+    blocks = marl_eval_json(runs)
+    assert set(blocks) == {"mad3pg_tracking_table3", "mad3pg_tracking_tuned_table3"}
+    assert marl_eval_problems(blocks) == []
+
+
+def test_reproduce_with_the_tuned_preset_trains_tuned_runs_and_reports_them(tmp_path, capsys):
+    out = tmp_path / "rep"
+    argv = ["reproduce", "table3", "--preset", "tuned", "--seeds", "1", "--episodes", "20",
+            "--num-envs", "10", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    names = sorted(p.name for p in (out / "runs").iterdir())
+    assert names == ["paper-n3__private__consensus__seed0", "paper-n3__private__ddpg-tuned__seed0",
+                     "paper-n3__private__mad3pg-tuned__seed0",
+                     "paper-n3__private__maddpg-tuned__seed0"]  # fmt: skip
+    learner = json.loads((out / "runs" / names[2] / "config.json").read_text())["learner"]
+    assert {k: learner[k] for k in DOCUMENTED} == DOCUMENTED
+    report = (out / "report.md").read_text()
+    assert "| MAD3PG (tuned) |" in report and "| DDPG (tuned) |" in report
