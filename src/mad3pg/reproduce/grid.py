@@ -19,9 +19,8 @@ LABELS = {
     "ppo": "PPO",
     "dqn": "DQN",
     "consensus": "consensus law",
-    **{f"{algo}-tuned": f"{name} (tuned)" for algo, name in (("mad3pg", "MAD3PG"),
-       ("maddpg", "MADDPG"), ("ddpg", "DDPG"))},  # the learner preset tuned (issue 12)
-}  # fmt: skip
+}
+LABELS |= {f"{algo}-tuned": f"{LABELS[algo]} (tuned)" for algo in DDPG_FAMILY}  # --preset tuned
 REWARDS = {"shared": "Dec-POMDP", "private": "POSG"}  # Table 3's two columns
 TABLE3_GRAPH = "paper-n3"
 TABLE4_GRAPHS = ("paper-n5-a1", "paper-n5-a2", "paper-n5-a3", "paper-n5-a4")
