@@ -126,7 +126,8 @@ def test_a_row_cut_inside_its_first_field_is_dropped_and_plot_reads_the_rest(tmp
     assert metrics_without_wall(run) == metrics_without_wall(reference)
     from mad3pg.reproduce.aggregate import Run, learning_curve
 
-    run = Run(run, "mad3pg", "paper-n3", "private", 0, 8, {})
+    run = Run(path=run, algo="mad3pg", method="mad3pg", graph="paper-n3", reward="private",
+              seed=0, episodes=8, result={})  # fmt: skip
     assert learning_curve(run, bins=4)[0].tolist() == [2, 4, 6, 8]
 
 
