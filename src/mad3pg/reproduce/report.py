@@ -233,7 +233,8 @@ def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
         cells = {g: {"graph": g, "reward": "private"} for g in graphs}
         panels["Table 4 (N = 5, A1-A4)"] = method_scores(runs, cells)
     if tuned:
-        family = [r for r in runs if r.algo in {t.algo for t in tuned}]
+        algos = {t.algo for t in tuned}
+        family = [r for r in runs if r.algo in algos]
         tasks = sorted({(r.graph, r.reward) for r in tuned})
         cells = {f"{g} {r}": {"graph": g, "reward": r} for g, r in tasks}
         panels["DDPG family, faithful and tuned"] = method_scores(family + tuned, cells)
