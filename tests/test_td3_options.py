@@ -58,6 +58,44 @@ def test_the_actor_and_targets_move_once_per_policy_delay():
     assert moved == [(True, True), (False, False), (True, True), (False, False)]
 
 
+def test_the_critics_warm_up_alone_then_the_policy_delay_counts_from_there():
+    learner = make_learner("neighbours", critic_warmup=2, policy_delay=2)
+    batch = random_batch(learner)
+    moved = []
+    for _ in range(5):
+        actor, actor_target = learner.actor.params.detach().clone(), learner.actor_target.clone()
+        critic_target = learner.critic_target.clone()
+        losses = learner.update(batch)
+        moved.append((not torch.equal(actor, learner.actor.params),
+                      not torch.equal(actor_target, learner.actor_target),
+                      not torch.equal(critic_target, learner.critic_target)))  # fmt: skip
+        if len(moved) <= 2:  # no actor step yet: its losses.csv values are not numbers
+            assert losses["actor_loss"].isnan().all()
+    # warm-up: the critic targets follow, the actors wait; then actor steps at 3 and 5
+    assert moved == [(False, False, True), (False, False, True), (True, True, True),
+                     (False, False, False), (True, True, True)]  # fmt: skip
+
+
+def test_random_start_acts_uniformly_until_the_actors_first_update():
+    learner = make_learner("neighbours", random_start=True, critic_warmup=1)
+    obs = random_batch(learner, batch=4000).obs  # [B, N, D] as E environments
+    policy = learner.act(obs)
+    assert torch.equal(learner.act(obs, 0.0), policy)  # evaluation: always the actors
+    g = torch.Generator().manual_seed(3)
+    explored = learner.act(obs, 0.1, g)
+    assert explored.abs().max() <= 1.0
+    # uniform on [-1, 1]: mean 0, variance 1/3, whatever the actors output
+    assert abs(explored.mean().item()) < 0.02 and abs(explored.var().item() - 1 / 3) < 0.02
+    assert (explored - policy).abs().mean() > 0.3
+    batch = random_batch(learner)
+    learner.update(batch)  # the warm-up's critic-only update
+    assert not learner.actor_has_learnt
+    learner.update(batch)  # the actors' first
+    assert learner.actor_has_learnt
+    noisy = learner.act(obs, 0.1, g)
+    assert (noisy - learner.act(obs)).abs().max() <= 0.1 * 6  # the actors plus noise again
+
+
 def test_critic_layer_norm_normalises_each_hidden_layer():
     mask = torch.ones(2, 5, dtype=torch.bool)
     net = StackedMLP(mask, 1, hidden=8, layer_norm=True, generator=torch.Generator().manual_seed(0))
@@ -93,13 +131,13 @@ def trained_whole_and_resumed(config, tmp_path, stop_after: int):
     return whole, rewards[0]
 
 
-def test_a_td3_run_trains_resumes_and_differs_from_the_default(tmp_path):
-    options = {"algo": "mad3pg", "episodes": 20, "num_envs": 4, "eval_every": 8,
+@pytest.mark.parametrize("options", [TD3, {"critic_warmup": 1, "random_start": True}])
+def test_a_run_with_options_trains_resumes_and_differs_from_the_default(tmp_path, options):
+    plain = {"algo": "mad3pg", "episodes": 20, "num_envs": 4, "eval_every": 8,
                "eval_episodes": 4, "final_eval_episodes": 8, "learning_starts": 300,
-               "checkpoint_every": 8, "batch_size": 64, **TD3}  # fmt: skip
-    config = config_from_options(options)
-    _, rewards = trained_whole_and_resumed(config, tmp_path, stop_after=8)
-    plain = {k: v for k, v in options.items() if k not in TD3}
+               "checkpoint_every": 8, "batch_size": 64}  # fmt: skip
+    config = config_from_options({**plain, **options})
+    _, rewards = trained_whole_and_resumed(config, tmp_path, stop_after=12)  # after 1 update
     default = train(config_from_options(plain), tmp_path / "plain", progress=False)
     assert json.loads((default / "eval.json").read_text())["episode_rewards"] != rewards
 

@@ -104,6 +104,12 @@ class DDPGConfig:
     """Layer normalisation, without learned scale, of the critics' hidden units."""
     n_step: int = 1
     """Learning targets from returns over this many steps, then γ^n·Q' (1: the paper's)."""
+    critic_warmup: int = 0
+    """Updates at the start in which only the critics (and their targets) learn, so that the
+    actors first follow a critic fitted to some data."""
+    random_start: bool = False
+    """Uniformly random exploratory actions in [-1, 1] until the actors' first update (TD3's
+    start steps), instead of the untrained actors' plus noise."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -120,6 +126,7 @@ class DDPGConfig:
         require_rate(self, ("tau",))
         require_non_negative(self, ("actor_reg", "noise_std", "target_noise", "target_noise_clip"))
         require_integers(self, ("policy_delay", "n_step"))
+        require_integers(self, ("critic_warmup",), minimum=0)
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
@@ -274,6 +281,9 @@ class DDPGFamily:
             seed = int(torch.randint(2**62, (1,), generator=generator))
             self.noise_generator = torch.Generator(self.device).manual_seed(seed)
         self.critic_updates = 0
+        # what losses.csv reports of the actors before their first update
+        unlearnt = torch.full((self.view.shape[0],), float("nan"), device=self.device)
+        self._last_actor = {"actor_loss": unlearnt, "actor_grad_norm": unlearnt}
         # one fused kernel per step (2× to 7× faster than the default at N = 3 to 100)
         self.actor_optimizer = torch.optim.Adam(
             [self.actor.params], lr=self.config.lr_actor, fused=True
@@ -300,6 +310,17 @@ class DDPGFamily:
             return cfg.noise_std
         return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * progress
 
+    @property
+    def actor_has_learnt(self) -> bool:
+        """Whether the actors have had their first update (after the critics' warm-up)."""
+        return self.critic_updates > self.config.critic_warmup
+
+    @property
+    def counts_updates(self) -> bool:
+        """Whether what the learner does next depends on its update count (then checkpointed)."""
+        cfg = self.config
+        return cfg.policy_delay > 1 or cfg.critic_warmup > 0 or cfg.random_start
+
     @torch.no_grad()
     def act(
         self,
@@ -310,6 +331,10 @@ class DDPGFamily:
         """Decentralised actions ``a_i = μ_i(o_i)`` (+ Gaussian noise of σ = ``exploration``,
         clipped).  obs [E, N, D] -> [E, N, A]"""
         actions = self.actor(obs.transpose(0, 1)).transpose(0, 1)
+        if exploration > 0 and self.config.random_start and not self.actor_has_learnt:
+            uniform = torch.rand(actions.shape, generator=generator, device=actions.device,
+                                 dtype=actions.dtype)  # fmt: skip
+            return uniform * 2.0 - 1.0
         if exploration > 0:
             noise = torch.randn(
                 actions.shape, generator=generator, device=actions.device, dtype=actions.dtype
@@ -334,7 +359,13 @@ class DDPGFamily:
             loss2 = (target - q2).square().mean(dim=1).sum()
             self._descend(self.critic2, self.critic2_optimizer, loss2)
         self.critic_updates += 1
-        if (self.critic_updates - 1) % cfg.policy_delay:  # TD3: the actor and targets wait
+        if self.critic_updates <= cfg.critic_warmup:  # warm-up: the critics alone learn
+            self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
+            if self.critic2 is not None:
+                self.critic2_target.lerp_(self.critic2.params.detach(), cfg.tau)
+            return {**self._last_actor, "critic_loss": critic_loss.detach(),
+                    "q": q.detach().mean(dim=1), "critic_grad_norm": critic_grad_norm}  # fmt: skip
+        if (self.critic_updates - 1 - cfg.critic_warmup) % cfg.policy_delay:  # TD3: they wait
             return {**self._last_actor, "critic_loss": critic_loss.detach(),
                     "q": q.detach().mean(dim=1), "critic_grad_norm": critic_grad_norm}  # fmt: skip
 
@@ -441,9 +472,9 @@ class DDPGFamily:
             state["critic2_optimizer"] = self.critic2_optimizer.state_dict()
         if self.noise_generator is not None:
             state["noise_generator"] = self.noise_generator.get_state()
-        if self.config.policy_delay > 1:
+        if self.counts_updates:
             state["critic_updates"] = self.critic_updates
-            state["last_actor"] = getattr(self, "_last_actor", None)  # None before any update
+            state["last_actor"] = self._last_actor
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -461,7 +492,7 @@ class DDPGFamily:
             self.critic2_optimizer.load_state_dict(state["critic2_optimizer"])
         if self.noise_generator is not None:
             self.noise_generator.set_state(state["noise_generator"])
-        if self.config.policy_delay > 1:
+        if self.counts_updates:
             self.critic_updates = state["critic_updates"]
-            if state["last_actor"] is not None:
+            if state["last_actor"] is not None:  # None: saved before any update
                 self._last_actor = state["last_actor"]
