@@ -2,10 +2,17 @@
 an independent resampling loop, the probability of improvement against a pair count, the
 performance profile, and their section of the report on made-up run folders."""
 
+import json
+
 import numpy as np
 import pytest
 
-from mad3pg.reproduce.aggregate import marl_eval_json, marl_eval_problems, read_runs
+from mad3pg.reproduce.aggregate import (
+    balanced_marl_eval,
+    marl_eval_json,
+    marl_eval_problems,
+    read_runs,
+)
 from mad3pg.reproduce.figures import FIGURES
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.statistics import (
@@ -98,7 +105,21 @@ def test_marl_eval_blocks_pass_its_data_check_and_an_unbalanced_one_fails(tmp_pa
     ]  # one consensus run beside two seeds of the learners: apart, so each block balances
     assert marl_eval_problems(data) == []
     _fake_run(tmp_path, "ppo", "paper-n3", "private", 2, -0.01, 1e-5, 100)  # a third PPO seed
-    problems = marl_eval_problems(marl_eval_json(read_runs(tmp_path)))
+    unbalanced = marl_eval_json(read_runs(tmp_path))
+    problems = marl_eval_problems(unbalanced)
     assert len(problems) == 1 and problems[0].startswith("mad3pg_tracking_table3: unequal")
+    # the report writes what the check accepts, and names the run it left out
+    kept, left_out = balanced_marl_eval(unbalanced)
+    assert left_out == ["mad3pg_tracking_table3: paper-n3__private ppo run_2"]
+    assert kept["mad3pg_tracking_table4"] == unbalanced["mad3pg_tracking_table4"]
     text = write_report(tmp_path).read_text()
-    assert "marl-eval's data check would refuse" in text
+    written = json.loads((tmp_path / "marl_eval.json").read_text())
+    assert marl_eval_problems(written) == [] and written == kept
+    assert "would refuse" not in text and "paper-n3__private ppo run_2" in text
+    # a task that lacks an algorithm of its block is left out whole
+    for seed in (0, 1):
+        _fake_run(tmp_path, "ppo", "paper-n5-a1", "private", seed, -0.01, 1e-5, 100)
+        _fake_run(tmp_path, "mad3pg", "paper-n5-a2", "private", seed, -0.01, 1e-5, 100)
+    kept, left_out = balanced_marl_eval(marl_eval_json(read_runs(tmp_path)))
+    assert "mad3pg_tracking_table4: paper-n5-a2__private (not every algorithm yet)" in left_out
+    assert sorted(kept["mad3pg_tracking_table4"]) == ["paper-n5-a1__private"]

@@ -204,6 +204,32 @@ def marl_eval_json(runs: list[Run]) -> dict:
     return data
 
 
+def balanced_marl_eval(data: dict) -> tuple[dict, list[str]]:
+    """What of a partial grid marl-eval's data check accepts: per block, the tasks that have
+    every algorithm of the block, and in them the seeds that every algorithm has. Returns
+    that, and what was left out (``block: task algorithm run_k`` or ``block: task``)."""
+    kept, left_out = {}, []
+    for env, tasks in data.items():
+        algorithms = set().union(*(set(algos) for algos in tasks.values()))
+        complete = {t: algos for t, algos in tasks.items() if set(algos) == algorithms}
+        left_out += [f"{env}: {t} (not every algorithm yet)" for t in tasks if t not in complete]
+        if not complete:
+            continue
+        runs = [set(r) for algos in complete.values() for r in algos.values()]
+        common = set.intersection(*runs)
+        kept[env] = {
+            t: {a: {k: r[k] for k in sorted(common)} for a, r in algos.items()}
+            for t, algos in complete.items()
+        }
+        left_out += [
+            f"{env}: {t} {a} {k}"
+            for t, algos in complete.items()
+            for a, r in algos.items()
+            for k in sorted(set(r) - common)
+        ]
+    return kept, left_out
+
+
 def marl_eval_problems(data: dict) -> list[str]:
     """What marl-eval's data check (``DiagnoseData.check_data``) would refuse, restated: per
     environment block, the same algorithms on every task, the same number of runs for every

@@ -19,6 +19,7 @@ from mad3pg.files import (
 from mad3pg.reproduce.aggregate import (
     Run,
     Summary,
+    balanced_marl_eval,
     marl_eval_json,
     marl_eval_problems,
     method_scores,
@@ -310,7 +311,7 @@ def _write_report(out: Path) -> Path:
     t3, rewards, t4, graphs = build_tables(runs)
     write_tables(out, t3, rewards, t4, graphs)
     write_policies(out, runs)
-    marl_eval = marl_eval_json(runs)
+    marl_eval, left_out = balanced_marl_eval(marl_eval_json(runs))
     atomic_write_text(out / "marl_eval.json", json.dumps(marl_eval) + "\n")
     figures = write_figures(out, runs, t3, rewards, graphs)
     if panels := statistics_panels(runs, rewards, graphs):
@@ -361,6 +362,13 @@ def _write_report(out: Path) -> Path:
     missing = sorted(set(FIGURES.values()) - {p.name for p in figures})
     if missing:
         lines += [f"Not drawn (the grid has no runs for them): {', '.join(missing)}", ""]
+    if left_out:
+        lines += [
+            "Left out of `marl_eval.json`, whose data check wants the same runs of every "
+            "algorithm on every task of a block (the grid is not complete yet):",
+            "",
+        ]
+        lines += [f"- {entry}" for entry in left_out] + [""]
     problems = marl_eval_problems(marl_eval)
     if problems:
         lines += ["marl-eval's data check would refuse `marl_eval.json`:", ""]
