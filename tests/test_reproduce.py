@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from mad3pg.cli import main
-from mad3pg.reproduce.aggregate import mean_ci, read_runs, table3, table4
+from mad3pg.reproduce.aggregate import marl_eval_json, mean_ci, read_runs, table3, table4
 from mad3pg.reproduce.figures import FIGURES
 from mad3pg.reproduce.grid import grid, trajectory_episodes
 from mad3pg.reproduce.report import write_report
@@ -116,7 +116,7 @@ def test_tables_from_made_up_run_folders(tmp_path):
         rows = {(r["method"], r["reward"]): r for r in csv.DictReader(file)}
     assert float(rows[("mad3pg", "private")]["tracking_reward_mean"]) == pytest.approx(-0.02)
     assert rows[("mad3pg", "private")]["seeds"] == "3"
-    marl = json.loads((tmp_path / "marl_eval.json").read_text())["mad3pg_tracking_table3"]
+    marl = marl_eval_json(runs)["mad3pg_tracking_table3"]  # the layout, before balancing
     absolute = marl["paper-n3__private"]["mad3pg"]["run_1"]["absolute_metrics"]
     assert absolute["tracking_reward"] == pytest.approx([-0.021, -0.019])
 
