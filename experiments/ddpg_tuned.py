@@ -3,14 +3,16 @@ paper's MAD3PG (−0.0089 on paper-n3, 5 seeds) and PPO (−0.0049) or the conse
 (−0.0047), for all three critic views?
 
     python experiments/ddpg_tuned.py [--variants V ...] [--algos mad3pg ...]
-        [--graphs paper-n3 ...] [--seeds 0 1] [--jobs 2] [--report-only]
+        [--graphs paper-n3 ...] [--seeds 0 1] [--episodes 25000] [--jobs 2] [--report-only]
 
 Each variant is the reproduction's run of its cell (POSG, the paper's 25,000 episodes, the
 algorithm's defaults, ``mad3pg.reproduce.runner.run_config``) with a few DDPG options changed.
 Runs go through the reproduction's executor into ``results/ddpg_tuned/runs/`` and are
 compacted to records of a few hundred kB as they finish (commit them: a record counts as
 done, so the study resumes from the repository alone). The ``default`` variant is not trained
-here: its numbers are the reproduction's own records (``results/reproduction/runs``).
+here: its numbers are the reproduction's own records (``results/reproduction/runs``). A run
+with fewer ``--episodes`` is a screen of the early curve; its record goes to
+``results/ddpg_tuned/screens/`` and its own table.
 
 ``results/ddpg_tuned.md`` is drawn from the records alone, every variant tried with its seeds,
 failures included: the final tracking reward (mean ± 95% t-interval), each seed's, and the
@@ -38,6 +40,7 @@ from mad3pg.training.config import TrainConfig
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "ddpg_tuned" / "runs"
 REPRODUCTION = ROOT / "results" / "reproduction" / "runs"
+SCREENS = ROOT / "results" / "ddpg_tuned" / "screens"
 REPORT = ROOT / "results" / "ddpg_tuned.md"
 EPISODES = 25_000
 LR3 = {"lr_actor": 1e-3, "lr_critic": 1e-3}
@@ -59,25 +62,33 @@ VARIANTS: dict[str, tuple[dict, str]] = {
                        "lr 1e-3, layer norm, 250 critic-only updates first"),
     "lr1e-3_ln_rs_w250": ({**LR3_LN, "random_start": True, "critic_warmup": 250},
                           "lr 1e-3, layer norm, random actions through 250 critic-only updates"),
+    "lr1e-3_ln_rs_w1000": ({**LR3_LN, "random_start": True, "critic_warmup": 1000},
+                           "lr 1e-3, layer norm, random actions through 1000 critic-only updates"),
     "lr1e-3_ln_rs_w750": ({**LR3_LN, "random_start": True, "critic_warmup": 750,
                            "learning_starts": 6_400},
-                          "lr 1e-3, layer norm, learning from episode 64, random actions "
-                          "through 750 critic-only updates (the actors learn from episode 814)"),
+                          "lr 1e-3, layer norm, learning from transition 6,400, random actions "
+                          "through 750 critic-only updates (the actors' first update at "
+                          "transition 81,400, in episodes 751-1,000)"),
 }
 
 
-def variant_config(variant: str, algo: str, graph: str, seed: int) -> TrainConfig:
+def variant_config(
+    variant: str, algo: str, graph: str, seed: int, episodes: int = EPISODES
+) -> TrainConfig:
     """The reproduction's config of the cell with the variant's options."""
     options, _ = VARIANTS[variant]
-    config = run_config(RunSpec(algo, graph, "private", seed), EPISODES, None, "cpu")
+    config = run_config(RunSpec(algo, graph, "private", seed), episodes, None, "cpu")
     learner = dataclasses.replace(config.learner, **options)
     return dataclasses.replace(config, learner=learner)
 
 
-def record(variant: str, algo: str, graph: str, seed: int) -> Path:
+def record(variant: str, algo: str, graph: str, seed: int, episodes: int = EPISODES) -> Path:
+    name = RunSpec(algo, graph, "private", seed).name
+    if episodes != EPISODES:
+        return SCREENS / f"{variant}__{episodes}ep__{name}"
     if variant == "default":
-        return REPRODUCTION / RunSpec(algo, graph, "private", seed).name
-    return RECORDS / f"{variant}__{RunSpec(algo, graph, 'private', seed).name}"
+        return REPRODUCTION / name
+    return RECORDS / f"{variant}__{name}"
 
 
 def random_reward(graph: str, episodes: int = 1000) -> float:
@@ -107,34 +118,47 @@ def report(variants: list[str], algos: list[str], graphs: list[str]) -> str:
              ""]  # fmt: skip
     for graph in graphs:
         bar = random_reward(graph)
-        lines += [f"## {graph} (random policy: {bar:.4f})", "",
-                  "| algo | variant | tracking reward | per seed | worst curve bin after 1k "
-                  "| above random |", "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
-        for algo in algos:
-            for variant in variants:
-                seeds = {}  # training seed -> (tracking reward, record)
-                for path in sorted(_records(variant, algo, graph)):
-                    reward = json.loads((path / "eval.json").read_text())["tracking_reward"]
-                    seed = json.loads((path / "config.json").read_text())["seed"]
-                    seeds[seed] = (reward, path)
-                if not seeds:
-                    continue
-                rewards = [value for value, _ in seeds.values()]
-                summary = mean_ci(rewards)
-                mean, half = summary.mean, summary.half_width
-                worst = min(worst_after(path / "curve.csv") for _, path in seeds.values())
-                per_seed = ", ".join(f"{s}: {v:.4f}" for s, (v, _) in sorted(seeds.items()))
-                interval = f"{mean:.4f} ± {half:.4f}" if len(rewards) > 1 else f"{mean:.4f}"
-                above = "yes" if worst > bar else "no"
-                lines.append(f"| {algo} | {variant}: {VARIANTS[variant][1]} | {interval} | "
-                             f"{per_seed} | {worst:.4f} | {above} |")  # fmt: skip
-        lines.append("")
+        lines += [f"## {graph} (random policy: {bar:.4f})", ""]
+        screened = sorted({int(p.name.split("__")[1][:-2]) for p in SCREENS.glob("*ep__*")})
+        for episodes in [EPISODES, *screened]:
+            rows = [_row(v, a, graph, episodes, bar) for a in algos for v in variants]
+            if not any(rows):
+                continue
+            if episodes != EPISODES:
+                lines += [f"Screens of the early curve: {episodes:,} episodes, the same "
+                          "settings otherwise (`--episodes`); the reward is after "
+                          f"{episodes:,} episodes, not the paper's budget.", ""]  # fmt: skip
+            lines += ["| algo | variant | tracking reward | per seed | worst curve bin after 1k "
+                      "| above random |", "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+            lines += [row for row in rows if row] + [""]
     return "\n".join(lines)
 
 
-def _records(variant: str, algo: str, graph: str) -> list[Path]:
+def _row(variant: str, algo: str, graph: str, episodes: int, bar: float) -> str | None:
+    """A variant's table row: its seeds' final rewards and the curve check; None: no runs."""
+    seeds = {}  # training seed -> (tracking reward, record)
+    for path in sorted(_records(variant, algo, graph, episodes)):
+        reward = json.loads((path / "eval.json").read_text())["tracking_reward"]
+        seed = json.loads((path / "config.json").read_text())["seed"]
+        seeds[seed] = (reward, path)
+    if not seeds:
+        return None
+    rewards = [value for value, _ in seeds.values()]
+    summary = mean_ci(rewards)
+    worst = min(worst_after(path / "curve.csv") for _, path in seeds.values())
+    per_seed = ", ".join(f"{s}: {v:.4f}" for s, (v, _) in sorted(seeds.items()))
+    interval = f"{summary.mean:.4f}" + (f" ± {summary.half_width:.4f}" if len(rewards) > 1 else "")
+    above = "yes" if worst > bar else "no"
+    return (f"| {algo} | {variant}: {VARIANTS[variant][1]} | {interval} | {per_seed} | "
+            f"{worst:.4f} | {above} |")  # fmt: skip
+
+
+def _records(variant: str, algo: str, graph: str, episodes: int = EPISODES) -> list[Path]:
     """The finished records of a variant's cell, whatever seeds they have."""
-    if variant == "default":
+    if episodes != EPISODES:
+        pattern = record(variant, algo, graph, 0, episodes).name.replace("seed0", "seed*")
+        folder = SCREENS
+    elif variant == "default":
         pattern = RunSpec(algo, graph, "private", 0).name.replace("seed0", "seed*")
         folder = REPRODUCTION
     else:
@@ -152,6 +176,8 @@ def main() -> None:
                         choices=["mad3pg", "maddpg", "ddpg"])  # fmt: skip
     parser.add_argument("--graphs", nargs="+", default=["paper-n3"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    parser.add_argument("--episodes", type=int, default=EPISODES,
+                        help="fewer: a screen of the early curve, kept apart")  # fmt: skip
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--report-only", action="store_true", help="train nothing")
     args = parser.parse_args()
@@ -159,7 +185,7 @@ def main() -> None:
         resolve_topology(graph)  # an unknown graph is refused before anything runs
     if not args.report_only:
         runs = {
-            record(v, a, g, s): variant_config(v, a, g, s)
+            record(v, a, g, s, args.episodes): variant_config(v, a, g, s, args.episodes)
             for v in args.variants if v != "default"
             for a in args.algos for g in args.graphs for s in args.seeds
         }  # fmt: skip
