@@ -359,15 +359,15 @@ class DDPGFamily:
             loss2 = (target - q2).square().mean(dim=1).sum()
             self._descend(self.critic2, self.critic2_optimizer, loss2)
         self.critic_updates += 1
+        # each [N], what losses.csv logs (DIAGNOSTICS); with a warm-up or a policy delay, the
+        # updates without an actor step report the last one's values
+        critic_step = {"critic_loss": critic_loss.detach(), "q": q.detach().mean(dim=1),
+                       "critic_grad_norm": critic_grad_norm}  # fmt: skip
         if self.critic_updates <= cfg.critic_warmup:  # warm-up: the critics alone learn
-            self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
-            if self.critic2 is not None:
-                self.critic2_target.lerp_(self.critic2.params.detach(), cfg.tau)
-            return {**self._last_actor, "critic_loss": critic_loss.detach(),
-                    "q": q.detach().mean(dim=1), "critic_grad_norm": critic_grad_norm}  # fmt: skip
+            self._move_critic_targets()
+            return {**critic_step, **self._last_actor}
         if (self.critic_updates - 1 - cfg.critic_warmup) % cfg.policy_delay:  # TD3: they wait
-            return {**self._last_actor, "critic_loss": critic_loss.detach(),
-                    "q": q.detach().mean(dim=1), "critic_grad_norm": critic_grad_norm}  # fmt: skip
+            return {**critic_step, **self._last_actor}
 
         # line 16: actor i ascends Q_i at a_i = μ_i(o_i), the other viewed agents' actions
         # from the buffer (or their current policies, detached); the 1e-3·pre² term keeps tanh
@@ -383,17 +383,14 @@ class DDPGFamily:
 
         # θ' ← (1 − τ)·θ' + τ·θ, every agent at once
         self.actor_target.lerp_(self.actor.params.detach(), cfg.tau)
-        self.critic_target.lerp_(self.critic.params.detach(), cfg.tau)
-        if self.critic2 is not None:
-            self.critic2_target.lerp_(self.critic2.params.detach(), cfg.tau)
-        # with a policy delay, the updates between report the last actor step's values
+        self._move_critic_targets()
         self._last_actor = {"actor_loss": actor_loss.detach(), "actor_grad_norm": actor_grad_norm}
-        return {  # each [N], what losses.csv logs (DIAGNOSTICS)
-            "critic_loss": critic_loss.detach(),
-            "q": q.detach().mean(dim=1),
-            "critic_grad_norm": critic_grad_norm,
-            **self._last_actor,
-        }
+        return {**critic_step, **self._last_actor}
+
+    def _move_critic_targets(self) -> None:
+        self.critic_target.lerp_(self.critic.params.detach(), self.config.tau)
+        if self.critic2 is not None:
+            self.critic2_target.lerp_(self.critic2.params.detach(), self.config.tau)
 
     @torch.no_grad()
     def target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
