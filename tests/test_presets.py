@@ -16,7 +16,8 @@ from mad3pg.training.config import config_from_options
 from tests.test_reproduce import _fake_run
 
 # restated from the README's "Beyond the paper: --preset tuned" (not read from the code)
-DOCUMENTED = {"lr_actor": 1e-3, "lr_critic": 1e-3, "critic_layer_norm": True}
+DOCUMENTED = {"lr_actor": 1e-3, "lr_critic": 1e-3, "critic_layer_norm": True,
+              "learning_starts": 6400, "random_start": True, "critic_warmup": 750}  # fmt: skip
 
 
 def _printed_config(capsys, *flags) -> dict:

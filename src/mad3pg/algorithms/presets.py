@@ -3,9 +3,10 @@ and ``mad3pg reproduce --preset NAME``. Pure data (no torch), so the report can 
 run from its ``config.json`` alone.
 
 ``tuned``: the DDPG family's settings chosen by the study in ``experiments/ddpg_tuned.py``
-(every variant tried, with its seeds: ``results/ddpg_tuned.md``): Adam lr 1e-3 for actors and
-critics and layer norm in the critics (variant ``lr1e-3_ln``), the best mean of the seven
-variants tried on paper-n3. The faithful default is left alone.
+(every variant tried, with its seeds: ``results/ddpg_tuned.md``), variant ``lr1e-3_ln_rs_w750``:
+Adam lr 1e-3 for actors and critics, layer norm in the critics, and a start that keeps the
+untrained actors out of the loop (learning from transition 6,400, uniformly random actions
+through 750 critic-only updates). The faithful default is left alone.
 """
 
 from __future__ import annotations
@@ -14,7 +15,17 @@ DDPG_FAMILY = ("mad3pg", "maddpg", "ddpg")
 
 LEARNER_PRESETS: dict[str, tuple[tuple[str, ...], dict]] = {
     # name -> (the algorithms it applies to, learner options)
-    "tuned": (DDPG_FAMILY, {"lr_actor": 1e-3, "lr_critic": 1e-3, "critic_layer_norm": True}),
+    "tuned": (
+        DDPG_FAMILY,
+        {
+            "lr_actor": 1e-3,
+            "lr_critic": 1e-3,
+            "critic_layer_norm": True,
+            "learning_starts": 6_400,
+            "random_start": True,
+            "critic_warmup": 750,
+        },
+    ),
 }
 
 
