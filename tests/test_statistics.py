@@ -3,6 +3,7 @@ an independent resampling loop, the probability of improvement against a pair co
 performance profile, and their section of the report on made-up run folders."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,3 +124,10 @@ def test_marl_eval_blocks_pass_its_data_check_and_an_unbalanced_one_fails(tmp_pa
     kept, left_out = balanced_marl_eval(marl_eval_json(read_runs(tmp_path)))
     assert "mad3pg_tracking_table4: paper-n5-a2__private (not every algorithm yet)" in left_out
     assert sorted(kept["mad3pg_tracking_table4"]) == ["paper-n5-a1__private"]
+
+
+def test_the_committed_marl_eval_file_passes_the_data_check():
+    committed = Path(__file__).parents[1] / "results" / "reproduction" / "marl_eval.json"
+    data = json.loads(committed.read_text())
+    assert {"mad3pg_tracking_table3", "mad3pg_tracking_table4"} <= set(data)
+    assert marl_eval_problems(data) == []

@@ -207,7 +207,7 @@ def marl_eval_json(runs: list[Run]) -> dict:
 def balanced_marl_eval(data: dict) -> tuple[dict, list[str]]:
     """What of a partial grid marl-eval's data check accepts: per block, the tasks that have
     every algorithm of the block, and in them the seeds that every algorithm has. Returns
-    that, and what was left out (``block: task algorithm run_k`` or ``block: task``)."""
+    that, and what was left out (``block: task algorithm run_k, ...`` or ``block: task``)."""
     kept, left_out = {}, []
     for env, tasks in data.items():
         algorithms = set().union(*(set(algos) for algos in tasks.values()))
@@ -222,10 +222,10 @@ def balanced_marl_eval(data: dict) -> tuple[dict, list[str]]:
             for t, algos in complete.items()
         }
         left_out += [
-            f"{env}: {t} {a} {k}"
+            f"{env}: {t} {a} {', '.join(sorted(set(r) - common))}"
             for t, algos in complete.items()
             for a, r in algos.items()
-            for k in sorted(set(r) - common)
+            if set(r) - common
         ]
     return kept, left_out
 
