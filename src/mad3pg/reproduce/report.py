@@ -365,7 +365,7 @@ def _write_report(out: Path) -> Path:
     if left_out:
         lines += [
             "Left out of `marl_eval.json`, whose data check wants the same runs of every "
-            "algorithm on every task of a block (the grid is not complete yet):",
+            "algorithm on every task of a block:",
             "",
         ]
         lines += [f"- {entry}" for entry in left_out] + [""]
