@@ -117,3 +117,17 @@ def test_a_checkpoint_of_another_layout_is_refused_by_name():
     old.add(batch(0, 3))
     with pytest.raises(ValueError, match="obs has entries of shape \\(2, 3\\).*\\(3, 4\\)"):
         ReplayBuffer(5, num_agents=2, obs_shape=(3, 4)).load_state_dict(old.state_dict())
+
+
+REPLAYS = [{"algo": "mad3pg"}, {"algo": "mad3pg", "n_step": 3}, {"algo": "dqn"},
+           {"algo": "mad3pg", "link_failure": 0.2}]  # fmt: skip
+
+
+@pytest.mark.parametrize("options", REPLAYS)
+def test_the_memory_estimate_counts_the_replay_the_trainer_allocates(tmp_path, options):
+    from mad3pg.training.config import config_from_options
+    from mad3pg.training.loop import _Trainer, memory_estimate
+
+    config = config_from_options({**options, "buffer_size": 1000, "batch_size": 64, "num_envs": 2})
+    trainer = _Trainer(config, tmp_path)
+    assert memory_estimate(config)["replay"] == 1000 * trainer.buffer.bytes_per_transition
