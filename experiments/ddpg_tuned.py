@@ -116,10 +116,10 @@ def report(variants: list[str], algos: list[str], graphs: list[str]) -> str:
              "seeds. Curve: the worst binned training-curve reward after episode 1,000, "
              "against a uniform random policy's mean reward (the bar it must stay above).",
              ""]  # fmt: skip
+    screened = sorted({int(p.name.split("__")[1][:-2]) for p in SCREENS.glob("*ep__*")})
     for graph in graphs:
         bar = random_reward(graph)
         lines += [f"## {graph} (random policy: {bar:.4f})", ""]
-        screened = sorted({int(p.name.split("__")[1][:-2]) for p in SCREENS.glob("*ep__*")})
         for episodes in [EPISODES, *screened]:
             rows = [_row(v, a, graph, episodes, bar) for a in algos for v in variants]
             if not any(rows):

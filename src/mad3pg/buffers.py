@@ -61,8 +61,8 @@ class ReplayBuffer:
         self.device = torch.device(device)
         self.decode = decode
         self.bytes_per_transition = self.transition_bytes(
-            num_agents, obs_shape, action_shape, action_dtype, link_shape
-        ) + (4 if discounts else 0)
+            num_agents, obs_shape, action_shape, action_dtype, link_shape, discounts
+        )
         _check_fits(capacity, self.bytes_per_transition, self.device)
 
         def storage(*shape: int, dtype=torch.float32) -> torch.Tensor:
@@ -92,14 +92,15 @@ class ReplayBuffer:
         action_shape: tuple[int, ...],
         action_dtype: torch.dtype,
         link_shape: tuple[int, int] | None = None,
+        discounts: bool = False,
     ) -> int:
         """Bytes one stored transition takes: obs and next obs, actions, rewards, two flags,
-        and the two link states when links vary."""
+        the two link states when links vary, and γ^m with n-step returns."""
         action_bytes = torch.empty(0, dtype=action_dtype).element_size()
         link_bytes = 0 if link_shape is None else 2 * math.prod(link_shape)
         return (
             4 * 2 * math.prod(obs_shape) + action_bytes * num_agents * math.prod(action_shape)
-            + 4 * num_agents + 2 + link_bytes
+            + 4 * num_agents + 2 + link_bytes + (4 if discounts else 0)
         )  # fmt: skip
 
     def add(self, batch: Transitions) -> None:

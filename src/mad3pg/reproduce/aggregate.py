@@ -14,7 +14,7 @@ from scipy import stats
 
 from mad3pg.algorithms.presets import preset_of
 from mad3pg.files import read_json_lines, read_table
-from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK
+from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK, method_name
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ def read_run(path: Path) -> Run | None:
     return Run(
         path=path,
         algo=config["algo"],
-        method=config["algo"] if preset is None else f"{config['algo']}-{preset}",
+        method=method_name(config["algo"], preset),
         graph=config["topology"]["name"],
         reward=config["env"]["reward"],
         seed=config["seed"],

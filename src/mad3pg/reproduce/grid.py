@@ -45,6 +45,11 @@ PAPER_TABLE4 = {  # method -> (E(r), D(r)), N = 5 (the paper gives one pair per 
 TRAJECTORY_FRACTIONS = (1 / 25, 5 / 25, 10 / 25, 15 / 25, 20 / 25, 1.0)
 
 
+def method_name(algo: str, preset: str | None) -> str:
+    """A run's table row: the algorithm, or ``ALGO-PRESET`` with a learner preset."""
+    return algo if preset is None else f"{algo}-{preset}"
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """One run of the grid; ``name`` is its folder under ``DIR/runs``. ``preset``: a named
@@ -58,8 +63,7 @@ class RunSpec:
 
     @property
     def method(self) -> str:
-        """The table row: the algorithm, or ``ALGO-PRESET``."""
-        return self.algo if self.preset is None else f"{self.algo}-{self.preset}"
+        return method_name(self.algo, self.preset)
 
     @property
     def name(self) -> str:

@@ -282,11 +282,11 @@ def memory_estimate(config: TrainConfig) -> dict[str, int]:
     if config.algorithm.training == registry.OFF_POLICY:
         action_dtype = torch.long if probe.discrete else torch.float32
         obs_shape, link_shape = replay_layout(probe)
+        discounts = getattr(learner, "n_step", 1) > 1
         per_transition = ReplayBuffer.transition_bytes(
-            n, obs_shape, probe.action_shape[2:], action_dtype, link_shape
+            n, obs_shape, probe.action_shape[2:], action_dtype, link_shape, discounts
         )
-        discount = 4 if getattr(learner, "n_step", 1) > 1 else 0  # γ^m of n-step transitions
-        parts["replay"] = learner.buffer_size * (per_transition + discount)
+        parts["replay"] = learner.buffer_size * per_transition
         # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
         # for the backward pass of the current and the target networks (a few copies)
         view = agents.critic_index.shape[1] if hasattr(agents, "critic_index") else 1
