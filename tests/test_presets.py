@@ -77,12 +77,21 @@ def test_the_report_gives_tuned_runs_rows_and_a_marl_eval_block_of_their_own(tmp
         _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, faithful, 1e-5, 100)
         _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, tuned, 1e-5, 90,
                   learner=DOCUMENTED, name="mad3pg-tuned")  # fmt: skip
+    for seed, tuned in enumerate([-0.005, -0.003]):
+        _fake_run(tmp_path, "maddpg", "paper-n3", "private", seed, tuned, 1e-5, 90,
+                  learner=DOCUMENTED, name="maddpg-tuned")  # fmt: skip
     runs = read_runs(tmp_path)
-    assert sorted(r.method for r in runs) == ["mad3pg", "mad3pg", "mad3pg-tuned", "mad3pg-tuned"]
+    assert sorted(r.method for r in runs) == ["mad3pg"] * 2 + ["mad3pg-tuned"] * 2 + [
+        "maddpg-tuned"] * 2  # fmt: skip
     text = write_report(tmp_path).read_text()
     assert "| MAD3PG | -0.0200 ± 0.1271 |" in text  # t(0.975, 1)·0.01
     assert "| MAD3PG (tuned) | -0.0050 ± 0.0127 |" in text
-    assert "### DDPG family, faithful and tuned" in text
+    panel = text.split("### DDPG family, faithful and tuned")[1].split("##")[0].splitlines()
+    assert "| P(MAD3PG > method) | P(MAD3PG (tuned) > method) |" in panel[2]
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[-2:] for line in panel[4:] if line}
+    # tuned MAD3PG {-0.004, -0.006} against tuned MADDPG {-0.005, -0.003}: 1 of 4 pairs won
+    assert rows["MADDPG (tuned)"] == ["0.00", "0.25 |"]
+    assert rows["MAD3PG (tuned)"] == ["0.00", "– |"] and rows["MAD3PG"] == ["–", "1.00 |"]
     blocks = marl_eval_json(runs)
     assert set(blocks) == {"mad3pg_tracking_table3", "mad3pg_tracking_tuned_table3"}
     assert marl_eval_problems(blocks) == []

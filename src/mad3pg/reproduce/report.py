@@ -249,30 +249,32 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
         "Beside the t-intervals: the interquartile mean (IQM) of all a method's runs in a "
         "table (its tasks pooled), its 95% interval from 2000 stratified bootstrap resamples "
         "(runs resampled within each task, seed 0), and the probability that a MAD3PG run "
-        "scores above a run of the method (per task, ties a half; averaged over tasks). The "
+        "(faithful, and tuned where tuned runs are) scores above a run of the method (per "
+        "task, ties a half; averaged over the tasks both have). The "
         "consensus law is deterministic: one run per task. Performance profiles: "
         f"`figures/{FIGURES['profiles']}`.",
         "",
     ]
     for title, scores in panels.items():
+        references = [m for m in ("mad3pg", "mad3pg-tuned") if m in scores]
         lines += [
             f"### {title}",
             "",
-            "| method | runs | IQM | 95% interval | P(MAD3PG > method) |",
-            "| --- | --- | --- | --- | --- |",
+            "| method | runs | IQM | 95% interval |"
+            + "".join(f" P({LABELS[ref]} > method) |" for ref in references),
+            "| --- | --- | --- | --- |" + " --- |" * len(references),
         ]
         for method in [m for m in LABELS if m in scores]:
             iqm, low, high = iqm_interval(scores[method])
             runs = sum(len(v) for v in scores[method].values())
-            improvement = (
-                f"{probability_of_improvement(scores['mad3pg'], scores[method]):.2f}"
-                if "mad3pg" in scores and method != "mad3pg"
+            improvements = [
+                f"{probability_of_improvement(scores[ref], scores[method]):.2f}"
+                if ref != method
                 else "–"
-            )
-            lines.append(
-                f"| {LABELS[method]} | {runs} | {iqm:.4f} | [{low:.4f}, {high:.4f}] | "
-                f"{improvement} |"
-            )
+                for ref in references
+            ]
+            cells = [LABELS[method], str(runs), f"{iqm:.4f}", f"[{low:.4f}, {high:.4f}]"]
+            lines.append("| " + " | ".join(cells + improvements) + " |")
         lines.append("")
     return lines
 
