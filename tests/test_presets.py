@@ -10,7 +10,7 @@ from mad3pg.algorithms.presets import preset_of
 from mad3pg.cli import main
 from mad3pg.reproduce.aggregate import marl_eval_json, marl_eval_problems, read_runs
 from mad3pg.reproduce.grid import PRESETS, grid
-from mad3pg.reproduce.report import write_report
+from mad3pg.reproduce.report import TUNED_PANEL, write_report
 from mad3pg.reproduce.runner import run_config
 from mad3pg.training.config import config_from_options
 from tests.test_reproduce import _fake_run
@@ -86,7 +86,7 @@ def test_the_report_gives_tuned_runs_rows_and_a_marl_eval_block_of_their_own(tmp
     text = write_report(tmp_path).read_text()
     assert "| MAD3PG | -0.0200 ± 0.1271 |" in text  # t(0.975, 1)·0.01
     assert "| MAD3PG (tuned) | -0.0050 ± 0.0127 |" in text
-    panel = text.split("### DDPG family, faithful and tuned")[1].split("##")[0].splitlines()
+    panel = text.split(f"### {TUNED_PANEL}")[1].split("##")[0].splitlines()
     assert "| P(MAD3PG > method) | P(MAD3PG (tuned) > method) |" in panel[2]
     rows = {line.split(" | ")[0][2:]: line.split(" | ")[-2:] for line in panel[4:] if line}
     # tuned MAD3PG {-0.004, -0.006} against tuned MADDPG {-0.005, -0.003}: 1 of 4 pairs won

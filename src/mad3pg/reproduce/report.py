@@ -220,10 +220,13 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
     return written
 
 
+TUNED_PANEL = "Tuned DDPG family beside the faithful methods (the tasks with tuned runs)"
+
+
 def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
     """Table title -> method -> task -> scores, for the robust statistics and profiles: the
-    faithful methods per table, and the DDPG family faithful against tuned on the tasks the
-    tuned runs cover."""
+    faithful methods per table, and the tuned DDPG family beside every faithful method on the
+    tasks the tuned runs cover."""
     tuned = [r for r in runs if r.method.endswith("-tuned")]
     runs = [r for r in runs if r.method in ROWS]
     panels = {}
@@ -234,11 +237,9 @@ def statistics_panels(runs: list[Run], rewards, graphs) -> dict[str, dict]:
         cells = {g: {"graph": g, "reward": "private"} for g in graphs}
         panels["Table 4 (N = 5, A1-A4)"] = method_scores(runs, cells)
     if tuned:
-        algos = {t.algo for t in tuned}
-        family = [r for r in runs if r.algo in algos]
         tasks = sorted({(r.graph, r.reward) for r in tuned})
         cells = {f"{g} {r}": {"graph": g, "reward": r} for g, r in tasks}
-        panels["DDPG family, faithful and tuned"] = method_scores(family + tuned, cells)
+        panels[TUNED_PANEL] = method_scores(runs + tuned, cells)
     return {title: scores for title, scores in panels.items() if scores}
 
 
