@@ -50,7 +50,9 @@ def _figure(width: float, height: float) -> Figure:
 
 
 def _save(figure: Figure, path: Path) -> Path:
-    figure.tight_layout()
+    # tight_layout leaves no room for a suptitle: it would overlap the top row's titles
+    top = 1 - 0.4 / figure.get_figheight() if figure.get_suptitle() else 1
+    figure.tight_layout(rect=(0, 0, 1, top))
     atomic_write_with(path, lambda file: figure.savefig(file, format=path.suffix[1:]))
     return path
 
