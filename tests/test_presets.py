@@ -110,3 +110,13 @@ def test_reproduce_with_the_tuned_preset_trains_tuned_runs_and_reports_them(tmp_
     assert {k: learner[k] for k in DOCUMENTED} == DOCUMENTED
     report = (out / "report.md").read_text()
     assert "| MAD3PG (tuned) |" in report and "| DDPG (tuned) |" in report
+
+
+def test_a_tuned_method_with_no_task_in_common_gets_no_probability(tmp_path):
+    _fake_run(tmp_path, "mad3pg", "paper-n3", "private", 0, -0.004, 1e-5, 90,
+              learner=DOCUMENTED, name="mad3pg-tuned")  # fmt: skip
+    _fake_run(tmp_path, "ddpg", "paper-n5-a1", "private", 0, -0.006, 1e-5, 90,
+              learner=DOCUMENTED, name="ddpg-tuned")  # fmt: skip
+    text = write_report(tmp_path).read_text()  # no "share no task" error from a partial grid
+    panel = text.split(f"### {TUNED_PANEL}")[1].split("##")[0]
+    assert "| DDPG (tuned) | 1 | -0.0060 | [-0.0060, -0.0060] | – |" in panel

@@ -270,8 +270,8 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
             runs = sum(len(v) for v in scores[method].values())
             improvements = [
                 f"{probability_of_improvement(scores[ref], scores[method]):.2f}"
-                if ref != method
-                else "–"
+                if ref != method and set(scores[ref]) & set(scores[method])
+                else "–"  # itself, or no task in common (a partial grid)
                 for ref in references
             ]
             cells = [LABELS[method], str(runs), f"{iqm:.4f}", f"[{low:.4f}, {high:.4f}]"]
