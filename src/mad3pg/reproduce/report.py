@@ -45,8 +45,11 @@ from mad3pg.reproduce.grid import (
     TABLE3_GRAPH,
     TABLE4_GRAPHS,
     YARDSTICK,
+    method_name,
 )
 from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement
+
+MAD3PG_ROWS = ("mad3pg", method_name("mad3pg", "tuned"))  # Fig. 7's, and P(row > method)
 
 ROWS = (*METHODS, YARDSTICK)  # the faithful rows; a learner preset's follow when it has runs
 
@@ -212,7 +215,7 @@ def write_figures(out: Path, runs: list[Run], t3: dict, rewards, graphs) -> list
     n5 = [  # the faithful MAD3PG and, beside it, the tuned one
         min(c, key=lambda r: r.seed)
         for g in graphs
-        for method in ("mad3pg", "mad3pg-tuned")
+        for method in MAD3PG_ROWS
         if (c := [r for r in runs if r.method == method and r.graph == g])
     ]
     if n5 and fig7_trajectories(n5, figures / FIGURES["fig7"]):
@@ -257,7 +260,7 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
         "",
     ]
     for title, scores in panels.items():
-        references = [m for m in ("mad3pg", "mad3pg-tuned") if m in scores]
+        references = [m for m in MAD3PG_ROWS if m in scores]
         lines += [
             f"### {title}",
             "",
