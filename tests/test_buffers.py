@@ -125,9 +125,12 @@ REPLAYS = [{"algo": "mad3pg"}, {"algo": "mad3pg", "n_step": 3}, {"algo": "dqn"},
 
 @pytest.mark.parametrize("options", REPLAYS)
 def test_the_memory_estimate_counts_the_replay_the_trainer_allocates(tmp_path, options):
+    from mad3pg.training import build_learner
     from mad3pg.training.config import config_from_options
-    from mad3pg.training.loop import _Trainer, memory_estimate
+    from mad3pg.training.loop import memory_estimate
+    from mad3pg.training.schedule import make_schedule
 
     config = config_from_options({**options, "buffer_size": 1000, "batch_size": 64, "num_envs": 2})
-    trainer = _Trainer(config, tmp_path)
-    assert memory_estimate(config)["replay"] == 1000 * trainer.buffer.bytes_per_transition
+    env = config.task.make_env(config.num_envs)
+    schedule = make_schedule(config, env, build_learner(config), torch.Generator())
+    assert memory_estimate(config)["replay"] == 1000 * schedule.buffer.bytes_per_transition

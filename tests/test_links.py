@@ -4,7 +4,6 @@ trajectories."""
 
 import json
 import math
-import time
 import warnings
 
 import pytest
@@ -280,14 +279,22 @@ def test_maddpg_and_ddpg_critics_read_as_before_under_varying_links():
 
 
 def test_the_replay_keeps_the_link_state_of_each_transition(tmp_path):
-    from mad3pg.training.loop import _Trainer
+    from mad3pg.buffers import Transitions
+    from mad3pg.training import build_learner
+    from mad3pg.training.schedule import make_schedule
 
     config = config_from_options({"algo": "mad3pg", "episodes": 4, "num_envs": 4,
                                   "link_failure": 0.5, "learning_starts": 10_000})  # fmt: skip
-    trainer = _Trainer(config, tmp_path / "run")
-    trainer.started = time.perf_counter()
-    trainer._train_round(0)
-    buffer = trainer.buffer
+    env, learner = config.task.make_env(4), build_learner(config)
+    schedule = make_schedule(config, env, learner, torch.Generator())
+    obs = env.reset(seed=0)
+    schedule.start(obs)
+    for _ in range(env.episode_length):  # collect one episode per copy, as the loop does
+        actions = learner.act(obs, 0.1, torch.Generator())
+        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        schedule.collect(Transitions(obs, actions, rewards, next_obs, terminated, truncated), info)
+        obs = next_obs
+    buffer = schedule.buffer
     assert buffer.storage.links.shape == (buffer.capacity, 3, 1)
     stored = buffer.storage.links[: buffer.size]
     assert 0.3 < stored.float().mean().item() < 0.7  # p = 0.5 of them down

@@ -112,7 +112,8 @@ def test_agents_learn_independently():
     other.actions[..., 2, :] *= -1
     other.rewards[..., 2] += 3.0
     a, b = _ppo(), _ppo()
-    assert a.learn(data, torch.Generator().manual_seed(5))["updates"] == 2 * 2
+    a.learn(data, torch.Generator().manual_seed(5))
+    assert a.updates == 2 * 2  # epochs × minibatches gradient steps, counted by the learner
     b.learn(other, torch.Generator().manual_seed(5))
     for name in ("actor", "critic"):
         pa, pb = getattr(a, name).params.detach(), getattr(b, name).params.detach()

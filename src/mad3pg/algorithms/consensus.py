@@ -19,9 +19,11 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
+from mad3pg.algorithms.learner import LearnerSpec
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_non_negative
@@ -53,11 +55,25 @@ def consensus_action(
 
 
 class Consensus:
-    """The controller behind the learner interface: it acts and never learns."""
+    """The controller behind the learner contract: it acts and never learns."""
+
+    DIAGNOSTICS: ClassVar[tuple[str, ...]] = ()
+    updates = 0
 
     def __init__(self, config: ConsensusConfig | None = None, slot_width: int = 4) -> None:
         self.config = config or ConsensusConfig()
         self.slot_width = slot_width
+
+    @classmethod
+    def from_spec(
+        cls,
+        spec: LearnerSpec,
+        config: ConsensusConfig,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> Consensus:
+        return cls(config, slot_width=spec.slot_width)
 
     def exploration(self, progress: float) -> float:
         return 0.0

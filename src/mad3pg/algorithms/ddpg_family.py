@@ -23,6 +23,8 @@ from typing import ClassVar
 
 import torch
 
+from mad3pg.algorithms.critic_views import critic_view, get_critic_view
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, ReplaySchedule
 from mad3pg.buffers import Transitions
 from mad3pg.networks import (
     CLIP_SCOPES,
@@ -45,7 +47,6 @@ from mad3pg.options import (
 )
 from mad3pg.topology import Topology
 
-CRITIC_VIEWS = ("neighbours", "all", "self")
 OTHER_ACTIONS = ("buffer", "current")
 ACTION_SIZE = 2
 
@@ -131,17 +132,10 @@ class DDPGConfig:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
 
-
-def critic_view(topology: Topology, view: str) -> torch.Tensor:
-    """``view[i, j]``: critic i sees agent j's observation and action.  # [N, N] bool"""
-    n = topology.num_agents
-    if view == "neighbours":  # MAD3PG: {i} ∪ N_i, N_i = {j : α_ij > 0}
-        return (topology.adjacency() > 0) | torch.eye(n, dtype=torch.bool)
-    if view == "all":  # MADDPG
-        return torch.ones(n, n, dtype=torch.bool)
-    if view == "self":  # DDPG
-        return torch.eye(n, dtype=torch.bool)
-    raise ValueError(f"critic view must be one of {', '.join(CRITIC_VIEWS)}, got {view!r}")
+    @property
+    def replay(self) -> ReplaySchedule:
+        return ReplaySchedule(self.buffer_size, self.batch_size, self.update_every,
+                              self.learning_starts, self.gamma, self.n_step)  # fmt: skip
 
 
 def critic_slots(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -249,7 +243,7 @@ class DDPGFamily:
         self.view = critic_view(topology, view)  # [N, N]
         # links that vary: MAD3PG's critic i reads the agents it could hear, each only in the
         # transitions where the link was up; MADDPG (all) and DDPG (self) read as before
-        masks_links = link_slots is not None and view == "neighbours"
+        masks_links = link_slots is not None and get_critic_view(view).reads_links
         if masks_links:
             self.view = linked_view(link_slots, topology.num_agents)
         hidden = self.config.hidden
@@ -303,6 +297,31 @@ class DDPGFamily:
         self.critic_index = self.critic_index.to(self.device)
         self.obs_dim = obs_dim
 
+    @classmethod
+    def from_spec(
+        cls,
+        spec: LearnerSpec,
+        config: DDPGConfig,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> DDPGFamily:
+        if spec.critic_view is None:
+            raise ValueError("the DDPG family needs a critic view")
+        return cls(spec.topology, list(spec.obs_sizes), spec.obs_dim, spec.critic_view, config,
+                   device=device, generator=generator, link_slots=spec.link_slots)  # fmt: skip
+
+    @property
+    def updates(self) -> int:
+        return self.critic_updates
+
+    def minibatch_bytes(self, batch_size: int) -> int:
+        """A minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations,
+        kept for the backward pass of the current and the target networks (a few copies)."""
+        n, view = self.critic_index.shape
+        width = view * (self.obs_dim + ACTION_SIZE) + 2 * self.config.hidden
+        return 4 * 4 * batch_size * n * width
+
     def exploration(self, progress: float) -> float:
         """σ of the exploration noise after ``progress`` (0..1) of the training episodes."""
         cfg = self.config
@@ -342,7 +361,7 @@ class DDPGFamily:
             actions = (actions + exploration * noise).clamp_(-1.0, 1.0)
         return actions
 
-    def update(self, batch: Transitions) -> dict[str, torch.Tensor]:
+    def update(self, batch: Transitions) -> Metrics:
         """One update of every agent: critic, then actor, then targets (Algorithm 1, lines 12-19;
         the targets move after every update, as in the MADDPG code, SPEC §5)."""
         cfg = self.config
@@ -469,8 +488,8 @@ class DDPGFamily:
             state["critic2_optimizer"] = self.critic2_optimizer.state_dict()
         if self.noise_generator is not None:
             state["noise_generator"] = self.noise_generator.get_state()
+        state["critic_updates"] = self.critic_updates  # the contract's ``updates``
         if self.counts_updates:
-            state["critic_updates"] = self.critic_updates
             state["last_actor"] = self._last_actor
         return state
 
@@ -489,7 +508,7 @@ class DDPGFamily:
             self.critic2_optimizer.load_state_dict(state["critic2_optimizer"])
         if self.noise_generator is not None:
             self.noise_generator.set_state(state["noise_generator"])
+        self.critic_updates = state.get("critic_updates", 0)  # absent from older checkpoints
         if self.counts_updates:
-            self.critic_updates = state["critic_updates"]
             if state["last_actor"] is not None:  # None: saved before any update
                 self._last_actor = state["last_actor"]

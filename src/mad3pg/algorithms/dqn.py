@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, ReplaySchedule
 from mad3pg.buffers import Transitions
 from mad3pg.env.tracking import DISCRETE_MOVES
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
@@ -79,6 +80,11 @@ class DQNConfig:
         require_rate(self, ("tau",))
         require_positive_or_none(self, ("learning_starts",))
 
+    @property
+    def replay(self) -> ReplaySchedule:
+        return ReplaySchedule(self.buffer_size, self.batch_size, self.update_every,
+                              self.learning_starts, self.gamma)  # fmt: skip
+
 
 def dqn_target(
     rewards: torch.Tensor,
@@ -112,12 +118,31 @@ class DQN:
     ) -> None:
         self.config = cfg = config or DQNConfig()
         self.device = torch.device(device)
+        self.obs_dim = obs_dim
         self.q = StackedMLP(
             prefix_mask(obs_sizes, obs_dim), NUM_ACTIONS, hidden=cfg.hidden, generator=generator
         ).to(self.device)
         self.q_target = self.q.params.detach().clone()  # [N, P]
         self.optimizer = torch.optim.Adam([self.q.params], lr=cfg.lr)
         self.updates = 0
+
+    @classmethod
+    def from_spec(
+        cls,
+        spec: LearnerSpec,
+        config: DQNConfig,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> DQN:
+        return cls(spec.topology, list(spec.obs_sizes), spec.obs_dim, config, device=device,
+                   generator=generator)  # fmt: skip
+
+    def minibatch_bytes(self, batch_size: int) -> int:
+        """A minibatch through the Q-networks and their targets: inputs and hidden
+        activations, kept for the backward pass (a few copies)."""
+        n = self.q.params.shape[0]
+        return 4 * 4 * batch_size * n * (self.obs_dim + 2 + 2 * self.config.hidden)
 
     def exploration(self, progress: float) -> float:
         """ε after ``progress`` (0..1) of the training episodes: linear, then constant."""
@@ -143,7 +168,7 @@ class DQN:
         random = torch.randint(NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device)
         return torch.where(explore < exploration, random, greedy)
 
-    def update(self, batch: Transitions) -> dict[str, torch.Tensor]:
+    def update(self, batch: Transitions) -> Metrics:
         """One Huber-loss step of every agent's Q-network, then the target update."""
         cfg = self.config
         obs, next_obs = batch.obs.transpose(0, 1), batch.next_obs.transpose(0, 1)  # [N, B, D]

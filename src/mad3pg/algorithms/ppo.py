@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, RolloutSchedule
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
 from mad3pg.options import (
@@ -70,6 +71,10 @@ class PPOConfig:
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))
         require_unit_interval(self, ("gamma", "gae_lambda"))
+
+    @property
+    def rollout(self) -> RolloutSchedule:
+        return RolloutSchedule(self.minibatches)
 
 
 def gae(
@@ -145,6 +150,19 @@ class PPO:
         self.optimizer = torch.optim.Adam(
             [self.actor.params, self.log_std, self.critic.params], lr=cfg.lr, eps=1e-5
         )
+        self.updates = 0  # the loop's checkpoint counts them across a resume
+
+    @classmethod
+    def from_spec(
+        cls,
+        spec: LearnerSpec,
+        config: PPOConfig,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> PPO:
+        return cls(spec.topology, list(spec.obs_sizes), spec.obs_dim, config, device=device,
+                   generator=generator)  # fmt: skip
 
     def exploration(self, progress: float) -> float:
         """PPO explores by sampling its own policy (1), whatever the progress."""
@@ -170,9 +188,10 @@ class PPO:
         flat = obs.reshape(-1, *obs.shape[-2:]).transpose(0, 1)  # [N, B, D]
         return self.critic(flat).squeeze(-1).T.reshape(obs.shape[:-1])
 
-    def learn(self, rollout: Transitions, generator: torch.Generator) -> dict:
-        """PPO on one rollout (fields ``[T, E, ...]``); returns ``updates`` (the gradient steps)
-        and the ``DIAGNOSTICS``, each agent's mean over the steps (``[N]`` each)."""
+    def learn(self, rollout: Transitions, generator: torch.Generator) -> Metrics:
+        """PPO on one rollout (fields ``[T, E, ...]``); returns the ``DIAGNOSTICS``, each
+        agent's mean over the gradient steps (``[N]`` each), and counts the steps in
+        ``updates``."""
         cfg = self.config
         n = self.log_std.shape[0]
         with torch.no_grad():
@@ -199,8 +218,8 @@ class PPO:
             order = torch.randperm(obs.shape[1], generator=generator, device=generator.device)
             for index in order.to(self.device).tensor_split(cfg.minibatches):
                 steps.append(self._step(*(x[:, index] for x in data)))
-        means = {k: torch.stack([step[k] for step in steps]).mean(dim=0) for k in steps[0]}
-        return {"updates": len(steps), **means}
+        self.updates += len(steps)
+        return {k: torch.stack([step[k] for step in steps]).mean(dim=0) for k in steps[0]}
 
     def _step(self, obs, actions, old_log_prob, advantages, returns) -> dict[str, torch.Tensor]:
         """One clipped Adam step on a minibatch of every agent ([N, B, ...]); returns the
@@ -254,6 +273,7 @@ class PPO:
             "log_std": self.log_std.detach().clone(),
             "critic": self.critic.params.detach().clone(),
             "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -261,3 +281,4 @@ class PPO:
         with torch.no_grad():
             self.critic.params.copy_(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state.get("updates", 0)  # absent from older checkpoints

@@ -11,12 +11,12 @@ through 750 critic-only updates). The faithful default is left alone.
 
 from __future__ import annotations
 
-DDPG_FAMILY = ("mad3pg", "maddpg", "ddpg")
+from mad3pg.algorithms.catalogue import DDPG, METHODS, family
 
-LEARNER_PRESETS: dict[str, tuple[tuple[str, ...], dict]] = {
-    # name -> (the algorithms it applies to, learner options)
+LEARNER_PRESETS: dict[str, tuple[str, dict]] = {
+    # name -> (the family of methods it applies to, learner options)
     "tuned": (
-        DDPG_FAMILY,
+        DDPG,
         {
             "lr_actor": 1e-3,
             "lr_critic": 1e-3,
@@ -30,24 +30,28 @@ LEARNER_PRESETS: dict[str, tuple[tuple[str, ...], dict]] = {
 
 
 def describe(name: str) -> str:
-    algos, options = LEARNER_PRESETS[name]
+    applies_to, options = LEARNER_PRESETS[name]
     values = ", ".join(f"{key} {value}" for key, value in options.items())
-    return f"{'/'.join(algos)}: {values}"
+    return f"{'/'.join(family(applies_to))}: {values}"
+
+
+def _covers(applies_to: str, algo: str) -> bool:
+    return algo in METHODS and METHODS[algo].family == applies_to
 
 
 def preset_options(name: str, algo: str) -> dict:
     """The learner options of preset ``name``; refused for an algorithm it does not cover."""
     if name not in LEARNER_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(LEARNER_PRESETS)}")
-    algos, options = LEARNER_PRESETS[name]
-    if algo not in algos:
-        raise ValueError(f"preset {name!r} applies to {', '.join(algos)}, not {algo}")
+    applies_to, options = LEARNER_PRESETS[name]
+    if not _covers(applies_to, algo):
+        raise ValueError(f"preset {name!r} applies to {', '.join(family(applies_to))}, not {algo}")
     return dict(options)
 
 
 def preset_of(algo: str, learner: dict) -> str | None:
     """The preset whose every option ``learner`` (a config.json's) holds, if any."""
-    for name, (algos, options) in LEARNER_PRESETS.items():
-        if algo in algos and all(learner.get(k) == v for k, v in options.items()):
+    for name, (applies_to, options) in LEARNER_PRESETS.items():
+        if _covers(applies_to, algo) and all(learner.get(k) == v for k, v in options.items()):
             return name
     return None

@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from mad3pg.algorithms.catalogue import COLOURS
 from mad3pg.env.render import draw_world
 from mad3pg.files import atomic_write_with, read_table
 from mad3pg.reproduce.aggregate import Run, folder_learning_curve, learning_curve, select
@@ -29,17 +30,7 @@ FIGURES = {
     "fig7": "fig7_trajectories_n5.png",
     "profiles": "performance_profiles.png",
 }
-METHOD_COLOURS = {
-    "mad3pg": "tab:red",
-    "maddpg": "tab:blue",
-    "ddpg": "tab:green",
-    "ppo": "tab:purple",
-    "dqn": "tab:orange",
-    "consensus": "black",
-    "mad3pg-tuned": "darkred",  # the learner preset tuned: dashed lines in Fig. 5
-    "maddpg-tuned": "navy",
-    "ddpg-tuned": "darkgreen",
-}
+METHOD_COLOURS = COLOURS  # the catalogue's, live
 REWARD_MARKERS = {"shared": "s", "private": "o"}
 
 

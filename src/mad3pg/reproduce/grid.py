@@ -8,19 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mad3pg.algorithms.presets import DDPG_FAMILY
+from mad3pg.algorithms.catalogue import DDPG, LABELS, family
+from mad3pg.algorithms.catalogue import preset_method as method_name
 
 METHODS = ("mad3pg", "maddpg", "ddpg", "ppo", "dqn")  # the paper's five, in its order
 YARDSTICK = "consensus"  # the control-law row every table gets (ours)
-LABELS = {
-    "mad3pg": "MAD3PG",
-    "maddpg": "MADDPG",
-    "ddpg": "DDPG",
-    "ppo": "PPO",
-    "dqn": "DQN",
-    "consensus": "consensus law",
-}
-LABELS |= {f"{algo}-tuned": f"{LABELS[algo]} (tuned)" for algo in DDPG_FAMILY}  # --preset tuned
+__all__ = ["LABELS", "method_name"]  # the catalogue's; LABELS is live (later methods too)
 REWARDS = {"shared": "Dec-POMDP", "private": "POSG"}  # Table 3's two columns
 TABLE3_GRAPH = "paper-n3"
 TABLE4_GRAPHS = ("paper-n5-a1", "paper-n5-a2", "paper-n5-a3", "paper-n5-a4")
@@ -43,11 +36,6 @@ PAPER_TABLE4 = {  # method -> (E(r), D(r)), N = 5 (the paper gives one pair per 
 }
 # Fig. 6: the MAD3PG policy after these fractions of training (1k, 5k, ..., 25k of 25k)
 TRAJECTORY_FRACTIONS = (1 / 25, 5 / 25, 10 / 25, 15 / 25, 20 / 25, 1.0)
-
-
-def method_name(algo: str, preset: str | None) -> str:
-    """A run's table row: the algorithm, or ``ALGO-PRESET`` with a learner preset."""
-    return algo if preset is None else f"{algo}-{preset}"
 
 
 @dataclass(frozen=True)
@@ -115,8 +103,8 @@ PRESETS = {
         graphs=TABLE4_GRAPHS,
         seeds=5,
         episodes=25_000,
-        table4_methods=DDPG_FAMILY,
-        table3_methods=DDPG_FAMILY,
+        table4_methods=family(DDPG),
+        table3_methods=family(DDPG),
         learner_preset="tuned",
     ),
 }

@@ -26,9 +26,6 @@ from mad3pg.training import TrainConfig, load_policy, run
 from mad3pg.training.config import config_from_options, default_num_envs
 from mad3pg.training.loop import flat_options, load_trusted
 
-# rough relative cost per agent of a run, to start the longest runs first
-RUN_COST = {"mad3pg": 2.0, "maddpg": 2.0, "ddpg": 2.0, "ppo": 1.2, "dqn": 1.2, "consensus": 0.1}
-
 
 def machine_description() -> str:
     """CPU model and core count (and the GPU, if torch sees one), for the report."""
@@ -236,7 +233,8 @@ def execute_runs(
         if state == "finished" and not trained_only:
             log(f"skip {run_dir.name} (finished)")
         else:
-            cost = RUN_COST.get(config.algo, 1.0) * config.graph.num_agents * config.episodes
+            # the catalogue's relative cost per agent-episode: the longest runs start first
+            cost = config.algorithm.cost * config.graph.num_agents * config.episodes
             task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
             todo.append((cost, task))
     todo = [task for _, task in sorted(todo, key=lambda item: -item[0])]  # longest first

@@ -10,10 +10,13 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
+from mad3pg.algorithms.catalogue import ON_POLICY
 from mad3pg.algorithms.presets import preset_options
 from mad3pg.algorithms.registry import ALGORITHMS, PAPER_HPARAMS, Algorithm, get_algorithm
+from mad3pg.env.task import Task
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.files import atomic_write_text, json_text
 from mad3pg.options import require_field_types, require_integers
@@ -95,9 +98,9 @@ class TrainConfig:
                 f"{self.algo} acts in the {algorithm.actions} action mode, "
                 f"got actions={self.env.actions!r}"
             )
-        minibatches = getattr(self.learner, "minibatches", None)  # on-policy learners
         rollout = self.num_envs * self.env.episode_length
-        if minibatches is not None and 2 * minibatches > rollout:
+        minibatches = self.learner.rollout.minibatches if algorithm.training == ON_POLICY else 0
+        if 2 * minibatches > rollout:
             raise ValueError(
                 f"option minibatches ({minibatches}) must leave at least 2 transitions per "
                 f"minibatch of a rollout of num_envs × episode_length = {rollout}"
@@ -109,6 +112,11 @@ class TrainConfig:
     def graph(self) -> Topology:
         return self._graph
 
+    @cached_property
+    def task(self) -> Task:
+        """The run's graph and env options: its envs and their layout."""
+        return Task(self.graph, self.env)
+
     @property
     def algorithm(self) -> Algorithm:
         return ALGORITHMS[self.algo]
@@ -116,10 +124,11 @@ class TrainConfig:
     @property
     def learning_starts(self) -> int:
         """Off-policy learners: transitions before the first update (default: batch × episode
-        length, SPEC §5)."""
-        if self.learner.learning_starts is not None:
-            return self.learner.learning_starts
-        return self.learner.batch_size * self.env.episode_length
+        length)."""
+        replay = self.learner.replay
+        if replay.learning_starts is not None:
+            return replay.learning_starts
+        return replay.batch_size * self.env.episode_length
 
     def to_dict(self) -> dict:
         data = dataclasses.asdict(self)

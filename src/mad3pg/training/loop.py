@@ -29,7 +29,7 @@ import json
 import re
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -37,7 +37,14 @@ import torch
 from tqdm import tqdm
 
 from mad3pg.algorithms import registry
-from mad3pg.buffers import NStepReturns, ReplayBuffer, Transitions
+from mad3pg.algorithms.learner import (
+    Learner,
+    LearnerSpec,
+    Metrics,
+    OffPolicyLearner,
+    OnPolicyLearner,
+)
+from mad3pg.buffers import ReplayBuffer, Transitions
 from mad3pg.env.links import COMM_OPTIONS, evaluation_task
 from mad3pg.env.rng import MASK32, as_seed, hash32, mix32, mix32_int
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv, step_memory_bytes
@@ -61,6 +68,7 @@ from mad3pg.files import (
 from mad3pg.memory import available_memory
 from mad3pg.options import check_device
 from mad3pg.training.config import TrainConfig
+from mad3pg.training.schedule import make_schedule
 
 RUN_FILES = (
     "config.json",
@@ -83,7 +91,7 @@ EVALUATION_COLUMNS = (
 
 
 def loss_columns(learner) -> list[str]:
-    return ["episode", "updates", *getattr(learner, "DIAGNOSTICS", ())]
+    return ["episode", "updates", *learner.DIAGNOSTICS]
 
 
 def metric_columns(num_agents: int) -> list[str]:
@@ -152,7 +160,9 @@ def train(
         config = config or TrainConfig()
         run_dir = Path(out) if out is not None else default_run_dir(config)
         _refuse_symlinks(run_dir)
-    check_runnable(config)
+    check_device(config.device)  # before the learner is built on it
+    learner = build_learner(config)
+    check_runnable(config, learner)
     created = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -163,7 +173,7 @@ def train(
         with lock:
             if not resume:
                 _check_fresh(run_dir, overwrite)
-            trainer = _Trainer(config, run_dir, callbacks, eval_gif)  # allocates; no writes
+            trainer = _Trainer(config, run_dir, callbacks, eval_gif, learner)  # no writes
             if not resume:
                 _clear(run_dir)
                 config.save(run_dir / "config.json")
@@ -246,11 +256,11 @@ def flat_options(data: dict, prefix: str = "") -> dict:
     return flat
 
 
-def check_runnable(config: TrainConfig) -> None:
+def check_runnable(config: TrainConfig, learner: Learner | None = None) -> None:
     """What a valid config can still lack on this machine: its device, and the memory of the
-    replay, the env copies and the networks together."""
+    replay, the env copies and the networks together (``learner``: the run's, if built)."""
     check_device(config.device)
-    needed = memory_estimate(config)
+    needed = memory_estimate(config, learner)
     available = available_memory() if config.device == "cpu" else None
     total = sum(needed.values())
     if available is not None and total > available:
@@ -261,39 +271,24 @@ def check_runnable(config: TrainConfig) -> None:
         )
 
 
-def replay_layout(env: TrackingEnv) -> tuple[tuple[int, ...], tuple[int, int] | None]:
-    """What a transition stores: the state ``[N+1, 4]`` and no link state or, when links
-    vary (eq. (8) then depends on more than the physical state), the observations ``[N, D]``
-    and the link state ``[N, K]``."""
-    if env.links is None:
-        return (env.num_agents + 1, 4), None
-    return (env.num_agents, env.obs_dim), tuple(env.links.up.shape[1:])
-
-
-def memory_estimate(config: TrainConfig) -> dict[str, int]:
+def memory_estimate(config: TrainConfig, learner: Learner | None = None) -> dict[str, int]:
     """Bytes the run's largest parts take: replay (or PPO's rollout), one step of the widest
     env batch (training or evaluation), and the networks with their gradients, Adam moments
-    and targets."""
-    graph, env, learner = config.graph, config.env, config.learner
-    n, agents = graph.num_agents, build_learner(config)
+    and targets. ``learner``: the run's, if already built."""
+    graph, env, layout = config.graph, config.env, config.task.layout
+    n, agents = graph.num_agents, learner or build_learner(config)
     copies = max(config.num_envs, config.eval_episodes, config.final_eval_episodes)
     parts = {"env": step_memory_bytes(n, copies, env.contacts)}
-    probe = TrackingEnv(graph, config=env)
-    if config.algorithm.training == registry.OFF_POLICY:
-        action_dtype = torch.long if probe.discrete else torch.float32
-        obs_shape, link_shape = replay_layout(probe)
-        discounts = getattr(learner, "n_step", 1) > 1
+    if isinstance(agents, OffPolicyLearner):
+        replay = config.learner.replay
         per_transition = ReplayBuffer.transition_bytes(
-            n, obs_shape, probe.action_shape[2:], action_dtype, link_shape, discounts
-        )
-        parts["replay"] = learner.buffer_size * per_transition
-        # a minibatch through the critics: inputs [N, B, V·(D+A)] and hidden activations, kept
-        # for the backward pass of the current and the target networks (a few copies)
-        view = agents.critic_index.shape[1] if hasattr(agents, "critic_index") else 1
-        width = view * (probe.obs_dim + 2) + 2 * learner.hidden
-        parts["minibatch"] = 4 * 4 * learner.batch_size * n * width
-    elif config.algorithm.training == registry.ON_POLICY:
-        per_step = 4 * n * (2 * probe.obs_dim + 2 + 4)  # obs, next obs, action, reward, ...
+            n, layout.replay_obs_shape, layout.action_shape, layout.action_dtype,
+            layout.link_shape, replay.n_step > 1,
+        )  # fmt: skip
+        parts["replay"] = replay.buffer_size * per_transition
+        parts["minibatch"] = agents.minibatch_bytes(replay.batch_size)
+    elif isinstance(agents, OnPolicyLearner):
+        per_step = 4 * n * (2 * layout.obs_dim + 2 + 4)  # obs, next obs, action, reward, ...
         parts["rollout"] = config.num_envs * env.episode_length * per_step
     weights = _numel(agents.state_dict())  # networks and their targets
     parts["networks"] = 4 * 4 * weights  # + gradients and two Adam moments
@@ -345,21 +340,17 @@ def _clear(run_dir: Path) -> None:
     shutil.rmtree(run_dir / "policies", ignore_errors=True)
 
 
-def build_learner(config: TrainConfig):
+def build_learner(config: TrainConfig) -> Learner:
     """The run's learner with its initial weights (drawn from ``config.seed``)."""
-    env = TrackingEnv(config.graph, config=config.env)  # for the observation layout
-    layout = registry.ObservationLayout(
-        slot_width=env.slot_width, link_slots=env.links.slots if env.links else None
-    )
+    layout = config.task.layout
+    spec = LearnerSpec(config.graph, layout.obs_sizes, layout.obs_dim, layout.slot_width,
+                       layout.link_slots)  # fmt: skip
     return registry.build(
         config.algo,
-        config.graph,
-        env.obs_sizes,
-        env.obs_dim,
+        spec,
         config.learner,
         device=config.device,
         generator=torch.Generator().manual_seed(config.seed),
-        layout=layout,
     )
 
 
@@ -403,46 +394,23 @@ class Callback(Protocol):
 
 
 class _Trainer:
-    def __init__(self, config: TrainConfig, run_dir: Path, callbacks=(), eval_gif=False) -> None:
+    def __init__(
+        self, config: TrainConfig, run_dir: Path, callbacks=(), eval_gif=False,
+        learner: Learner | None = None,
+    ) -> None:  # fmt: skip
         self.config, self.run_dir, self.callbacks = config, run_dir, tuple(callbacks)
         self.eval_gif = eval_gif
         self.last_losses: dict[str, float] = {}
-        graph, device = config.graph, torch.device(config.device)
-        self.env = TrackingEnv(graph, num_envs=config.num_envs, device=device, config=config.env)
-        self.learner = build_learner(config)
-        self.training = config.algorithm.training
-        self.buffer = None
-        self.n_step = getattr(config.learner, "n_step", 1)
-        if self.training == registry.OFF_POLICY:
-            # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py), unless
-            # links vary: then eq. (8) depends on the link state too and is stored as it was
-            obs_shape, link_shape = replay_layout(self.env)
-            self.buffer = ReplayBuffer(
-                config.learner.buffer_size,
-                self.env.num_agents,
-                obs_shape,
-                self.env.action_shape[2:],
-                torch.long if self.env.discrete else torch.float32,
-                device=device,
-                decode=None if self.env.links else self.env.observe_states,
-                link_shape=link_shape,
-                discounts=self.n_step > 1,
-            )
+        device = torch.device(config.device)
+        self.env = config.task.make_env(config.num_envs, device)
+        self.learner = learner or build_learner(config)
         # exploration noise and replay sampling; its state is checkpointed
         self.generator = torch.Generator(device).manual_seed(exploration_seed(config.seed))
+        self.schedule = make_schedule(config, self.env, self.learner, self.generator)
         self.columns = metric_columns(self.env.num_agents)
         self.loss_columns = loss_columns(self.learner)
         self.episode = self.transitions = self.updates = 0
         self.wall_offset = 0.0  # seconds spent before a resume
-
-    # -- schedule ----------------------------------------------------------------------
-    def updates_due(self) -> int:
-        """Updates owed after ``transitions``: one per ``update_every`` transitions from
-        ``learning_starts`` on, the MADDPG code's schedule, independent of E."""
-        every, start = self.config.learner.update_every, self.config.learning_starts
-        if self.transitions < start:
-            return 0
-        return self.transitions // every - (start - 1) // every
 
     # -- the loop ----------------------------------------------------------------------
     def run(self, resume: bool, progress: bool | None, stop_after: int | None) -> Path:
@@ -506,55 +474,28 @@ class _Trainer:
             if hasattr(callback, event):
                 getattr(callback, event)(data)
 
-    def _replay_view(self, obs: torch.Tensor) -> torch.Tensor:
-        """What the replay keeps of a step: the physical state, or the observations."""
-        return obs if self.env.links else self.env.physical_state()
-
     def _train_round(self, round_index: int) -> tuple[list[list], list | None]:
-        """E episodes in lock-step. Off-policy: updates interleaved as the transition count
-        requires; on-policy: the round's transitions are one rollout, learnt at its end.
+        """E episodes in lock-step, collecting and learning as the run's schedule says.
         Returns the metrics rows and the round's losses row (None without updates)."""
-        env, cfg = self.env, self.config
+        env, cfg, learner, schedule = self.env, self.config, self.learner, self.schedule
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
-        off_policy = self.training == registry.OFF_POLICY
-        stored = self._replay_view if off_policy else None
-        state = stored(obs) if off_policy else None  # [E, N+1, 4] or, with links, [E, N, D]
-        links = env.links.up if env.links else None  # [E, N, K] at obs
+        schedule.start(obs)
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)
-        exploration = self.learner.exploration(self.episode / cfg.episodes)
-        rollout, diagnostics, updates_before = [], Diagnostics(), self.updates
-        returns = NStepReturns(self.n_step, cfg.learner.gamma) if self.n_step > 1 else None
+        exploration = learner.exploration(self.episode / cfg.episodes)
+        diagnostics, updates_before = Diagnostics(), self.updates
         for _ in range(env.episode_length):
-            actions = self.learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
+            actions = learner.act(obs, exploration, self.generator)  # [E, N, A] or [E, N]
             next_obs, rewards, terminated, truncated, info = env.step(actions)
-            if off_policy:
-                next_state = stored(next_obs)
-                next_links = info.get("link_up")
-                step = Transitions(state, actions, rewards, next_state, terminated, truncated,
-                                   links, next_links)  # fmt: skip
-                for transition in returns.push(step) if returns else [step]:
-                    self.buffer.add(transition)
-                state, links = next_state, next_links
-            elif self.training == registry.ON_POLICY:
-                # fresh tensors every step; stacked at the end
-                rollout.append(Transitions(obs, actions, rewards, next_obs, terminated, truncated))
+            schedule.collect(
+                Transitions(obs, actions, rewards, next_obs, terminated, truncated), info
+            )
             reward_sum += info["graph_reward"]  # every link of the graph, up or down
             distance_sum += info["distance"]
             self.transitions += env.num_envs
-            if off_policy:
-                for _ in range(self.updates_due() - self.updates):
-                    batch = self.buffer.sample(cfg.learner.batch_size, self.generator)
-                    diagnostics.add(self.learner.update(batch))
-                    self.updates += 1
+            self._learn(schedule.due(self.transitions, self.updates), diagnostics)
             obs = next_obs
-        for transition in returns.flush() if returns else []:  # the episode's last steps
-            self.buffer.add(transition)
-        if rollout:  # fields [T, E, ...]
-            stacked = Transitions(*(torch.stack(field) for field in list(zip(*rollout))[:6]))
-            learnt = self.learner.learn(stacked, self.generator)
-            self.updates += learnt.pop("updates")
-            diagnostics.add(learnt)
+        self._learn(schedule.finish(), diagnostics)
         per_agent = (reward_sum / env.episode_length).cpu()  # [E, N]
         distance = (distance_sum / env.episode_length).mean(dim=1).cpu()  # [E]
         wall = round(self.wall_seconds(), 3)
@@ -576,6 +517,12 @@ class _Trainer:
             losses = [self.episode + env.num_envs, self.updates - updates_before]
             losses += [means[name] for name in self.loss_columns[2:]]
         return rows, losses
+
+    def _learn(self, steps: Iterator[Metrics], diagnostics: Diagnostics) -> None:
+        before = self.learner.updates
+        for metrics in steps:  # each step learns as it is drawn
+            diagnostics.add(metrics)
+        self.updates += self.learner.updates - before
 
     def _periodic(self, previous: int) -> None:
         """Snapshots, evaluations and checkpoints whose period was crossed by this round."""
@@ -652,7 +599,7 @@ class _Trainer:
             "updates": self.updates,
             "wall_seconds": self.wall_seconds(),
             "learner": self.learner.state_dict(),
-            "buffer": self.buffer.state_dict() if self.buffer is not None else None,
+            "buffer": self.schedule.state_dict(),
             "generator": self.generator.get_state(),
         }
         write_checksummed(self.run_dir / "checkpoint.pt", _saver(state))
@@ -670,8 +617,7 @@ class _Trainer:
         self.episode, self.transitions = state["episode"], state["transitions"]
         self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
         self.learner.load_state_dict(state["learner"])
-        if self.buffer is not None:
-            self.buffer.load_state_dict(state["buffer"])
+        self.schedule.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"].cpu())
         # rows written after the checkpoint belong to the lost stretch and are redone
         trim_rows(self.run_dir / "metrics.csv", self.columns, self.episode, self.episode)
