@@ -42,16 +42,19 @@ def rows(path):
         return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(file)]
 
 
-def test_the_registry_holds_all_six_with_their_flags():
+def test_the_catalogue_holds_the_six_built_in_methods_with_their_flags():
     flags = {a.name: (a.training, a.actions, a.critic_view) for a in ALGORITHMS.values()}
-    assert flags == {
-        "mad3pg": ("off-policy", "continuous", "neighbours"),
-        "maddpg": ("off-policy", "continuous", "all"),
-        "ddpg": ("off-policy", "continuous", "self"),
-        "ppo": ("on-policy", "continuous", "self"),
-        "dqn": ("off-policy", "discrete", "self"),
-        "consensus": ("fixed", "continuous", None),
-    }
+    assert {name: flags[name] for name in BUILT_IN} == BUILT_IN
+
+
+BUILT_IN = {
+    "mad3pg": ("off-policy", "continuous", "neighbours"),
+    "maddpg": ("off-policy", "continuous", "all"),
+    "ddpg": ("off-policy", "continuous", "self"),
+    "ppo": ("on-policy", "continuous", "self"),
+    "dqn": ("off-policy", "discrete", "self"),
+    "consensus": ("fixed", "continuous", None),
+}
 
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
