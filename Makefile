@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks experiments examples
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 # The main job on its built-in defaults: the quick reproduction of the paper (about 10-12

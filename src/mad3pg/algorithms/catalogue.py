@@ -15,6 +15,10 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mad3pg.algorithms.learner import LearnerClass
 
 OFF_POLICY, ON_POLICY, FIXED = "off-policy", "on-policy", "fixed"
 TRAINING_KINDS = (OFF_POLICY, ON_POLICY, FIXED)
@@ -66,15 +70,15 @@ class Method:
         return self.training != FIXED
 
     @property
-    def learner_class(self) -> type:
+    def learner_class(self) -> LearnerClass:
         return _resolve(self.learner)
 
     @property
-    def config_class(self) -> type:
+    def config_class(self) -> type[Any]:
         return _resolve(self.config)
 
 
-def _resolve(target: str | type) -> type:
+def _resolve(target: str | type) -> Any:
     if not isinstance(target, str):
         return target
     module, _, name = target.partition(":")

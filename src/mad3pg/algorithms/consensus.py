@@ -16,6 +16,7 @@ The default gains come from ``grid_search`` on training starts, not the evaluati
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -108,7 +109,7 @@ def grid_search(
     results = []
     for gain_p, gain_d in itertools.product(gains_p, gains_d):
         result = evaluate_policy(
-            lambda obs, p=gain_p, d=gain_d: consensus_action(obs, p, d),
+            functools.partial(consensus_action, gain_p=gain_p, gain_d=gain_d),
             topology,
             env_config,
             episodes,

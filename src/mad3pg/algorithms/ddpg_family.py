@@ -223,7 +223,9 @@ def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> to
 class DDPGFamily:
     """N actors ``μ_i(o_i)`` and N critics under one critic view, stacked (see networks.py)."""
 
-    DIAGNOSTICS = ("critic_loss", "actor_loss", "q", "critic_grad_norm", "actor_grad_norm")
+    DIAGNOSTICS: ClassVar[tuple[str, ...]] = (
+        "critic_loss", "actor_loss", "q", "critic_grad_norm", "actor_grad_norm",
+    )  # fmt: skip
 
     def __init__(
         self,
@@ -457,7 +459,8 @@ class DDPGFamily:
         Returns each agent's whole gradient norm before clipping.  # [N]"""
         (grad,) = torch.autograd.grad(loss, net.params)
         if self.config.grad_clip_scope == "tensor":
-            norms = per_tensor_clip_(grad, net.tensor_index, net.num_tensors, self.config.grad_clip)
+            index: torch.Tensor = net.tensor_index  # type: ignore[assignment]  # a buffer
+            norms = per_tensor_clip_(grad, index, net.num_tensors, self.config.grad_clip)
             norms = norms.square().sum(dim=1).sqrt()  # [N, T] -> [N]
         else:
             norms = per_agent_clip_(grad, self.config.grad_clip)

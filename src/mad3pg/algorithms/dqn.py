@@ -10,6 +10,7 @@ Huber loss, optionally the double-DQN target (van Hasselt et al. 2016).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -104,7 +105,7 @@ def dqn_target(
 class DQN:
     """N independent Q-networks ``Q_i(o_i, ·)``, stacked, with their target networks."""
 
-    DIAGNOSTICS = ("loss", "q", "grad_norm")
+    DIAGNOSTICS: ClassVar[tuple[str, ...]] = ("loss", "q", "grad_norm")
 
     def __init__(
         self,

@@ -115,6 +115,19 @@ class OffPolicyLearner(Learner, Protocol):
         ...
 
 
+class LearnerClass(Protocol):
+    """A learner class, as the catalogue names it: built for a task by ``from_spec``."""
+
+    def from_spec(
+        self,
+        spec: LearnerSpec,
+        config: Any,
+        *,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ) -> Learner: ...
+
+
 @runtime_checkable
 class OnPolicyLearner(Learner, Protocol):
     def learn(self, rollout: Transitions, generator: torch.Generator) -> Metrics:

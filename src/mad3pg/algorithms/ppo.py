@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -125,7 +126,9 @@ def clipped_surrogate_loss(
 class PPO:
     """N independent PPO agents, stacked: actors μ_i(o_i) with log σ_i, value functions V_i(o_i)."""
 
-    DIAGNOSTICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+    DIAGNOSTICS: ClassVar[tuple[str, ...]] = (
+        "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+    )  # fmt: skip
 
     def __init__(
         self,

@@ -31,7 +31,7 @@ class Layout:
     """Entries per observation slot: 4, or 5 with link flags."""
     link_slots: Any
     """The env's ``LinkSlots`` when links vary (``mad3pg.env.links``), else None."""
-    link_shape: tuple[int, ...] | None
+    link_shape: tuple[int, int] | None
     """The link state's ``[N, K]`` when links vary, else None."""
     discrete: bool
     """Whether actions are the 5 discrete moves (``[E, N]`` ints) or ``[E, N, 2]`` floats."""
@@ -74,6 +74,6 @@ class Task:
             obs_dim=env.obs_dim,
             slot_width=env.slot_width,
             link_slots=links.slots if links is not None else None,
-            link_shape=tuple(links.up.shape[1:]) if links is not None else None,
+            link_shape=(links.up.shape[1], links.up.shape[2]) if links is not None else None,
             discrete=env.discrete,
         )

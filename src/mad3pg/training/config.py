@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from mad3pg.algorithms.catalogue import ON_POLICY
 from mad3pg.algorithms.presets import preset_options
@@ -40,7 +41,7 @@ class TrainConfig:
     seed: int = 0
     """Drives everything: initial weights, exploration noise, replay sampling, episode starts;
     0 ≤ seed < 2**64 (torch's seed range)."""
-    num_envs: int | None = None
+    num_envs: int = None  # type: ignore[assignment]  # filled in by __post_init__
     """Parallel environment copies E; episodes must be a multiple of it. None: the algorithm's
     default capped at ``episodes``: 250 for MAD3PG, MADDPG and DDPG (as good as 50 or better,
     and faster: results/ddpg_settings.md), 50 for the others. The DDPG family's update
@@ -60,14 +61,17 @@ class TrainConfig:
     """Full checkpoint (networks, optimisers, replay, RNG) every this many episodes."""
     snapshot_every: int = 1000
     """Actor weights saved to ``policies/`` every this many episodes (for trajectory plots)."""
-    env: TrackingConfig | None = None
+    env: TrackingConfig = None  # type: ignore[assignment]  # filled in by __post_init__
     """The task's options (rewards, target motion, physics); None: the defaults, in the
     algorithm's action mode."""
-    learner: object = None
+    learner: Any = None
     """The algorithm's hyperparameters (its config class); None: its defaults."""
+    if TYPE_CHECKING:
+        _graph: ClassVar[Topology]  # set per instance by __post_init__; not a saved field
 
     def __post_init__(self) -> None:
-        require_field_types(self)
+        if not isinstance(self.algo, str):
+            raise ValueError(f"option algo must be str, got {self.algo!r}")
         algorithm = get_algorithm(self.algo)
         # None stands for "the algorithm's defaults"; fill them in so the config is complete
         if self.env is None:
@@ -77,6 +81,7 @@ class TrainConfig:
         if self.num_envs is None and isinstance(self.episodes, int):
             # a user who did not choose E gets a valid one for a short run too
             object.__setattr__(self, "num_envs", default_num_envs(algorithm, self.episodes))
+        require_field_types(self)
         if not isinstance(self.learner, algorithm.config_class):
             raise ValueError(
                 f"{self.algo} takes a {algorithm.config_class.__name__} as learner, "
@@ -171,7 +176,11 @@ class TrainConfig:
 
 
 def _require_keys(
-    data: object, known: set[str], what: str, required: set[str] = frozenset(), all_=False
+    data: object,
+    known: set[str],
+    what: str,
+    required: frozenset[str] | set[str] = frozenset(),
+    all_: bool = False,
 ) -> None:
     if not isinstance(data, dict):
         raise ValueError(f"{what} must be a JSON object, got {type(data).__name__}: {data!r}")

@@ -511,7 +511,7 @@ class _Trainer:
             ]
             for e in range(env.num_envs)
         ]
-        losses = None
+        losses: list | None = None
         if self.updates > updates_before and len(self.loss_columns) > 2:
             means = diagnostics.means()
             losses = [self.episode + env.num_envs, self.updates - updates_before]

@@ -102,6 +102,8 @@ class OffPolicy:
         return self.buffer.state_dict()
 
     def load_state_dict(self, state: dict | None) -> None:
+        if state is None:
+            raise ValueError("the checkpoint holds no replay buffer for this off-policy run")
         self.buffer.load_state_dict(state)
 
 
