@@ -146,7 +146,7 @@ def test_the_graph_switches_at_step_k():
 @pytest.mark.parametrize(
     "options, message",
     [
-        ({"link_failure": 1.5}, r"link_failure must be in \[0, 1\]"),
+        ({"link_failure": 1.5}, r"link_failure must lie in \[0, 1\]"),
         ({"comm_range": 0.0}, "comm_range must be positive"),
         ({"failure_scope": "round"}, "failure_scope"),
         ({"switch_graphs": "paper-n5-a1"}, "go together"),

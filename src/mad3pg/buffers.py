@@ -16,6 +16,7 @@ from typing import NamedTuple
 import torch
 
 from mad3pg.memory import available_memory
+from mad3pg.options import require_integer
 
 
 class Transitions(NamedTuple):
@@ -55,8 +56,7 @@ class ReplayBuffer:
         link_shape: tuple[int, int] | None = None,
         discounts: bool = False,
     ) -> None:
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
+        require_integer(capacity, "capacity")
         self.capacity = capacity
         self.device = torch.device(device)
         self.decode = decode

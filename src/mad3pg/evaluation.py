@@ -13,6 +13,7 @@ from collections.abc import Callable
 import torch
 
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.options import require_integer
 from mad3pg.topology import Topology
 
 Policy = Callable[[torch.Tensor], torch.Tensor]  # obs [E, N, D] -> actions [E, N, A]
@@ -34,8 +35,7 @@ def evaluate_policy(
     distance to the target after the last step, averaged), ``per_agent``, the settings, and
     ``episode_rewards`` (each episode's tracking reward, for statistics tools).
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"evaluation episodes must be a positive integer, got {episodes!r}")
+    require_integer(episodes, "evaluation episodes")
     env = TrackingEnv(topology, num_envs=episodes, device=device, config=env_config)
     obs = env.reset(seed=seed)
     reward_sum = torch.zeros(episodes, env.num_agents, device=env.device)  # [E, N]

@@ -13,13 +13,31 @@ def require_choice(config: object, name: str, choices: Iterable[str]) -> None:
         raise ValueError(f"option {name} must be one of {', '.join(choices)}; got {value!r}")
 
 
+def require_integer(value: object, what: str, minimum: int = 1) -> int:
+    """``value`` if it is an int (not a bool) ≥ minimum (1: positive, 0: non-negative), else
+    a ValueError that names ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        kind = "positive" if minimum == 1 else "non-negative"
+        raise ValueError(f"{what} must be a {kind} integer, got {value!r}")
+    return value
+
+
 def require_integers(config: object, names: Iterable[str], minimum: int = 1) -> None:
-    """Each option an int (not a bool) ≥ minimum: 1 for positive, 0 for non-negative."""
-    kind = "positive" if minimum == 1 else "non-negative"
+    """Each option of ``config`` an int (not a bool) ≥ minimum."""
     for name in names:
-        value = getattr(config, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise ValueError(f"option {name} must be a {kind} integer, got {value!r}")
+        require_integer(getattr(config, name), f"option {name}", minimum)
+
+
+def require_link_failure(value: float, what: str = "option link_failure") -> None:
+    """A link-failure probability p: 0 ≤ p ≤ 1."""
+    if not 0 <= value <= 1:
+        raise ValueError(f"{what} must lie in [0, 1], got {value!r}")
+
+
+def require_comm_range(value: float | None, what: str = "option comm_range") -> None:
+    """A communication range r: positive, or None for no limit."""
+    if value is not None and not value > 0:
+        raise ValueError(f"{what} must be positive, got {value!r}")
 
 
 def require_batch_fits(config: object) -> None:

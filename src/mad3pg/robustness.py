@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
+from mad3pg.options import require_comm_range, require_link_failure
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training.loop import evaluate_under, load_policy
 
@@ -46,11 +47,9 @@ def settings(failures: list[float], ranges: list[float]) -> list[Setting]:
     if not failures and not ranges:
         raise ValueError("give --link-failure and/or --comm-range values to evaluate under")
     for p in failures:
-        if not 0 <= p <= 1:
-            raise ValueError(f"--link-failure values must lie in [0, 1], got {p:g}")
+        require_link_failure(p, "--link-failure values")
     for r in ranges:
-        if not r > 0:
-            raise ValueError(f"--comm-range values must be positive, got {r:g}")
+        require_comm_range(r, "--comm-range values")
     return [Setting(link_failure=p) for p in failures] + [Setting(comm_range=r) for r in ranges]
 
 

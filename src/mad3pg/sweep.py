@@ -28,6 +28,7 @@ from pathlib import Path
 import yaml
 
 from mad3pg.files import FolderLock, atomic_write_text, csv_text
+from mad3pg.options import require_integer
 from mad3pg.training import TrainConfig, run_name
 from mad3pg.training.config import config_from_options
 
@@ -80,9 +81,7 @@ def load_sweep(path: str | Path) -> Sweep:
     clean = {str(k).replace("-", "_"): v for k, v in grid.items()}
     fixed = {str(k).replace("-", "_"): v for k, v in fixed.items()}
     for name in ("jobs", "threads"):
-        value = data.get(name, 1)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{path}: {name} must be a positive integer, got {value!r}")
+        require_integer(data.get(name, 1), f"{path}: {name}")
     return Sweep(clean, fixed, data.get("out"), data.get("jobs", 1), data.get("threads", 1))
 
 

@@ -28,8 +28,11 @@ from mad3pg.env.target import TARGET_MOTIONS, TargetParams
 from mad3pg.memory import available_memory
 from mad3pg.options import (
     require_choice,
+    require_comm_range,
     require_field_types,
+    require_integer,
     require_integers,
+    require_link_failure,
     require_non_negative,
     require_positive,
 )
@@ -151,10 +154,8 @@ class TrackingConfig:
         require_choice(self, "comm_base", COMM_BASES)
         require_choice(self, "failure_scope", FAILURE_SCOPES)
         require_non_negative(self, ("delay", "switch_every"))
-        if self.comm_range is not None and not self.comm_range > 0:
-            raise ValueError(f"option comm_range must be positive or None, got {self.comm_range!r}")
-        if not 0 <= self.link_failure <= 1:
-            raise ValueError(f"option link_failure must be in [0, 1], got {self.link_failure!r}")
+        require_comm_range(self.comm_range)
+        require_link_failure(self.link_failure)
         if bool(self.switch_graphs) != (self.switch_every > 0):
             raise ValueError("options switch_graphs and switch_every go together: a list of "
                              "graphs and the steps between switches")  # fmt: skip
@@ -385,8 +386,7 @@ class TrackingEnv:
         config: TrackingConfig | None = None,
         **options,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        require_integer(num_envs, "num_envs")
         self.config = TrackingConfig.from_options(config, **options)
         self.topology = resolve_topology(topology)
         self.device = torch.device(device)
