@@ -280,24 +280,24 @@ class DDPGFamily:
         # what losses.csv reports of the actors before their first update
         unlearnt = torch.full((self.view.shape[0],), float("nan"), device=self.device)
         self._last_actor = {"actor_loss": unlearnt, "actor_grad_norm": unlearnt}
-        # one fused kernel per step (2× to 7× faster than the default at N = 3 to 100)
-        self.actor_optimizer = torch.optim.Adam(
-            [self.actor.params], lr=self.config.lr_actor, fused=True
-        )
-        self.critic_optimizer = torch.optim.Adam(
-            [self.critic.params], lr=self.config.lr_critic, fused=True
-        )
-        if self.critic2 is not None:
-            self.critic2_target = self.critic2.params.detach().clone()
-            self.critic2_optimizer = torch.optim.Adam(
-                [self.critic2.params], lr=self.config.lr_critic, fused=True
-            )
+        self._make_optimizers()
         self.link_where = None
         if masks_links:
             where = critic_link_slots(self.critic_index, valid, link_slots)
             self.link_where = where.to(self.device)
         self.critic_index = self.critic_index.to(self.device)
         self.obs_dim = obs_dim
+
+    def _make_optimizers(self) -> None:
+        # one fused kernel per step (2× to 7× faster than the default at N = 3 to 100)
+        lr_actor, lr_critic = self.config.lr_actor, self.config.lr_critic
+        self.actor_optimizer = torch.optim.Adam([self.actor.params], lr=lr_actor, fused=True)
+        self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=lr_critic, fused=True)
+        if self.critic2 is not None:
+            self.critic2_target = self.critic2.params.detach().clone()
+            self.critic2_optimizer = torch.optim.Adam(
+                [self.critic2.params], lr=lr_critic, fused=True
+            )
 
     @classmethod
     def from_spec(

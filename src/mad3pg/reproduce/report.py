@@ -117,71 +117,33 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     atomic_write_text(path, csv_text([header, *rows]))
 
 
+TABLE3_COLUMNS = ["method", "reward", "seeds", "tracking_reward_mean", "tracking_reward_ci95",
+                  "seconds_mean", "seconds_ci95", "paper_tracking_reward", "paper_seconds"]
+TABLE4_COLUMNS = ["method", "graph", "seeds", "E_r_mean", "E_r_ci95", "D_r_mean", "D_r_ci95",
+                  "seconds_mean", "paper_E_r", "paper_D_r"]  # fmt: skip
+
+
+def _table3_row(method: str, reward: str, cell: dict) -> list:
+    paper = PAPER_TABLE3.get(method, {}).get(reward, (None, None))
+    score, seconds = cell["reward"], cell["seconds"]
+    return [method, reward, score.n, _number(score.mean), _number(score.half_width),
+            _number(seconds.mean), _number(seconds.half_width), *paper]  # fmt: skip
+
+
+def _table4_row(method: str, graph: str, cell: dict) -> list:
+    paper = PAPER_TABLE4.get(method, (None, None))
+    mean, var = cell["mean"], cell["var"]
+    return [method, graph, mean.n, _number(mean.mean), _number(mean.half_width),
+            _number(var.mean), _number(var.half_width), _number(cell["seconds"].mean),
+            *paper]  # fmt: skip
+
+
 def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> None:
-    rows3, rows4 = [], []
-    for method in t3:
-        for reward in rewards:
-            c = t3[method][reward]
-            paper = PAPER_TABLE3.get(method, {}).get(reward, (None, None))
-            rows3.append(
-                [
-                    method,
-                    reward,
-                    c["reward"].n,
-                    _number(c["reward"].mean),
-                    _number(c["reward"].half_width),
-                    _number(c["seconds"].mean),
-                    _number(c["seconds"].half_width),
-                    *paper,
-                ]
-            )
-        for graph in graphs:
-            c = t4[method][graph]
-            paper = PAPER_TABLE4.get(method, (None, None))
-            rows4.append(
-                [
-                    method,
-                    graph,
-                    c["mean"].n,
-                    _number(c["mean"].mean),
-                    _number(c["mean"].half_width),
-                    _number(c["var"].mean),
-                    _number(c["var"].half_width),
-                    _number(c["seconds"].mean),
-                    *paper,
-                ]
-            )
-    _write_csv(
-        out / "table3.csv",
-        [
-            "method",
-            "reward",
-            "seeds",
-            "tracking_reward_mean",
-            "tracking_reward_ci95",
-            "seconds_mean",
-            "seconds_ci95",
-            "paper_tracking_reward",
-            "paper_seconds",
-        ],
-        rows3,
-    )
-    _write_csv(
-        out / "table4.csv",
-        [
-            "method",
-            "graph",
-            "seeds",
-            "E_r_mean",
-            "E_r_ci95",
-            "D_r_mean",
-            "D_r_ci95",
-            "seconds_mean",
-            "paper_E_r",
-            "paper_D_r",
-        ],
-        rows4,
-    )
+    """``table3.csv``, ``table4.csv`` and ``tables.json`` (both, with the paper's numbers)."""
+    rows3 = [_table3_row(m, r, t3[m][r]) for m in t3 for r in rewards]
+    rows4 = [_table4_row(m, g, t4[m][g]) for m in t3 for g in graphs]
+    _write_csv(out / "table3.csv", TABLE3_COLUMNS, rows3)
+    _write_csv(out / "table4.csv", TABLE4_COLUMNS, rows4)
 
     def cell_json(cell: dict) -> dict:
         return {k: (_summary_json(v) if isinstance(v, Summary) else v) for k, v in cell.items()}
@@ -324,6 +286,16 @@ def _write_report(out: Path) -> Path:
         figures.append(performance_profiles(panels, out / "figures" / FIGURES["profiles"]))
     meta_path = out / "reproduction.json"
     invocations = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
+    lines = [*_preamble(runs, invocations), *_tables_markdown(t3, rewards, t4, graphs)]
+    if panels:
+        lines += _statistics_markdown(panels)
+    lines += _figures_markdown(figures) + _marl_eval_notes(marl_eval, left_out) + FILES_NOTE
+    report = out / "report.md"
+    atomic_write_text(report, "\n".join(lines))
+    return report
+
+
+def _preamble(runs: list[Run], invocations: list[dict]) -> list[str]:
     episodes = sorted({r.episodes for r in runs})
     lines = [
         "# MAD3PG reproduction: Tables 3 and 4, Figures 3-7",
@@ -337,7 +309,7 @@ def _write_report(out: Path) -> Path:
             f"in {meta['wall_seconds']:.0f} s on {meta['machine']}, {meta['jobs']} run(s) at "
             f"a time, {meta['threads']} torch thread(s) each",
         ]
-    lines += [
+    return lines + [
         "- every cell: mean over seeds ± half-width of the 95% Student-t confidence interval "
         "(n=1: a single seed, no interval); evaluation on the same 1000 fixed starts for every run",
         "- tracking reward: the mean private reward r_i (eq. 9) per agent and step, whatever "
@@ -347,6 +319,10 @@ def _write_report(out: Path) -> Path:
         "yardstick, and has no training time",
         "",
     ]
+
+
+def _tables_markdown(t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> list[str]:
+    lines = []
     if rewards:
         lines += ["## Table 3: N = 3 (paper-n3)", "", *_table3_markdown(t3, rewards), ""]
     if graphs:
@@ -360,14 +336,21 @@ def _write_report(out: Path) -> Path:
             *_table4_markdown(t4, graphs),
             "",
         ]
-    if panels:
-        lines += _statistics_markdown(panels)
-    lines += ["## Figures", ""]
+    return lines
+
+
+def _figures_markdown(figures: list[Path]) -> list[str]:
+    lines = ["## Figures", ""]
     for path in figures:
         lines += [f"![{path.stem}](figures/{path.name})", ""]
     missing = sorted(set(FIGURES.values()) - {p.name for p in figures})
     if missing:
         lines += [f"Not drawn (the grid has no runs for them): {', '.join(missing)}", ""]
+    return lines
+
+
+def _marl_eval_notes(marl_eval: dict, left_out: list[str]) -> list[str]:
+    lines = []
     if left_out:
         lines += [
             "Left out of `marl_eval.json`, whose data check wants the same runs of every "
@@ -379,13 +362,13 @@ def _write_report(out: Path) -> Path:
     if problems:
         lines += ["marl-eval's data check would refuse `marl_eval.json`:", ""]
         lines += [f"- {problem}" for problem in problems] + [""]
-    lines += [
-        "Files: `table3.csv`, `table4.csv`, `tables.json` (the tables), `marl_eval.json` "
-        "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders), "
-        "`policies/` (each run's final policy, with its config). "
-        "`mad3pg plot DIR` redraws all of this from `runs/`.",
-        "",
-    ]
-    report = out / "report.md"
-    atomic_write_text(report, "\n".join(lines))
-    return report
+    return lines
+
+
+FILES_NOTE = [
+    "Files: `table3.csv`, `table4.csv`, `tables.json` (the tables), `marl_eval.json` "
+    "(per-run evaluation episodes in the marl-eval layout), `runs/` (the run folders), "
+    "`policies/` (each run's final policy, with its config). "
+    "`mad3pg plot DIR` redraws all of this from `runs/`.",
+    "",
+]
