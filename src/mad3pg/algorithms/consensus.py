@@ -20,11 +20,11 @@ import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
-from mad3pg.algorithms.learner import LearnerSpec
+from mad3pg.algorithms.learner import Learner, LearnerSpec
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_non_negative
@@ -117,3 +117,7 @@ def grid_search(
         )
         results.append({"gain_p": gain_p, "gain_d": gain_d, **result})
     return sorted(results, key=lambda r: -r["tracking_reward"])
+
+
+if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
+    _contract: type[Learner] = Consensus

@@ -19,12 +19,12 @@ besides itself).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
 from mad3pg.algorithms.critic_views import critic_view, get_critic_view
-from mad3pg.algorithms.learner import LearnerSpec, Metrics, ReplaySchedule
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner, ReplaySchedule
 from mad3pg.buffers import Transitions
 from mad3pg.networks import (
     CLIP_SCOPES,
@@ -515,3 +515,7 @@ class DDPGFamily:
         if self.counts_updates:
             if state["last_actor"] is not None:  # None: saved before any update
                 self._last_actor = state["last_actor"]
+
+
+if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
+    _contract: type[OffPolicyLearner] = DDPGFamily

@@ -10,12 +10,12 @@ Huber loss, optionally the double-DQN target (van Hasselt et al. 2016).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 import torch.nn.functional as F
 
-from mad3pg.algorithms.learner import LearnerSpec, Metrics, ReplaySchedule
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner, ReplaySchedule
 from mad3pg.buffers import Transitions
 from mad3pg.env.tracking import DISCRETE_MOVES
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
@@ -214,3 +214,7 @@ class DQN:
             self.q_target.copy_(state["q_target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = state["updates"]
+
+
+if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
+    _contract: type[OffPolicyLearner] = DQN

@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
-from mad3pg.algorithms.learner import LearnerSpec, Metrics, RolloutSchedule
+from mad3pg.algorithms.learner import LearnerSpec, Metrics, OnPolicyLearner, RolloutSchedule
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
 from mad3pg.options import (
@@ -285,3 +285,7 @@ class PPO:
             self.critic.params.copy_(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = state.get("updates", 0)  # absent from older checkpoints
+
+
+if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
+    _contract: type[OnPolicyLearner] = PPO

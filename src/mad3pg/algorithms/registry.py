@@ -5,8 +5,6 @@ class, config class and critic view; the class's ``from_spec`` builds it
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 
 from mad3pg.algorithms.catalogue import (
@@ -17,18 +15,7 @@ from mad3pg.algorithms.catalogue import (
     Method,
     get_method,
 )
-from mad3pg.algorithms.learner import Learner, LearnerSpec, OffPolicyLearner, OnPolicyLearner
-
-if TYPE_CHECKING:  # the type checker holds each built-in learner to its kind's contract
-    from mad3pg.algorithms.consensus import Consensus
-    from mad3pg.algorithms.ddpg_family import DDPGFamily
-    from mad3pg.algorithms.dqn import DQN
-    from mad3pg.algorithms.ppo import PPO
-
-    def _contract(
-        ddpg: DDPGFamily, dqn: DQN, ppo: PPO, law: Consensus
-    ) -> tuple[OffPolicyLearner, OffPolicyLearner, OnPolicyLearner, Learner]:
-        return ddpg, dqn, ppo, law
+from mad3pg.algorithms.learner import Learner, LearnerSpec
 
 __all__ = ["ALGORITHMS", "FIXED", "OFF_POLICY", "ON_POLICY", "PAPER_HPARAMS", "build"]
 
