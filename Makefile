@@ -9,13 +9,14 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,docs]'
 	touch $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks experiments examples
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
+	$(BIN)/mkdocs build --strict --site-dir .site
 
 # The main job on its built-in defaults: the quick reproduction of the paper (about 10-12
 # minutes on 2 cores); rerunning it skips the finished runs and redraws the report.
