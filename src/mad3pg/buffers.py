@@ -1,10 +1,10 @@
-"""The replay buffer shared by the off-policy learners (SPEC §5, paper §3.3: FIFO, 10⁶).
+"""The replay buffer shared by the off-policy learners (paper §3.3: FIFO, 10⁶).
 
 What it stores for ``obs`` and ``next_obs`` need not be the observations themselves: the
 training loop stores the env's physical state, ``[N+1, 4]`` per transition, and the buffer
 rebuilds eq. (8) with the env's own readout when it samples (``decode``). At N = 100 on a
 grid that is 4.4 kB a transition instead of 17.2 kB, so 10⁶ transitions take 4.4 GB, not
-17 GB (issue 11); the rebuilt observations are the very numbers the env returned.
+17 GB; the rebuilt observations are the very numbers the env returned.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Deterministic evaluation of a policy on a fixed set of episode starts (SPEC §6).
+"""Deterministic evaluation of a policy on a fixed set of episode starts.
 
 All evaluation episodes run at once, one env copy each. The figures are those of the paper:
 the *tracking reward* (Table 3) is the mean of the private reward r_i of eq. (9) over agents

@@ -1,4 +1,4 @@
-"""Safe writes into run and report folders (issue 16): one writer per folder, atomic rewrites,
+"""Safe writes into run and report folders: one writer per folder, atomic rewrites,
 no write through a symlink, strict reads of the row files, checksummed checkpoints.
 
 Why each rule: a second writer interleaves rows; a rewrite killed half-way empties the file;

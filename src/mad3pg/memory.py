@@ -1,5 +1,5 @@
 """How much memory a new allocation may take, so that oversized requests are refused with
-their sizes before anything is allocated (issue 11)."""
+their sizes before anything is allocated."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Per-agent networks stacked along a leading agent dimension (SPEC §5).
+"""Per-agent networks stacked along a leading agent dimension.
 
 Every agent has its own weights, but the N agents' layers are one tensor ``[N, in, out]``, so a
 single batched matmul (``baddbmm``) serves all of them. All of a network's weights and biases

@@ -1,4 +1,4 @@
-"""Communication graphs ``G = (N, E, A)`` and target links ``B`` (paper §2.1, SPEC §2).
+"""Communication graphs ``G = (N, E, A)`` and target links ``B`` (paper §2.1).
 
 ``A[i][j] > 0`` iff agent ``i`` receives agent ``j``'s information (rows are receivers);
 ``B[i] > 0`` iff tracker ``i`` sees the target. Agents are numbered from 0 here, from 1 in the
@@ -23,7 +23,7 @@ MAX_WEIGHT = 1e6
 
 
 class TopologyError(ValueError):
-    """A graph that breaks one of the validity rules of SPEC §2."""
+    """A graph that breaks one of the validity rules."""
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,7 @@ def _from_listeners(n: int, listens_to: dict[int, list[int]], sees_target: list[
     return Topology(A, B, name=name)
 
 
-# The paper's graphs, row i listing whom agent i listens to (SPEC §2, paper §4.3).
+# The paper's graphs, row i listing whom agent i listens to (paper §4.3).
 _N5_B = [0.0, 0.0, 0.0, 0.0, 1.0]
 _N5_TAIL = [[0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1], [0, 0, 0, 0, 0]]
 PRESETS: dict[str, tuple[list[list[float]], list[float]]] = {

@@ -1,7 +1,7 @@
 """The distributed consensus-tracking controller: a control-theory yardstick, no learning.
 
 The classical second-order consensus law for leader tracking on the graph (A, B) the paper's
-model comes from (Ren and Beard's consensus tracking; SPEC §5):
+model comes from (Ren and Beard's consensus tracking):
 
     u_i = clip(K_p·[Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i)]
                + K_d·[Σ_j α_ij (v_j − v_i) + β_i (v_T − v_i)], −1, 1)

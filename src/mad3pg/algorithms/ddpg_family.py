@@ -1,4 +1,4 @@
-"""MAD3PG, MADDPG and DDPG: one learner, three critic views (SPEC §5, the paper's Algorithm 1).
+"""MAD3PG, MADDPG and DDPG: one learner, three critic views (the paper's Algorithm 1).
 
 The three methods differ only in which agents critic i sees:
 
@@ -9,7 +9,7 @@ The three methods differ only in which agents critic i sees:
 That choice is data: a boolean ``view  # [N, N]`` (``view[i, j]``: critic i sees agent j),
 turned into slots: critic i reads ``[o_j, a_j]`` for j in its view, itself first, padded to
 the largest view size V. One gather builds every critic's input, one batched network and one
-update serve all three methods, and a critic costs what its view holds (issue 11).
+update serve all three methods, and a critic costs what its view holds.
 
 Shapes: B transitions in a batch, N agents, D padded observation size, A = 2 action size,
 F = D + A per slot, V slots per critic (1 + the largest number of agents a critic views
@@ -54,7 +54,7 @@ ACTION_SIZE = 2
 @dataclass(frozen=True)
 class DDPGConfig:
     """Hyperparameters of the DDPG family. Defaults are the paper's Table 2 and, where it is
-    silent, the MADDPG reference code it follows (SPEC §5): its update schedule and its
+    silent, the MADDPG reference code it follows: its update schedule and its
     gradient clipping. The comparison behind them: results/ddpg_settings.md."""
 
     lr_actor: float = 0.01
@@ -171,7 +171,7 @@ def gathered_input(obs: torch.Tensor, actions: torch.Tensor, index: torch.Tensor
     ``index  # [N, V]``, one gather for all critics.  # [N, B, V·F], F = D + A (a strided view)
 
     Critic i multiplies over its V slots only, so a critic costs what its view holds: N·V for
-    MAD3PG and DDPG, N² only for MADDPG, whose view is everyone (issue 11)."""
+    MAD3PG and DDPG, N² only for MADDPG, whose view is everyone."""
     batch, n = obs.shape[0], index.shape[0]
     per_agent = torch.cat([obs, actions], dim=2)  # [B, N, F]
     gathered = per_agent.index_select(1, index.flatten())  # [B, N·V, F]
@@ -365,7 +365,7 @@ class DDPGFamily:
 
     def update(self, batch: Transitions) -> Metrics:
         """One update of every agent: critic, then actor, then targets (Algorithm 1, lines 12-19;
-        the targets move after every update, as in the MADDPG code, SPEC §5)."""
+        the targets move after every update, as in the MADDPG code)."""
         cfg = self.config
         obs = batch.obs.transpose(0, 1)  # [N, B, D]: actor i reads o_i and nothing else
         target = self.td_target(batch)  # [N, B]

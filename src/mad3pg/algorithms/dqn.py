@@ -1,4 +1,4 @@
-"""Independent DQN on the env's 5-action discrete mode (SPEC §1 and §5).
+"""Independent DQN on the env's 5-action discrete mode.
 
 Each agent has its own Q-network ``Q_i(o_i, ·)`` over the moves stay, +x, −x, +y, −y
 (``TrackingEnv``'s ``DISCRETE_MOVES``), stacked across agents like the DDPG family. ε-greedy

@@ -1,4 +1,4 @@
-"""Independent PPO: each agent its own Gaussian actor and value function (SPEC §5).
+"""Independent PPO: each agent its own Gaussian actor and value function.
 
 Clipped surrogate objective (Schulman et al. 2017, eq. 7), GAE(λ) advantages (Schulman et al.
 2016, eq. 16), a value loss and an entropy bonus, several epochs of minibatches per rollout.

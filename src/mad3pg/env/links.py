@@ -1,4 +1,4 @@
-"""Real communication (issue 13): links that depend on range, fail at random, arrive late, or
+"""Real communication: links that depend on range, fail at random, arrive late, or
 follow a schedule of graphs; each env copy has its own link state.
 
 Every link a copy could ever use is a fixed slot, so observation sizes never change: agent i's

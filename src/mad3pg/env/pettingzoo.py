@@ -1,4 +1,4 @@
-"""A PettingZoo ``ParallelEnv`` view of one copy of the tracking task (SPEC §7)."""
+"""A PettingZoo ``ParallelEnv`` view of one copy of the tracking task."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The multi-agent particle world's physics (OpenAI MPE, SPEC §1), batched over copies.
+"""The multi-agent particle world's physics (OpenAI MPE), batched over copies.
 
 Shapes: E copies, N trackers, P = N(N−1)/2 tracker pairs. Vectors are 2-D. Tensors are
 copies-last (``[N, 2, E]``), see ``mad3pg.env.tracking``.
@@ -16,7 +16,7 @@ class ContactPairs:
     """The tracker pairs (a, b), a < b, all N(N−1)/2 of them (the target has no contacts).
 
     Kept as two index vectors: the pair tensors of a step are then ``[P, 2, E]`` (2.5M numbers
-    at N = 100, E = 250), where matrices over the flat state would grow as N⁴ (issue 11).
+    at N = 100, E = 250), where matrices over the flat state would grow as N⁴.
     """
 
     first: torch.Tensor  # [P] long: a
@@ -34,7 +34,7 @@ class ContactPairs:
 def contact_force(
     state: torch.Tensor, pairs: ContactPairs, size: float, strength: float, margin: float
 ) -> torch.Tensor:
-    """MPE's soft contact force on every tracker, summed over the others (SPEC §1):
+    """MPE's soft contact force on every tracker, summed over the others:
 
     ``f_ab = strength · (p_a − p_b)/d · margin·log(1 + exp((2·size − d)/margin))``,
     ``d = ‖p_a − p_b‖``, and ``f_ba = −f_ab``.

@@ -1,4 +1,4 @@
-"""What the reproduction runs: the paper's grid (SPEC §6), its presets, and the paper's numbers.
+"""What the reproduction runs: the paper's grid, its presets, and the paper's numbers.
 
 Pure data and small functions; nothing here imports the training code, so the report and the
 figures can be redrawn from run folders alone.
@@ -19,7 +19,7 @@ TABLE3_GRAPH = "paper-n3"
 TABLE4_GRAPHS = ("paper-n5-a1", "paper-n5-a2", "paper-n5-a3", "paper-n5-a4")
 TABLES = ("table3", "table4")
 
-# SPEC §6: the paper's single-run numbers
+# the paper's single-run numbers
 PAPER_TABLE3 = {  # method -> {reward: (tracking reward, training seconds)}
     "mad3pg": {"shared": (-0.061, 5532), "private": (-0.013, 5177)},
     "maddpg": {"shared": (-0.046, 6054), "private": (-0.032, 5692)},
