@@ -8,6 +8,7 @@ import dataclasses
 import inspect
 import json
 import sys
+import textwrap
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,10 +19,11 @@ from mad3pg.algorithms.presets import LEARNER_PRESETS, describe
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import ACTION_MODES, TrackingEnv
 from mad3pg.files import FolderLock, atomic_write_text
-from mad3pg.options import check_device
+from mad3pg.options import check_device, type_text
 
 # options of the config dataclasses that the train command does not expose as flags
-_HIDDEN_OPTIONS = {"actions"}  # the algorithm decides the action mode
+_HIDDEN_OPTIONS = {"actions", "target_options"}  # the algorithm decides the action mode; the
+# motions' options get flags of their own (_add_motion_options)
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -80,13 +82,15 @@ def _random_policy(env: TrackingEnv, generator: torch.Generator):
 
 
 def _field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (the convention of our configs)."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    docs = {}
-    for node, following in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr):
-            if isinstance(following.value, ast.Constant) and isinstance(node.target, ast.Name):
-                docs[node.target.id] = " ".join(str(following.value.value).split())
+    """The docstring under each field of a dataclass (the convention of our configs),
+    inherited fields' included."""
+    docs: dict[str, str] = {}
+    for base in reversed([c for c in cls.__mro__ if dataclasses.is_dataclass(c)]):
+        body = ast.parse(textwrap.dedent(inspect.getsource(base))).body[0].body
+        for node, following in zip(body, body[1:]):
+            if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr):
+                if isinstance(following.value, ast.Constant) and isinstance(node.target, ast.Name):
+                    docs[node.target.id] = " ".join(str(following.value.value).split())
     return docs
 
 
@@ -120,14 +124,15 @@ def _add_option(group, field, doc: str, default_text: str) -> None:
     """A ``--flag`` for one dataclass field, its docstring as help, absent unless given."""
     flag = "--" + field.name.replace("_", "-")
     help_text = f"{doc.replace('``', '').replace('%', '%%')} (default: {default_text})"
-    if field.type == "bool":
+    kind = type_text(field.type)
+    if kind == "bool":
         group.add_argument(
             flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, help=help_text
         )
     else:
         group.add_argument(
             flag,
-            type=_TYPES[field.type],
+            type=_TYPES[kind],
             default=argparse.SUPPRESS,
             help=help_text,
             metavar=field.name.upper(),
@@ -145,6 +150,16 @@ def _add_config_options(
         if only is not None and field.name not in only:
             continue
         _add_option(group, field, docs.get(field.name, ""), str(field.default))
+
+
+def _add_motion_options(parser: argparse.ArgumentParser) -> None:
+    """One flag per option of any target motion; its help names the motions that take it."""
+    from mad3pg.env.target import motion_options
+
+    group = parser.add_argument_group("target motion (each option applies to the motions named)")
+    for name, (field, motions) in motion_options().items():
+        doc = _field_docs(TARGET_MOTIONS[motions[0]].Params).get(name, "")
+        _add_option(group, field, f"{'/'.join(motions)}: {doc}", str(field.default))
 
 
 def _add_learner_options(parser: argparse.ArgumentParser) -> None:
@@ -552,6 +567,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
         _add_config_options(train, TrainConfig, "run", skip=("env", "learner"))
         _add_config_options(train, TrackingConfig, "task (SPEC §1-4)")
+        _add_motion_options(train)
         _add_learner_options(train)
     train.set_defaults(handler=_train)
 

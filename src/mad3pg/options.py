@@ -93,12 +93,20 @@ _KINDS = {
 }
 
 
+def type_text(annotation: object) -> str:
+    """A field's annotation as written: a string under ``from __future__ import annotations``,
+    else the type itself (``float``, ``int | None``)."""
+    if isinstance(annotation, str):
+        return annotation
+    return getattr(annotation, "__name__", str(annotation))
+
+
 def require_field_types(config: object) -> None:
     """Each field of a config dataclass holds its annotated type (``int``, ``float``, ``str``,
     ``bool``, or one of them ``| None``), and each float is finite and within
     ``FLOAT_OPTION_BOUND``: configs also come from JSON files and command lines."""
     for field in dataclasses.fields(config):
-        kinds = [kind.strip() for kind in str(field.type).split("|")]
+        kinds = [kind.strip() for kind in type_text(field.type).split("|")]
         if not set(kinds) <= {*_KINDS, "None"}:
             continue  # nested configs and graphs are checked by their own classes
         value = getattr(config, field.name)

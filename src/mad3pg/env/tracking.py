@@ -1,4 +1,4 @@
-"""The batched tracking environment: N trackers chase one scripted target (SPEC §1-4).
+"""The batched tracking environment: N trackers chase one scripted target.
 
 One ``TrackingEnv`` steps E independent copies at once as tensors. Shapes: E copies,
 N trackers, entity N is the target, K observation slots per agent, D = 4 + 4K, L terms in
@@ -16,7 +16,7 @@ import dataclasses
 import numbers
 import secrets
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -24,7 +24,7 @@ import torch
 from mad3pg.env import physics
 from mad3pg.env.links import LinkModel, uses_link_model
 from mad3pg.env.rng import StreamRNG, as_seed, fold_in, seed_keys
-from mad3pg.env.target import TARGET_MOTIONS, TargetParams
+from mad3pg.env.target import TARGET_MOTIONS, motion_options
 from mad3pg.memory import available_memory
 from mad3pg.options import (
     require_choice,
@@ -46,14 +46,15 @@ DISCRETE_MOVES = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    """Every option of the tracking task. Defaults are the paper's and MPE's (SPEC §1-4)."""
+    """Every option of the tracking task. Defaults are the paper's and MPE's."""
 
     reward: str = "private"
     """``private``: agent i is trained on r_i (POSG); ``shared``: on mean_i r_i (Dec-POMDP)."""
     actions: str = "continuous"
     """``continuous``: u ∈ [-1, 1]² per agent; ``discrete``: one of 5 moves (stay, ±x, ±y)."""
     target: str = "maneuvering"
-    """Target motion: one of ``maneuvering``, ``static``, ``linear``, ``circle``, ``sine``."""
+    """Target motion: ``maneuvering``, ``static``, ``linear``, ``circle``, ``sine`` or any other
+    in ``mad3pg.env.target.TARGET_MOTIONS``."""
     episode_length: int = 100
     """Steps per episode (paper §4.2); the limit truncates, it does not terminate."""
     reward_k: float = 0.1
@@ -78,20 +79,11 @@ class TrackingConfig:
     """Contact softness (MPE)."""
     tracker_size: float = 0.05
     """Tracker radius for contacts (ours)."""
-    target_speed: float = 0.5
-    """Target speed in units/s; trackers reach about 2 units/s at full force."""
-    target_max_turn_rate: float = 1.0
-    """``maneuvering``: bound of the random turn rate, and of the turn home, in rad/s."""
-    target_turn_interval: int = 10
-    """``maneuvering``: steps between draws of a new turn rate."""
-    arena: float = 1.0
-    """``maneuvering``: half-width of the square the target is steered back into."""
-    target_radius: float = 0.5
-    """``circle``: radius of the circle."""
-    target_amplitude: float = 0.3
-    """``sine``: sideways amplitude."""
-    target_period: float = 4.0
-    """``sine``: sway period in seconds."""
+    target_options: dict[str, object] = field(default_factory=dict, hash=False)
+    """The options of every target motion by name (``target_speed``, ``target_radius``, ...,
+    each motion's ``Params`` in ``mad3pg.env.target``), all of them whichever motion runs, so
+    a config can switch motion; unset ones take the motions' defaults. Give them by name to
+    ``from_options`` or ``TrackingEnv``, read them as attributes: ``config.target_radius``."""
     comm_range: float | None = None
     """Range-limited links: a link is up only while its two ends (agents, or agent and
     target) are at most this far apart; None: no limit (see ``mad3pg.env.links``)."""
@@ -117,36 +109,39 @@ class TrackingConfig:
         require_choice(self, "reward", REWARD_SCHEMES)
         require_choice(self, "actions", ACTION_MODES)
         require_choice(self, "target", TARGET_MOTIONS)
-        require_integers(self, ("episode_length", "target_turn_interval"))
-        require_positive(
-            self,
-            (
-                "dt",
-                "mass",
-                "sensitivity",
-                "contact_margin",
-                "target_radius",
-                "target_period",
-                "arena",
-            ),
-        )
-        require_non_negative(
-            self,
-            (
-                "reward_k",
-                "reward_m",
-                "contact_force",
-                "tracker_size",
-                "target_speed",
-                "target_max_turn_rate",
-                "target_amplitude",
-            ),
-        )
+        require_integers(self, ("episode_length",))
+        require_positive(self, ("dt", "mass", "sensitivity", "contact_margin"))
+        require_non_negative(self, ("reward_k", "reward_m", "contact_force", "tracker_size"))
         if not 0 <= self.damping < 1:
             raise ValueError(f"option damping must be in [0, 1), got {self.damping!r}")
         if self.max_speed is not None and not self.max_speed > 0:
             raise ValueError(f"option max_speed must be positive or None, got {self.max_speed!r}")
         self._check_links()
+        self._fill_target_options()
+
+    def __getattr__(self, name: str):
+        options = self.__dict__.get("target_options")  # absent while unpickling
+        if options is not None and name in options:
+            return options[name]
+        known = motion_options()  # a motion registered after this config was made
+        if options is not None and name in known:
+            return known[name][0].default
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _fill_target_options(self) -> None:
+        """Every registered motion's options, defaults filled in, each motion's checks run."""
+        known = motion_options()
+        clash = sorted(known.keys() & {f.name for f in dataclasses.fields(self)})
+        if clash:
+            raise ValueError(f"motion option {clash[0]!r} is already an option of the task")
+        unknown = sorted(set(self.target_options) - known.keys())
+        if unknown:
+            raise ValueError(f"unknown target option {unknown[0]!r}; they are: {', '.join(known)}")
+        defaults = {name: field.default for name, (field, _) in known.items()}
+        options = {**defaults, **self.target_options}  # in the motions' order, for config.json
+        object.__setattr__(self, "target_options", options)
+        for motion in TARGET_MOTIONS.values():
+            _motion_params(motion, options)
 
     def _check_links(self) -> None:
         from mad3pg.env.links import COMM_BASES, FAILURE_SCOPES
@@ -164,28 +159,41 @@ class TrackingConfig:
                              "combined with switch_graphs")  # fmt: skip
 
     @classmethod
+    def option_names(cls) -> list[str]:
+        """The flat option names, in ``to_dict``'s order: the motions' in place of
+        ``target_options``."""
+        names = []
+        for f in dataclasses.fields(cls):
+            names.extend(motion_options() if f.name == "target_options" else [f.name])
+        return names
+
+    @classmethod
     def from_options(cls, base: TrackingConfig | None = None, **options) -> TrackingConfig:
-        """``base`` (or the defaults) with ``options`` replaced; unknown names are refused."""
-        known = {field.name for field in dataclasses.fields(cls)}
-        unknown = sorted(set(options) - known)
+        """``base`` (or the defaults) with flat ``options`` replaced; unknown names are
+        refused."""
+        known = cls.option_names()
+        unknown = sorted(set(options) - set(known))
         if unknown:
-            raise ValueError(
-                f"unknown option {unknown[0]!r}; the options are: {', '.join(sorted(known))}"
-            )
-        return dataclasses.replace(base or cls(), **options)
+            raise ValueError(f"unknown option {unknown[0]!r}; the options are: "
+                             f"{', '.join(sorted(known))}")  # fmt: skip
+        motion = {name: options.pop(name) for name in list(options) if name in motion_options()}
+        base = base or cls()
+        target_options = {**base.target_options, **motion}
+        return dataclasses.replace(base, **options, target_options=target_options)
+
+    def to_dict(self) -> dict:
+        """Flat options by name, the layout of ``config.json``'s ``env``."""
+        return {name: getattr(self, name) for name in self.option_names()}
 
     @property
-    def target_params(self) -> TargetParams:
-        return TargetParams(
-            dt=self.dt,
-            speed=self.target_speed,
-            max_turn_rate=self.target_max_turn_rate,
-            turn_interval=self.target_turn_interval,
-            arena=self.arena,
-            radius=self.target_radius,
-            amplitude=self.target_amplitude,
-            period=self.target_period,
-        )
+    def target_params(self):
+        """The chosen motion's ``Params``."""
+        return _motion_params(TARGET_MOTIONS[self.target], self.target_options)
+
+
+def _motion_params(motion, options: dict):
+    names = [f.name for f in dataclasses.fields(motion.Params)]
+    return motion.Params(**{name: options[name] for name in names})
 
 
 def observation_slots(topology: Topology) -> list[list[tuple[int, float]]]:
@@ -407,7 +415,7 @@ class TrackingEnv:
         self.episode_length = self.config.episode_length
         self.discrete = self.config.actions == "discrete"
         self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]
-        self._target = TARGET_MOTIONS[self.config.target](self.config.target_params)
+        self._target = TARGET_MOTIONS[self.config.target](self.config.target_params, self.config.dt)
         self.state = torch.zeros(self.num_agents + 1, 4, num_envs, device=self.device)
         self._base_keys: torch.Tensor | None = None
         self._episode = 0

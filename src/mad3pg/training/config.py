@@ -137,6 +137,7 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         data = dataclasses.asdict(self)
+        data["env"] = self.env.to_dict()  # the motions' options flat, as the task's others
         data["topology"] = self.graph.to_json()  # the graph itself, so the run folder stands alone
         return data
 
@@ -153,8 +154,8 @@ class TrainConfig:
         elif not isinstance(graph, str):
             raise ValueError(f"topology must be a graph object or a name, got {graph!r}")
         env = data["env"]
-        _require_keys(env, {f.name for f in dataclasses.fields(TrackingConfig)}, "env")
-        data["env"] = TrackingConfig(**env)
+        _require_keys(env, set(TrackingConfig.option_names()), "env")
+        data["env"] = TrackingConfig.from_options(**env)
         if not isinstance(data["algo"], str):
             raise ValueError(f"algo must be a name, got {data['algo']!r}")
         learner_class = get_algorithm(data["algo"]).config_class
@@ -237,7 +238,7 @@ def config_from_options(
     preset_values = {} if preset is None else preset_options(preset, algorithm.name)
     learner_owners = learner_option_owners()
     run_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"env", "learner"}
-    env_fields = {f.name for f in dataclasses.fields(TrackingConfig)}
+    env_fields = set(TrackingConfig.option_names())
     learner_fields = {f.name for f in dataclasses.fields(algorithm.config_class)}
     groups: dict[str, dict] = {"run": {}, "env": {}, "learner": {}}
     for name, value in options.items():
@@ -270,6 +271,6 @@ def config_from_options(
     return dataclasses.replace(
         base,
         **groups["run"],
-        env=dataclasses.replace(env, **groups["env"]),
+        env=TrackingConfig.from_options(env, **groups["env"]),
         learner=dataclasses.replace(learner, **groups["learner"]),
     )
