@@ -65,7 +65,8 @@ def test_a_new_motion_gets_its_options_and_runs(spiral):
 
 def test_a_new_motion_gets_its_flags(spiral, capsys):
     help_text = build_parser("train")._subparsers._group_actions[0].choices["train"].format_help()
-    assert "--target-spin" in help_text and "spiral: Turn rate in rad/s" in help_text
+    flat = " ".join(help_text.split())
+    assert "--target-spin TARGET_SPIN Turn rate in rad/s. (default: spiral: 2.0)" in flat
     argv = ["train", "--target", "spiral", "--target-spin", "3", "--episodes", "8"]
     assert main([*argv, "--print-config"]) == 0
     env = json.loads(capsys.readouterr().out)["env"]

@@ -10,6 +10,7 @@ layout it was trained with: one trained on the static graph sees no link flags.
 
 from __future__ import annotations
 
+import argparse
 import json
 from collections import defaultdict
 from dataclasses import dataclass
@@ -190,3 +191,51 @@ def write(out: Path, rows: list[dict], grid: list[Setting], overwrite: bool) -> 
     draw(rows, grid, paths[2])
     atomic_write_text(paths[3], json.dumps(rows, indent=1) + "\n")
     return paths
+
+
+def robustness_arguments(parser: argparse.ArgumentParser) -> None:
+    from mad3pg.env.links import FAILURE_SCOPES
+
+    parser.description = (
+        "Evaluate each run's final policy (a run folder, a compact record or a policy file) on "
+        "its run's evaluation starts under each link failure rate (no range limit) and each "
+        "communication range (no failures); write OUT/robustness.csv, .md (mean per method), "
+        ".png (tracking reward and final distance against p and r, a line per method) and "
+        ".json."
+    )
+    add = parser.add_argument
+    add("runs", nargs="+", help="run folders or policy files")
+    add("--link-failure", type=_float_list, default=[], metavar="P,P,...",
+        help="link failure rates to evaluate at, e.g. 0,0.1,0.2,0.4")  # fmt: skip
+    add("--comm-range", type=_float_list, default=[], metavar="R,R,...",
+        help="communication ranges to evaluate at, e.g. 0.5,1.0")  # fmt: skip
+    add("--failure-scope", choices=FAILURE_SCOPES, default="step",
+        help="failures drawn every step (default) or once per episode")  # fmt: skip
+    add("--episodes", type=int, default=None,
+        help="evaluation episodes per setting (default: each run's final evaluation, 1000)",
+    )  # fmt: skip
+    add("--out", default="robustness", help="output folder")
+    add("--overwrite", action="store_true", help="replace an earlier result")
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected numbers separated by commas, got {text!r}"
+        ) from None
+
+
+def robustness_command(args: argparse.Namespace) -> int:
+    grid = settings(args.link_failure, args.comm_range)
+    runs = [Path(run) for run in args.runs]
+    missing = [str(run) for run in runs if not run.exists()]
+    if missing:
+        raise ValueError(f"no such run folder or policy file: {', '.join(missing)}")
+    out = Path(args.out)
+    refuse_existing(out, args.overwrite)  # before the evaluations, not after
+    rows = evaluate_grid(runs, grid, failure_scope=args.failure_scope, episodes=args.episodes)
+    for path in write(out, rows, grid, args.overwrite):
+        print(f"wrote {path}")
+    return 0

@@ -20,8 +20,10 @@ key named before anything is written.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,3 +98,51 @@ def write_summary(out: Path, sweep: Sweep, runs: dict[Path, TrainConfig]) -> Pat
     with FolderLock(out):
         atomic_write_text(out / "summary.csv", csv_text(rows))
     return out / "summary.csv"
+
+
+def sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    from mad3pg.reproduce.commands import backend_arguments
+
+    parser.description = (
+        "Train every combination of the file's grid (any mad3pg train option: algo, topology, "
+        "seed, lr_actor, ...) plus its fixed options, as run folders "
+        "OUT/runs/<GRAPH__REWARD__ALGO__seedS__HASH>, J at a time, skipping finished runs and "
+        "resuming unfinished ones; then write OUT/summary.csv. See examples/sweep_*.yaml."
+    )
+    add = parser.add_argument
+    add("file", help="the sweep's YAML file (keys: out, jobs, threads, grid, fixed)")
+    add("--out", default=None, help="output folder (default: the file's out)")
+    add("--jobs", type=int, default=None, help="runs at a time")
+    add("--threads", type=int, default=None, help="torch threads per run")
+    add("--dry-run", action="store_true", help="list the runs and write nothing")
+    backend_arguments(parser)
+
+
+def sweep_command(args: argparse.Namespace) -> int:
+    from mad3pg.reproduce.commands import check_backend
+    from mad3pg.reproduce.runner import RunsFailedError, execute_runs
+
+    check_backend(args)
+    sweep = load_sweep(args.file)
+    out = Path(args.out or sweep.out or Path("sweeps") / Path(args.file).stem)
+    jobs = args.jobs or sweep.jobs
+    threads = args.threads or sweep.threads
+    for name, value in (("--jobs", jobs), ("--threads", threads)):
+        if value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value}")
+    runs = sweep.runs(out)  # every config checked before anything is written
+    if args.dry_run:
+        print(f"{len(runs)} runs into {out}/runs:")
+        for run_dir in runs:
+            print(f"  {run_dir.name}")
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with FolderLock(out):
+            execute_runs(runs, jobs=jobs, threads=threads, keep_checkpoints=True,
+                         backend=args.backend, ray_address=args.ray_address)  # fmt: skip
+    except RunsFailedError as error:  # each failure was logged with its error
+        print(f"mad3pg sweep: error: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {write_summary(out, sweep, runs)}")
+    return 0
