@@ -126,8 +126,8 @@ REPLAYS = [{"algo": "mad3pg"}, {"algo": "mad3pg", "n_step": 3}, {"algo": "dqn"},
 @pytest.mark.parametrize("options", REPLAYS)
 def test_the_memory_estimate_counts_the_replay_the_trainer_allocates(tmp_path, options):
     from mad3pg.training import build_learner
+    from mad3pg.training.budget import memory_estimate
     from mad3pg.training.config import config_from_options
-    from mad3pg.training.loop import memory_estimate
     from mad3pg.training.schedule import make_schedule
 
     config = config_from_options({**options, "buffer_size": 1000, "batch_size": 64, "num_envs": 2})

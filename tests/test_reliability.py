@@ -20,7 +20,7 @@ from mad3pg.files import FolderLock, RunFileError, json_text, read_json_lines, r
 from mad3pg.topology import Topology
 from mad3pg.training import TrainConfig, evaluate_run, train
 from mad3pg.training.config import config_from_options
-from mad3pg.training.loop import default_run_dir, load_trusted, metric_columns
+from mad3pg.training.run_folder import default_run_dir, load_trusted, metric_columns
 
 # 8 episodes in 2 rounds of 4 copies, learning from transition 400 on: a checkpoint after
 # each round, so there is something to resume from, and updates on both sides of it.

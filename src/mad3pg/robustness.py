@@ -19,7 +19,8 @@ from pathlib import Path
 from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
 from mad3pg.options import require_comm_range, require_link_failure
 from mad3pg.reproduce.aggregate import mean_ci
-from mad3pg.training.loop import evaluate_under, load_policy
+from mad3pg.training.evaluate import evaluate_under
+from mad3pg.training.policy import load_policy
 
 COLUMNS = ("run", "method", "graph", "seed", "trained_link_failure", "setting", "link_failure",
            "comm_range", "tracking_reward", "final_distance_mean", "episodes")  # fmt: skip

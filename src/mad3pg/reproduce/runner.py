@@ -24,7 +24,7 @@ from mad3pg.files import FolderLock, atomic_write_text, atomic_write_with, read_
 from mad3pg.reproduce.grid import RunSpec, trajectory_episodes
 from mad3pg.training import TrainConfig, load_policy, run
 from mad3pg.training.config import config_from_options, default_num_envs
-from mad3pg.training.loop import flat_options, load_trusted
+from mad3pg.training.run_folder import flat_options, load_trusted
 
 
 def machine_description() -> str:

@@ -1,25 +1,20 @@
-"""Training runs: the typed config, the loop, run folders, loading a trained policy."""
+"""Training runs: the typed config (``config``), the loop (``loop``), run folders
+(``run_folder``), the memory budget (``budget``), loading a trained policy (``policy``),
+and evaluating it (``evaluate``)."""
 
 from mad3pg.training.config import ALGORITHMS, TrainConfig
-from mad3pg.training.loop import (
-    Callback,
-    RunFolderError,
-    build_learner,
-    evaluate_run,
-    load_policy,
-    metric_columns,
-    pretrained_policy,
-    run,
-    run_name,
-    train,
-)
+from mad3pg.training.evaluate import evaluate_run
+from mad3pg.training.loop import Callback, run, train
+from mad3pg.training.policy import TrainedPolicy, build_learner, load_policy, pretrained_policy
+from mad3pg.training.run_folder import RunFolderError, metric_columns, run_name
 
 __all__ = [
     "ALGORITHMS",
     "Callback",
     "RunFolderError",
-    "build_learner",
     "TrainConfig",
+    "TrainedPolicy",
+    "build_learner",
     "evaluate_run",
     "load_policy",
     "metric_columns",

@@ -90,7 +90,7 @@ def train_command(args: argparse.Namespace) -> int:
         return 0
     callbacks = []
     if args.tensorboard:
-        from mad3pg.training.loop import default_run_dir
+        from mad3pg.training.run_folder import default_run_dir
         from mad3pg.training.tensorboard import TensorBoardLogger
 
         folder = Path(args.out) if args.out else default_run_dir(config)

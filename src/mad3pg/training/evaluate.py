@@ -1,0 +1,128 @@
+"""Evaluating a trained run or policy file, on its own task or under other link options, into
+a result file that never lands on a file training writes."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+
+from mad3pg.env.links import COMM_OPTIONS, evaluation_task
+from mad3pg.env.rng import as_seed
+from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.evaluation import evaluate_policy
+from mad3pg.files import FolderLock, atomic_write_text, json_text, refuse_symlink
+from mad3pg.training.config import TrainConfig
+from mad3pg.training.policy import TrainedPolicy, load_policy
+from mad3pg.training.run_folder import TRAINING_FILES, RunFolderError
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    episodes: int | None = None,
+    seed: int | None = None,
+    out: str | Path | None = None,
+    overwrite: bool = False,
+    communication: dict | None = None,
+) -> tuple[dict, Path]:
+    """Evaluate a run's final policy and write the result (default ``run_dir/eval.json``).
+
+    A finished run's ``eval.json`` is rewritten only when the request matches it (the same
+    episodes and seed give the same numbers) or with ``overwrite``; an unfinished run's
+    evaluation must go to another file (``out``), since ``eval.json`` marks a run finished.
+    ``out`` may not be one of the files training writes. ``communication``: link options
+    (``mad3pg.env.links.COMM_OPTIONS``) to evaluate under instead of the training ones; the
+    result then goes to ``out``, which must be given, and records them.
+    """
+    run_dir = Path(run_dir)
+    if communication and out is None:
+        raise RunFolderError(
+            "an evaluation under other communication options needs --out FILE: eval.json "
+            "holds the run's evaluation under its own"
+        )
+    if run_dir.is_file():  # a policy file: its evaluation goes beside it by default
+        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite, communication)
+    path = Path(out) if out is not None else run_dir / "eval.json"
+    inside = path.resolve().parent == run_dir.resolve()
+    if inside and path.name in TRAINING_FILES or _is_within(path, run_dir / "policies"):
+        raise RunFolderError(f"--out {path} is one of the run's own files; choose another file")
+    finished = (run_dir / "eval.json").exists()
+    if inside and path.name == "eval.json" and not finished:
+        raise RunFolderError(
+            f"{run_dir} is unfinished (no eval.json); pass --out FILE outside the run's own "
+            "files to evaluate its latest policy without marking it finished"
+        )
+    policy = load_policy(run_dir)
+    config = policy.config
+    episodes = config.final_eval_episodes if episodes is None else episodes
+    seed = config.eval_seed if seed is None else seed
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"evaluation episodes must be a positive integer, got {episodes!r}")
+    as_seed(seed)  # refused before comparing with the previous evaluation, not after
+    refuse_symlink(path)
+    previous = json.loads(path.read_text()) if path.exists() else None
+    if previous is not None and not overwrite:
+        if (previous.get("episodes"), previous.get("seed")) != (episodes, seed):
+            raise RunFolderError(
+                f"{path} holds an evaluation with episodes={previous.get('episodes')} and "
+                f"seed={previous.get('seed')}; pass --overwrite to replace it"
+            )
+    with FolderLock(run_dir) if inside else contextlib.nullcontext():
+        result = evaluate_under(policy, communication, episodes, seed)
+        kept = {k: v for k, v in (previous or {}).items() if k not in result}
+        result = {**result, **kept, "policy_episode": policy.episode}
+        atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
+    return result, path
+
+
+def _is_within(path: Path, folder: Path) -> bool:
+    return path.resolve().is_relative_to(folder.resolve())
+
+
+def evaluate_under(
+    policy: TrainedPolicy, communication: dict | None, episodes: int, seed: int
+) -> dict:
+    """``evaluate_policy`` of a trained policy on its run's task or, with ``communication``
+    (``mad3pg.env.links.COMM_OPTIONS``), under those link options, recorded in the result
+    under ``"communication"``; a layout the policy cannot read is refused."""
+    config = policy.config
+    task = _evaluation_task(config, communication)
+    result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
+    if communication:
+        result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
+    return result
+
+
+def _evaluation_task(config: TrainConfig, communication: dict | None) -> TrackingConfig:
+    """The run's task, or it under other communication options, refused if the policy would
+    read observations of another layout."""
+    if not communication:
+        return config.env
+    task = evaluation_task(config.env, communication)
+    trained = TrackingEnv(config.graph, config=config.env).obs_sizes
+    now = TrackingEnv(config.graph, config=task).obs_sizes
+    if now != trained:
+        raise ValueError(
+            f"the policy reads observations of sizes {list(trained)}; under these options "
+            f"they would be {list(now)} (link_flags and comm_base change the layout)"
+        )
+    return task
+
+
+def _evaluate_policy_file(
+    file: Path, episodes: int | None, seed: int | None, out, overwrite: bool,
+    communication: dict | None = None,
+) -> tuple[dict, Path]:  # fmt: skip
+    policy = load_policy(file)
+    config = policy.config
+    path = Path(out) if out is not None else file.with_suffix(".eval.json")
+    if path.resolve() == file.resolve():
+        raise RunFolderError(f"--out {path} is the policy file itself; choose another file")
+    if path.exists() and not overwrite:
+        raise RunFolderError(f"{path} exists; pass --overwrite to replace it")
+    episodes = config.final_eval_episodes if episodes is None else episodes
+    seed = config.eval_seed if seed is None else seed
+    result = evaluate_under(policy, communication, episodes, seed)
+    result["policy_episode"] = policy.episode
+    atomic_write_text(path, json_text(result, f"the evaluation of {file}"))
+    return result, path

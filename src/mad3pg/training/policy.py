@@ -1,0 +1,94 @@
+"""A run's learner, and its trained policy loaded from a run folder or a policy file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from mad3pg.algorithms import registry
+from mad3pg.algorithms.learner import Learner, LearnerSpec
+from mad3pg.options import check_device
+from mad3pg.training.config import TrainConfig
+from mad3pg.training.run_folder import RunFolderError, load_run_config, load_trusted
+
+
+def build_learner(config: TrainConfig) -> Learner:
+    """The run's learner with its initial weights (drawn from ``config.seed``)."""
+    layout = config.task.layout
+    spec = LearnerSpec(config.graph, layout.obs_sizes, layout.obs_dim, layout.slot_width,
+                       layout.link_slots)  # fmt: skip
+    return registry.build(
+        config.algo,
+        spec,
+        config.learner,
+        device=config.device,
+        generator=torch.Generator().manual_seed(config.seed),
+    )
+
+
+class TrainedPolicy:
+    """The deterministic policy of a run (actors ``a_i = μ_i(o_i)``, PPO's means, DQN's greedy
+    moves, the consensus law): obs [E, N, D] -> actions [E, N, A] (DQN: [E, N])."""
+
+    def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
+        run_dir = Path(run_dir)
+        if run_dir.is_file():  # a policy file that carries its run's config
+            self._load_file(run_dir, episode)
+            return
+        self.config = load_run_config(run_dir)
+        check_device(self.config.device)
+        saved = {int(p.stem.split("_")[1]): p for p in (run_dir / "policies").glob("episode_*.pt")}
+        if not saved and (run_dir / "actor.pt").exists():  # a compact record: the final one
+            saved = {load_trusted(run_dir / "actor.pt", "cpu")["episode"]: run_dir / "actor.pt"}
+        wanted = max(saved, default=None) if episode is None else episode
+        if wanted not in saved:
+            episodes = ", ".join(map(str, sorted(saved))) or "none"
+            which = "any" if episode is None else f"episode {episode}'s"
+            raise RunFolderError(
+                f"{run_dir} has no saved policy ({which} snapshot is missing; saved after "
+                f"episodes: {episodes})"
+            )
+        state = load_trusted(saved[wanted], self.config.device)
+        self.episode = state["episode"]
+        self.learner = build_learner(self.config)
+        self.learner.load_policy_state(state)
+
+    def _load_file(self, path: Path, episode: int | None) -> None:
+        state = load_trusted(path, "cpu")
+        if "config" not in state:
+            raise RunFolderError(f"{path} is not a policy file (it has no run config)")
+        self.config = TrainConfig.from_dict(state["config"])
+        if episode is not None and episode != state["episode"]:
+            raise RunFolderError(f"{path} holds the policy after episode {state['episode']}")
+        check_device(self.config.device)
+        self.episode = state["episode"]
+        self.learner = build_learner(self.config)
+        self.learner.load_policy_state(state)  # copied onto the learner's device
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.learner.act(obs)
+
+
+def load_policy(run_dir: str | Path, episode: int | None = None) -> TrainedPolicy:
+    """The run's latest saved actors, or those saved after ``episode`` training episodes;
+    ``run_dir`` may also be a policy file (a record's ``actor.pt``, or one of
+    ``results/reproduction/policies/*.pt``)."""
+    return TrainedPolicy(run_dir, episode)
+
+
+def pretrained_policy(
+    graph: str,
+    algo: str,
+    seed: int = 0,
+    reward: str = "private",
+    root: str | Path = "results/reproduction",
+) -> TrainedPolicy:
+    """A committed reproduction policy by graph, algorithm and seed (from a clone of the
+    repository: ``root/policies/GRAPH__REWARD__ALGO__seedS.pt``); ``algo`` ``mad3pg-tuned``
+    and the like name a run of the learner preset ``tuned``."""
+    path = Path(root) / "policies" / f"{graph}__{reward}__{algo}__seed{seed}.pt"
+    if not path.exists():
+        have = sorted(p.stem for p in path.parent.glob("*.pt"))
+        raise RunFolderError(f"no policy {path}; {path.parent} has: {', '.join(have) or 'none'}")
+    return TrainedPolicy(path)
