@@ -33,9 +33,10 @@ from mad3pg.evaluation import evaluate_policy
 from mad3pg.files import atomic_write_text, read_table
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.reproduce.grid import RunSpec
-from mad3pg.reproduce.runner import execute_runs, run_config
+from mad3pg.reproduce.runner import run_config
 from mad3pg.topology import resolve_topology
 from mad3pg.training.config import TrainConfig
+from mad3pg.training.executor import execute_runs
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "ddpg_tuned" / "runs"

@@ -27,9 +27,10 @@ from pathlib import Path
 
 from mad3pg.files import atomic_write_text
 from mad3pg.reproduce.grid import RunSpec
-from mad3pg.reproduce.runner import execute_runs, run_config
+from mad3pg.reproduce.runner import run_config
 from mad3pg.robustness import evaluate_grid, settings, write
 from mad3pg.training.config import TrainConfig
+from mad3pg.training.executor import execute_runs
 
 ROOT = Path(__file__).parents[1]
 REPRODUCTION = ROOT / "results" / "reproduction" / "runs"

@@ -29,8 +29,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.reproduce.aggregate import mean_ci
-from mad3pg.reproduce.runner import binned_curve, machine_description
+from mad3pg.reproduce.runner import machine_description
 from mad3pg.reproduce.statistics import probability_of_improvement
+from mad3pg.training.records import binned_curve
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"

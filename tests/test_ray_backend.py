@@ -16,11 +16,11 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from mad3pg.cli import main  # noqa: E402
-from mad3pg.reproduce import ray_executor  # noqa: E402
-from mad3pg.reproduce.runner import Progress, RunsFailedError, execute_runs  # noqa: E402
 from mad3pg.sweep import load_sweep  # noqa: E402
-from mad3pg.training import run_name, train  # noqa: E402
+from mad3pg.training import ray_backend, run_name, train  # noqa: E402
 from mad3pg.training.config import config_from_options  # noqa: E402
+from mad3pg.training.executor import RunsFailedError, execute_runs  # noqa: E402
+from mad3pg.training.jobs import Progress  # noqa: E402
 
 SMOKE = Path(__file__).parents[1] / "examples" / "sweep_smoke.yaml"
 
@@ -107,20 +107,20 @@ def test_a_folder_the_workers_cannot_read_is_refused_before_any_run(
         (tmp_path / "elsewhere" / "probe").write_text(token)
         return folder / ".storage-probe-missing"
 
-    monkeypatch.setattr(ray_executor, "_write_probe", probe_elsewhere)
+    monkeypatch.setattr(ray_backend, "_write_probe", probe_elsewhere)
     runs = load_sweep(SMOKE).runs(tmp_path / "out")
-    with pytest.raises(ray_executor.SharedStorageError, match="cannot read the driver's probe"):
+    with pytest.raises(ray_backend.SharedStorageError, match="cannot read the driver's probe"):
         execute_runs(runs, backend="ray", log=lambda line: None)
     assert not any((tmp_path / "out" / "runs").iterdir())  # no run folder was started
 
 
 def test_storage_problem_tells_what_a_worker_sees(tmp_path):
     probe = tmp_path / ".storage-probe-x"
-    assert "cannot read" in ray_executor.storage_problem(str(probe), "x")
+    assert "cannot read" in ray_backend.storage_problem(str(probe), "x")
     probe.write_text("other")
-    assert "another file" in ray_executor.storage_problem(str(probe), "x")
+    assert "another file" in ray_backend.storage_problem(str(probe), "x")
     probe.write_text("x")
-    assert ray_executor.storage_problem(str(probe), "x") == ""
+    assert ray_backend.storage_problem(str(probe), "x") == ""
     assert sorted(p.name for p in tmp_path.iterdir()) == [".storage-probe-x"]  # reply removed
 
 
@@ -143,7 +143,7 @@ def test_a_gpu_grid_on_a_cluster_without_gpus_is_refused(tmp_path, local_ray):
     run_dir = tmp_path / "runs" / run_name(config)
     task = (str(run_dir), {**config.to_dict(), "device": "cuda"}, "new", 1, False)
     with pytest.raises(ValueError, match="no GPU"):
-        ray_executor.run_on_ray([task], Progress(1, 1, print), jobs=1, address=None, retries=0)
+        ray_backend.run_on_ray([task], Progress(1, 1, print), jobs=1, address=None, retries=0)
     assert not run_dir.exists()
 
 

@@ -14,11 +14,13 @@ import pytest
 from mad3pg.cli import main
 from mad3pg.reproduce.aggregate import marl_eval_json, mean_ci, read_runs, table3, table4
 from mad3pg.reproduce.figures import FIGURES
-from mad3pg.reproduce.grid import grid, trajectory_episodes
+from mad3pg.reproduce.grid import grid
 from mad3pg.reproduce.report import write_report
-from mad3pg.reproduce.runner import run_config, run_state
+from mad3pg.reproduce.runner import run_config
 from mad3pg.training import TrainConfig, train
 from mad3pg.training.config import config_from_options
+from mad3pg.training.executor import run_state
+from mad3pg.training.records import trajectory_episodes
 
 
 def test_grid_counts_and_shared_runs():
@@ -275,8 +277,8 @@ def test_runs_use_their_algorithms_own_number_of_copies_unless_one_is_given(caps
 
 
 def test_a_compact_record_and_its_policy_file_evaluate_as_the_full_run_did(tmp_path, capsys):
-    from mad3pg.reproduce.runner import compact_run, write_trajectories
     from mad3pg.training import evaluate_run, pretrained_policy
+    from mad3pg.training.records import compact_run, write_trajectories
 
     spec = next(s for s in grid(("table3",), 1, rewards=("private",)) if s.algo == "mad3pg")
     out = tmp_path / "repro"

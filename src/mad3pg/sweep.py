@@ -120,7 +120,7 @@ def sweep_arguments(parser: argparse.ArgumentParser) -> None:
 
 def sweep_command(args: argparse.Namespace) -> int:
     from mad3pg.reproduce.commands import check_backend
-    from mad3pg.reproduce.runner import RunsFailedError, execute_runs
+    from mad3pg.training.executor import RunsFailedError, execute_runs
 
     check_backend(args)
     sweep = load_sweep(args.file)

@@ -163,6 +163,6 @@ def check_backend(args: argparse.Namespace) -> None:
     if args.ray_address is not None and args.backend != "ray":
         raise ValueError("--ray-address needs --backend ray")
     if args.backend == "ray":
-        from mad3pg.reproduce.ray_executor import require_ray
+        from mad3pg.training.ray_backend import require_ray
 
         require_ray()  # before anything is written

@@ -34,8 +34,6 @@ PAPER_TABLE4 = {  # method -> (E(r), D(r)), N = 5 (the paper gives one pair per 
     "ppo": (-1.53e-1, 1.30e-3),
     "dqn": (-1.60e-1, 3.55e-3),
 }
-# Fig. 6: the MAD3PG policy after these fractions of training (1k, 5k, ..., 25k of 25k)
-TRAJECTORY_FRACTIONS = (1 / 25, 5 / 25, 10 / 25, 15 / 25, 20 / 25, 1.0)
 
 
 @dataclass(frozen=True)
@@ -138,12 +136,3 @@ def grid(
         ]
         specs.append(RunSpec(YARDSTICK, graph, reward, 0))
     return list(dict.fromkeys(specs))
-
-
-def trajectory_episodes(episodes: int, saved: list[int]) -> list[int]:
-    """Of the ``saved`` policy snapshots, those closest to Fig. 6's fractions of a run of
-    ``episodes`` episodes (each at most once, in order)."""
-    if not saved:
-        return []
-    chosen = [min(saved, key=lambda e: abs(e - f * episodes)) for f in TRAJECTORY_FRACTIONS]
-    return sorted(set(chosen))

@@ -1,5 +1,5 @@
-"""Grids on Ray (extra ``mad3pg[ray]``): one Ray task per run, each declaring its CPUs (its torch
-threads) and a GPU when the run's device is CUDA.
+"""The executor's Ray backend (extra ``mad3pg[ray]``): one Ray task per run, each declaring
+its CPUs (its torch threads) and a GPU when the run's device is CUDA.
 
 A run is a folder that resumes from its checkpoint, so a task whose worker dies (a killed
 process, a lost node) is simply started again, up to ``retries`` times, and picks up where the
@@ -18,7 +18,7 @@ import secrets
 import socket
 from pathlib import Path
 
-from mad3pg.reproduce.runner import Progress, _execute
+from mad3pg.training.jobs import Progress, execute_job
 
 
 class SharedStorageError(OSError):
@@ -69,7 +69,7 @@ def run_on_ray(
                 "GPU nodes"
             )
         progress.jobs = max(1, int(resources.get("CPU", 1)) // threads)
-        execute = ray.remote(_execute)
+        execute = ray.remote(execute_job)
         pending = {}
         for task in todo:
             ref = execute.options(
