@@ -359,7 +359,7 @@ def test_reset_takes_numpy_seeds_and_64_bit_seeds_do_not_fold_onto_small_ones():
 
 
 def test_training_seeds_above_32_bits_do_not_share_episode_starts():
-    from mad3pg.training.loop import exploration_seed, round_seed
+    from mad3pg.training.seeds import exploration_seed, round_seed
 
     assert round_seed(1, 0) != round_seed(2**32 + 1, 0)
     assert round_seed(0, 0) != round_seed(2**32 + 1, 0)
@@ -369,7 +369,7 @@ def test_training_seeds_above_32_bits_do_not_share_episode_starts():
 
 def test_seeds_never_share_training_episode_starts_and_old_runs_keep_theirs():
     from mad3pg.env.rng import mix32_int
-    from mad3pg.training.loop import round_seed
+    from mad3pg.training.seeds import round_seed
 
     # the first scheme gave seed 1's round 0 the starts of seed 0's round 128 (E = 50 runs
     # of 25,000 episodes have 500 rounds); now five seeds' 500 rounds are all distinct

@@ -238,7 +238,7 @@ def _episode_to_draw(args: argparse.Namespace):
 
         policy = load_policy(args.run_dir, args.episode)
         config = policy.config
-        env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
+        env = config.task.make_env(1, config.device)
         seed = config.eval_seed if args.seed is None else args.seed
         return policy, env, seed, f"{config.algo} after {policy.episode} episodes"
     if args.episode is not None:

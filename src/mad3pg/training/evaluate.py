@@ -9,7 +9,8 @@ from pathlib import Path
 
 from mad3pg.env.links import COMM_OPTIONS, evaluation_task
 from mad3pg.env.rng import as_seed
-from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.env.task import Task
+from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.files import FolderLock, atomic_write_text, json_text, refuse_symlink
 from mad3pg.training.config import TrainConfig
@@ -99,8 +100,8 @@ def _evaluation_task(config: TrainConfig, communication: dict | None) -> Trackin
     if not communication:
         return config.env
     task = evaluation_task(config.env, communication)
-    trained = TrackingEnv(config.graph, config=config.env).obs_sizes
-    now = TrackingEnv(config.graph, config=task).obs_sizes
+    trained = config.task.layout.obs_sizes
+    now = Task(config.graph, task).layout.obs_sizes
     if now != trained:
         raise ValueError(
             f"the policy reads observations of sizes {list(trained)}; under these options "

@@ -18,25 +18,18 @@ from tqdm import tqdm
 
 from mad3pg.algorithms.learner import Learner, Metrics
 from mad3pg.buffers import Transitions
-from mad3pg.env.rng import MASK32, hash32, mix32, mix32_int
-from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import episode_positions, evaluate_policy
 from mad3pg.files import (
     LOCK_NAME,
     FolderLock,
     append_text,
     atomic_write_text,
-    atomic_write_with,
-    checksum_path,
     csv_text,
     json_text,
     refuse_symlink,
-    trim_json_lines,
-    trim_rows,
-    verify_checksum,
     write_checksummed,
 )
-from mad3pg.options import check_device
+from mad3pg.options import check_device, require_integer
 from mad3pg.training.budget import check_runnable
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.policy import build_learner
@@ -45,13 +38,17 @@ from mad3pg.training.run_folder import (
     RunFolderError,
     check_fresh,
     clear_run,
-    load_trusted,
+    evaluations_until,
     loss_columns,
     metric_columns,
+    read_checkpoint,
     resolve_run,
+    save_snapshot,
     saver,
+    trim_to_checkpoint,
 )
-from mad3pg.training.schedule import make_schedule
+from mad3pg.training.schedule import Diagnostics, make_schedule
+from mad3pg.training.seeds import exploration_seed, round_seed
 
 
 def train(
@@ -135,9 +132,7 @@ def run(
             return json.loads((out / "eval.json").read_text())
     before = torch.get_num_threads()
     if threads is not None:
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-            raise ValueError(f"threads must be a positive integer, got {threads!r}")
-        torch.set_num_threads(threads)
+        torch.set_num_threads(require_integer(threads, "threads"))
     try:
         if resume == "must" or (resume == "auto" and (out / "checkpoint.pt").exists()):
             train(None, out, resume=True, progress=False, callbacks=callbacks)
@@ -146,27 +141,6 @@ def run(
     finally:
         torch.set_num_threads(before)
     return json.loads((out / "eval.json").read_text())
-
-
-# Below these the first scheme, mix32 of the fold of (seed << 40) | (round << 1) | 1, never
-# repeats a value: (seed << 8) ^ (2·round + 1) before the mix. Past them it did (seed s,
-# round r + 128 = seed s + 1, round r), so seeds shared episode starts at E = 50.
-_FIRST_SCHEME_SEEDS, _FIRST_SCHEME_ROUNDS = 2**24, 128
-
-
-def round_seed(seed: int, round_index: int) -> int:
-    """The env seed of the ``round_index``-th batch of E training episodes: a hash of both,
-    so no two (seed, round) pairs share starts but by a 32-bit hash's chance. Within the
-    first scheme's collision-free range its values are kept, so that runs trained before
-    this change (every DDPG-family run at E = 250 and 25,000 episodes) reproduce."""
-    if seed < _FIRST_SCHEME_SEEDS and round_index < _FIRST_SCHEME_ROUNDS:
-        return mix32_int((seed << 40) | (round_index << 1) | 1)
-    return mix32(hash32(seed) ^ mix32((round_index ^ 0x85EBCA6B) & MASK32))
-
-
-def exploration_seed(seed: int) -> int:
-    """The seed of the exploration-noise and replay-sampling generator (not the weights')."""
-    return hash32(seed)
 
 
 class Callback(Protocol):
@@ -357,7 +331,7 @@ class _Trainer:
         from mad3pg.env.render import save_trajectory_gif
 
         cfg = self.config
-        env = TrackingEnv(cfg.graph, num_envs=1, device=cfg.device, config=cfg.env)
+        env = cfg.task.make_env(1, cfg.device)
         trail, _ = episode_positions(self.learner.act, env, cfg.eval_seed)  # its episode 0
         folder = self.run_dir / "gifs"
         refuse_symlink(folder)
@@ -380,11 +354,7 @@ class _Trainer:
         append_text(self.run_dir / name, csv_text(rows))
 
     def _save_policy(self) -> None:
-        folder = self.run_dir / "policies"
-        refuse_symlink(folder)
-        folder.mkdir(exist_ok=True)
-        state = {"episode": self.episode, **self.learner.policy_state()}
-        atomic_write_with(folder / f"episode_{self.episode:06d}.pt", saver(state))
+        save_snapshot(self.run_dir, self.episode, self.learner.policy_state())
 
     def _save_checkpoint(self) -> None:
         state = {
@@ -399,57 +369,13 @@ class _Trainer:
         write_checksummed(self.run_dir / "checkpoint.pt", saver(state))
 
     def _load_checkpoint(self) -> None:
-        path = self.run_dir / "checkpoint.pt"
-        if not checksum_path(path).exists():
-            raise RunFolderError(
-                f"{path} has no checksum file (checkpoint.pt.sha256; checkpoints written before "
-                "checksums have none); if you trust it, write one with: sha256sum "
-                f"{path} | cut -d' ' -f1 > {checksum_path(path)}"
-            )
-        verify_checksum(path)
-        state = load_trusted(path, self.config.device)
+        state = read_checkpoint(self.run_dir, self.config.device)
         self.episode, self.transitions = state["episode"], state["transitions"]
         self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
         self.learner.load_state_dict(state["learner"])
         self.schedule.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"].cpu())
-        # rows written after the checkpoint belong to the lost stretch and are redone
-        trim_rows(self.run_dir / "metrics.csv", self.columns, self.episode, self.episode)
-        trim_rows(
-            self.run_dir / "evaluations.csv",
-            EVALUATION_COLUMNS,
-            self.episode,
-            self._evaluations_until(self.episode),
-        )
-        trim_json_lines(self.run_dir / "evaluations.jsonl", self.episode)
-        trim_rows(self.run_dir / "losses.csv", self.loss_columns, self.episode)
-        for snapshot in (self.run_dir / "policies").glob("episode_*.pt"):
-            if int(snapshot.stem.split("_")[1]) > self.episode:
-                snapshot.unlink()
-
-    def _evaluations_until(self, episode: int) -> int:
-        """Periodic evaluations the run has made by ``episode``: one per round that crossed a
-        multiple of ``eval_every``."""
-        every, copies = self.config.eval_every, self.config.num_envs
-        if every == 0:
-            return 0
-        ends = range(copies, episode + 1, copies)
-        return sum(1 for end in ends if end // every > (end - copies) // every)
-
-
-class Diagnostics:
-    """Sums of what the updates of a round return (each ``[N]``), on the device; read once
-    per round, so logging adds no host sync per update."""
-
-    def __init__(self) -> None:
-        self.sums: dict[str, torch.Tensor] = {}
-        self.count = 0
-
-    def add(self, values: dict[str, torch.Tensor]) -> None:
-        for name, value in values.items():
-            self.sums[name] = self.sums.get(name, 0) + value.detach().float()
-        self.count += 1
-
-    def means(self) -> dict[str, float]:
-        """Each value's mean over the updates and the agents."""
-        return {name: (total.mean() / self.count).item() for name, total in self.sums.items()}
+        cfg = self.config
+        evaluations = evaluations_until(self.episode, cfg.eval_every, cfg.num_envs)
+        trim_to_checkpoint(self.run_dir, self.episode, self.columns, self.loss_columns,
+                           evaluations)  # fmt: skip

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import episode_positions
 from mad3pg.files import FolderLock, atomic_write_text, atomic_write_with, read_table
 from mad3pg.training.config import TrainConfig
@@ -83,7 +82,7 @@ def write_trajectories(run_dir: Path) -> Path:
     positions = {}
     for episode in chosen:
         policy = load_policy(run_dir, episode)
-        env = TrackingEnv(config.graph, num_envs=1, device=config.device, config=config.env)
+        env = config.task.make_env(1, config.device)
         trail, _ = episode_positions(policy, env, config.eval_seed)
         # rounded in float64: float32 values of 4 decimals print with 17 digits in JSON
         positions[str(episode)] = trail.double().round(decimals=4).tolist()

@@ -29,7 +29,16 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.files import LOCK_NAME, RunFileError, refuse_symlink
+from mad3pg.files import (
+    LOCK_NAME,
+    RunFileError,
+    atomic_write_with,
+    checksum_path,
+    refuse_symlink,
+    trim_json_lines,
+    trim_rows,
+    verify_checksum,
+)
 from mad3pg.training.config import TrainConfig
 
 RUN_FILES = (
@@ -179,3 +188,47 @@ def load_trusted(path: Path, device: str) -> dict:
     (``weights_only=True``; a crafted pickle cannot run)."""
     refuse_symlink(path)
     return torch.load(path, map_location=device, weights_only=True)
+
+
+def save_snapshot(run_dir: Path, episode: int, policy_state: dict) -> None:
+    """``policies/episode_XXXXXX.pt``: what acting needs after ``episode`` episodes."""
+    folder = run_dir / "policies"
+    refuse_symlink(folder)
+    folder.mkdir(exist_ok=True)
+    state = {"episode": episode, **policy_state}
+    atomic_write_with(folder / f"episode_{episode:06d}.pt", saver(state))
+
+
+def read_checkpoint(run_dir: Path, device: str) -> dict:
+    """``checkpoint.pt``, its checksum verified first."""
+    path = run_dir / "checkpoint.pt"
+    if not checksum_path(path).exists():
+        raise RunFolderError(
+            f"{path} has no checksum file (checkpoint.pt.sha256; checkpoints written before "
+            "checksums have none); if you trust it, write one with: sha256sum "
+            f"{path} | cut -d' ' -f1 > {checksum_path(path)}"
+        )
+    verify_checksum(path)
+    return load_trusted(path, device)
+
+
+def evaluations_until(episode: int, eval_every: int, num_envs: int) -> int:
+    """Periodic evaluations a run has made by ``episode``: one per round of ``num_envs``
+    episodes that crossed a multiple of ``eval_every``."""
+    if eval_every == 0:
+        return 0
+    ends = range(num_envs, episode + 1, num_envs)
+    return sum(1 for end in ends if end // eval_every > (end - num_envs) // eval_every)
+
+
+def trim_to_checkpoint(
+    run_dir: Path, episode: int, columns: list[str], losses: list[str], evaluations: int
+) -> None:
+    """Drop what was written after the checkpoint of ``episode``: that stretch is redone."""
+    trim_rows(run_dir / "metrics.csv", columns, episode, episode)
+    trim_rows(run_dir / "evaluations.csv", EVALUATION_COLUMNS, episode, evaluations)
+    trim_json_lines(run_dir / "evaluations.jsonl", episode)
+    trim_rows(run_dir / "losses.csv", losses, episode)
+    for snapshot in (run_dir / "policies").glob("episode_*.pt"):
+        if int(snapshot.stem.split("_")[1]) > episode:
+            snapshot.unlink()

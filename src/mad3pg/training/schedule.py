@@ -158,6 +158,24 @@ class Fixed:
         pass
 
 
+class Diagnostics:
+    """Sums of what the updates of a round return (each ``[N]``), on the device; read once
+    per round, so logging adds no host sync per update."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, torch.Tensor] = {}
+        self.count = 0
+
+    def add(self, values: dict[str, torch.Tensor]) -> None:
+        for name, value in values.items():
+            self.sums[name] = self.sums.get(name, 0) + value.detach().float()
+        self.count += 1
+
+    def means(self) -> dict[str, float]:
+        """Each value's mean over the updates and the agents."""
+        return {name: (total.mean() / self.count).item() for name, total in self.sums.items()}
+
+
 SCHEDULES: dict[str, type] = {OFF_POLICY: OffPolicy, ON_POLICY: OnPolicy, FIXED: Fixed}
 
 
