@@ -32,7 +32,8 @@ def on_files(files, config):
                 src_dir=str(docs),
                 dest_dir=config.site_dir,
                 use_directory_urls=config.use_directory_urls,
-                inclusion=InclusionLevel.INCLUDED,  # a path starting with '.' is excluded by default
+                # a path starting with '.' is excluded by default
+                inclusion=InclusionLevel.INCLUDED,
             )
             dest = relative
             if relative.endswith(".md"):

@@ -29,12 +29,23 @@ RUNS = {
     "ppo": {"algo": "ppo", "minibatches": 2, "epochs": 2},
     "dqn": {"algo": "dqn", **OFF_POLICY},
     "consensus": {"algo": "consensus"},
-    "mad3pg-td3": {"algo": "mad3pg", **OFF_POLICY, "twin_critics": True, "target_noise": 0.2,
-                   "policy_delay": 2, "n_step": 3},  # fmt: skip
+    "mad3pg-td3": {
+        "algo": "mad3pg",
+        **OFF_POLICY,
+        "twin_critics": True,
+        "target_noise": 0.2,
+        "policy_delay": 2,
+        "n_step": 3,
+    },  # fmt: skip
     "mad3pg-link-failure": {"algo": "mad3pg", **OFF_POLICY, "link_failure": 0.3},
-    "mad3pg-tuned-five": {"algo": "mad3pg", "topology": "paper-n5-a2", **OFF_POLICY,
-                          "critic_layer_norm": True, "random_start": True,
-                          "critic_warmup": 3},  # fmt: skip
+    "mad3pg-tuned-five": {
+        "algo": "mad3pg",
+        "topology": "paper-n5-a2",
+        **OFF_POLICY,
+        "critic_layer_norm": True,
+        "random_start": True,
+        "critic_warmup": 3,
+    },  # fmt: skip
 }
 FILES = ("eval.json", "metrics.csv", "losses.csv")
 WALL = ("wall_seconds",)

@@ -51,25 +51,36 @@ VARIANTS: dict[str, tuple[dict, str]] = {
     "default": ({}, "the paper's Table 2 and our clipping defaults (the reproduction's runs)"),
     "lr1e-3": (LR3, "Adam lr 1e-3 for actors and critics (Table 2: 1e-2)"),
     "lr1e-3_ln": (LR3_LN, "lr 1e-3, layer norm in the critics"),
-    "lr3e-4_ln": ({"lr_actor": 3e-4, "lr_critic": 3e-4, "critic_layer_norm": True},
-                  "lr 3e-4, layer norm in the critics"),  # fmt: skip
+    "lr3e-4_ln": (
+        {"lr_actor": 3e-4, "lr_critic": 3e-4, "critic_layer_norm": True},
+        "lr 3e-4, layer norm in the critics",
+    ),  # fmt: skip
     "td3_lr1e-3": ({**LR3, **TD3}, "lr 1e-3, TD3: twin critics, target noise 0.2, delay 2"),
     "td3_lr1e-3_ln": ({**LR3, **TD3, "critic_layer_norm": True}, "the same with layer norm"),
     "lr1e-3_utd2": ({**LR3, "update_every": 50}, "lr 1e-3, twice the updates per transition"),
     "lr1e-3_n3": ({**LR3, "n_step": 3}, "lr 1e-3, 3-step returns"),
-    "lr1e-3_ln_rs": ({**LR3_LN, "random_start": True},
-                     "lr 1e-3, layer norm, uniformly random actions until learning starts"),
-    "lr1e-3_ln_w250": ({**LR3_LN, "critic_warmup": 250},
-                       "lr 1e-3, layer norm, 250 critic-only updates first"),
-    "lr1e-3_ln_rs_w250": ({**LR3_LN, "random_start": True, "critic_warmup": 250},
-                          "lr 1e-3, layer norm, random actions through 250 critic-only updates"),
-    "lr1e-3_ln_rs_w1000": ({**LR3_LN, "random_start": True, "critic_warmup": 1000},
-                           "lr 1e-3, layer norm, random actions through 1000 critic-only updates"),
-    "lr1e-3_ln_rs_w750": ({**LR3_LN, "random_start": True, "critic_warmup": 750,
-                           "learning_starts": 6_400},
-                          "lr 1e-3, layer norm, learning from transition 6,400, random actions "
-                          "through 750 critic-only updates (the actors' first update at "
-                          "transition 81,400, in episodes 751-1,000)"),
+    "lr1e-3_ln_rs": (
+        {**LR3_LN, "random_start": True},
+        "lr 1e-3, layer norm, uniformly random actions until learning starts",
+    ),
+    "lr1e-3_ln_w250": (
+        {**LR3_LN, "critic_warmup": 250},
+        "lr 1e-3, layer norm, 250 critic-only updates first",
+    ),
+    "lr1e-3_ln_rs_w250": (
+        {**LR3_LN, "random_start": True, "critic_warmup": 250},
+        "lr 1e-3, layer norm, random actions through 250 critic-only updates",
+    ),
+    "lr1e-3_ln_rs_w1000": (
+        {**LR3_LN, "random_start": True, "critic_warmup": 1000},
+        "lr 1e-3, layer norm, random actions through 1000 critic-only updates",
+    ),
+    "lr1e-3_ln_rs_w750": (
+        {**LR3_LN, "random_start": True, "critic_warmup": 750, "learning_starts": 6_400},
+        "lr 1e-3, layer norm, learning from transition 6,400, random actions "
+        "through 750 critic-only updates (the actors' first update at "
+        "transition 81,400, in episodes 751-1,000)",
+    ),
 }
 
 

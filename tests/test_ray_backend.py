@@ -72,9 +72,7 @@ def _kill_once_checkpointed(run_dir: Path, killed: list[int]) -> None:
 
 
 @pytest.mark.slow
-def test_a_killed_worker_is_retried_the_run_resumes_and_a_rerun_trains_nothing(
-    tmp_path, local_ray
-):
+def test_a_killed_worker_is_retried_the_run_resumes_and_a_rerun_trains_nothing(tmp_path, local_ray):
     options = {"algo": "ppo", "episodes": 160, "num_envs": 4, "checkpoint_every": 8,
                "eval_every": 80, "eval_episodes": 4, "final_eval_episodes": 4}  # fmt: skip
     config = config_from_options(options)

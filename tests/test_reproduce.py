@@ -299,9 +299,10 @@ def test_a_compact_record_and_its_policy_file_evaluate_as_the_full_run_did(tmp_p
     from_file = json.loads((tmp_path / "file.json").read_text())
     assert from_file["episode_rewards"] == before["episode_rewards"]
     policy = pretrained_policy("paper-n3", "mad3pg", seed=0, root=out)
-    assert policy.episode == 20 and policy.config.to_dict() == TrainConfig.load(
-        run / "config.json"
-    ).to_dict()
+    assert (
+        policy.episode == 20
+        and policy.config.to_dict() == TrainConfig.load(run / "config.json").to_dict()
+    )
     assert main(["render", str(file), "--out", str(tmp_path / "e.png")]) == 0
     with pytest.raises(ValueError, match="has: paper-n3__private__mad3pg__seed0"):
         pretrained_policy("paper-n3", "ppo", root=out)

@@ -117,8 +117,17 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     atomic_write_text(path, csv_text([header, *rows]))
 
 
-TABLE3_COLUMNS = ["method", "reward", "seeds", "tracking_reward_mean", "tracking_reward_ci95",
-                  "seconds_mean", "seconds_ci95", "paper_tracking_reward", "paper_seconds"]
+TABLE3_COLUMNS = [
+    "method",
+    "reward",
+    "seeds",
+    "tracking_reward_mean",
+    "tracking_reward_ci95",
+    "seconds_mean",
+    "seconds_ci95",
+    "paper_tracking_reward",
+    "paper_seconds",
+]
 TABLE4_COLUMNS = ["method", "graph", "seeds", "E_r_mean", "E_r_ci95", "D_r_mean", "D_r_ci95",
                   "seconds_mean", "paper_E_r", "paper_D_r"]  # fmt: skip
 
