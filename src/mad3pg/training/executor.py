@@ -66,18 +66,7 @@ def execute_runs(
         from mad3pg.training.ray_backend import require_ray
 
         require_ray()  # before any folder is touched
-    costed = []
-    for run_dir, config in runs.items():
-        state = run_state(run_dir, config)
-        trained_only = (run_dir / "policies").exists() and not keep_checkpoints
-        if state == "finished" and not trained_only:
-            log(f"skip {run_dir.name} (finished)")
-        else:
-            # the catalogue's relative cost per agent-episode: the longest runs start first
-            cost = config.algorithm.cost * config.graph.num_agents * config.episodes
-            task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
-            costed.append((cost, task))
-    todo = [task for _, task in sorted(costed, key=lambda item: -item[0])]  # longest first
+    todo = _jobs_to_run(runs, threads, keep_checkpoints, log)
     where = "on Ray" if backend == "ray" else f"{jobs} at a time"
     log(
         f"{len(runs) - len(todo)} of {len(runs)} runs already finished; {len(todo)} to run, "
@@ -105,6 +94,24 @@ def execute_runs(
     if progress.failed:
         raise RunsFailedError(f"{len(progress.failed)} run(s) failed: {', '.join(progress.failed)}")
     return progress.done
+
+
+def _jobs_to_run(
+    runs: dict[Path, TrainConfig], threads: int, keep_checkpoints: bool, log
+) -> list[tuple]:
+    """The jobs of the runs not yet finished, the costliest first (the catalogue's relative
+    cost per agent-episode × agents × episodes)."""
+    costed = []
+    for run_dir, config in runs.items():
+        state = run_state(run_dir, config)
+        trained_only = (run_dir / "policies").exists() and not keep_checkpoints
+        if state == "finished" and not trained_only:
+            log(f"skip {run_dir.name} (finished)")
+        else:
+            cost = config.algorithm.cost * config.graph.num_agents * config.episodes
+            task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
+            costed.append((cost, task))
+    return [task for _, task in sorted(costed, key=lambda item: -item[0])]
 
 
 class RunsFailedError(Exception):
