@@ -4,6 +4,12 @@ under the field as its help, its annotation as its parser.
 A flag is absent from the parsed namespace unless given (``argparse.SUPPRESS``), so a command
 applies only what the user chose and the config keeps its own defaults, which may depend on
 other options (an algorithm's learner defaults, its action mode).
+
+Why not tyro or jsonargparse (both tried on ``train``'s configs): jsonargparse fills in every
+default, so ``--algo ppo`` silently ran with the DDPG family's γ, and it names flags
+``--lr_actor``; tyro cannot tell an explicit ``--max-speed None`` from an absent flag, reads
+field docstrings through a private module, and has no ``--config FILE``. This generator is
+about 80 lines longer than either and keeps every flag's name and meaning.
 """
 
 from __future__ import annotations
