@@ -1,7 +1,11 @@
 """mad3pg: multi-agent RL for distributed, partially observable target tracking."""
 
-from mad3pg.env.tracking import TrackingConfig, TrackingEnv
-from mad3pg.topology import Topology, TopologyError, resolve_topology
+from mad3pg.threads import bound_spin_wait
+
+bound_spin_wait()  # before torch loads its OpenMP runtime, which reads it once (threads.py)
+
+from mad3pg.env.tracking import TrackingConfig, TrackingEnv  # noqa: E402
+from mad3pg.topology import Topology, TopologyError, resolve_topology  # noqa: E402
 
 __all__ = [
     "Topology",

@@ -36,7 +36,9 @@ def train_arguments(parser: argparse.ArgumentParser) -> None:
     add("--out", default=None, help="run folder (default: runs/TOPOLOGY__REWARD__ALGO__seedS)")
     add("--resume", action="store_true", help="continue the unfinished run in --out")
     add("--overwrite", action="store_true", help="replace the run in --out")
-    add("--threads", type=int, default=None, help="torch CPU threads")
+    add("--threads", type=int, default=None,
+        help="torch CPU threads, fixed (default: one per usable core, fewer while other "
+             "processes keep the cores busy)")  # fmt: skip
     add("--progress", action=argparse.BooleanOptionalAction, default=None,
         help="progress bar (default: on a terminal only)")  # fmt: skip
     add("--tensorboard", action="store_true",
@@ -98,6 +100,7 @@ def train_command(args: argparse.Namespace) -> int:
     run_dir = train(
         config, args.out, resume=args.resume, overwrite=args.overwrite,
         progress=args.progress, callbacks=callbacks, eval_gif=args.eval_gif,
+        adapt_threads=args.threads is None,
     )  # fmt: skip
     result = json.loads((run_dir / "eval.json").read_text())
     print(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -30,6 +31,7 @@ from mad3pg.files import (
     write_checksummed,
 )
 from mad3pg.options import check_device, require_integer
+from mad3pg.threads import ThreadGovernor, contention_warning
 from mad3pg.training.budget import check_runnable
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.policy import build_learner
@@ -61,6 +63,7 @@ def train(
     stop_after_episodes: int | None = None,
     callbacks: Sequence[Callback] = (),
     eval_gif: bool = False,
+    adapt_threads: bool = True,
 ) -> Path:
     """Train one run into the folder ``out`` and return it.
 
@@ -70,7 +73,9 @@ def train(
     ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
     (used to test resuming). ``callbacks``: ``Callback`` objects told of each round, each
     periodic evaluation and the end. ``eval_gif``: at each periodic evaluation, also draw its
-    first episode to ``gifs/episode_XXXXXX.gif``.
+    first episode to ``gifs/episode_XXXXXX.gif``. ``adapt_threads``: lower torch's threads
+    while other processes keep the cores busy (``mad3pg.threads.ThreadGovernor``); off, the
+    run keeps the thread count it is given.
 
     Everything that can be checked is checked before the first write; the folder is locked
     for the whole run, so a second writer is refused.
@@ -81,6 +86,8 @@ def train(
     check_device(config.device)  # before the learner is built on it
     learner = build_learner(config)
     check_runnable(config, learner)
+    if warning := contention_warning():
+        warnings.warn(warning, RuntimeWarning, stacklevel=2)
     created = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -95,7 +102,8 @@ def train(
             if not resume:
                 clear_run(run_dir)
                 config.save(run_dir / "config.json")
-            return trainer.run(resume, progress, stop_after_episodes)
+            governor = ThreadGovernor() if adapt_threads else None
+            return trainer.run(resume, progress, stop_after_episodes, governor)
     finally:
         # refused after making the folder: leave no trace (only if the folder was ours)
         if created and lock.acquired and not (run_dir / "config.json").exists():
@@ -119,7 +127,8 @@ def run(
     first checkpoint is started again), resume it from its checkpoint if it is unfinished, or
     return the finished result; a folder holding another config is refused. ``"never"``:
     always start afresh (replacing what is there); ``"must"``: resume, or fail.
-    ``threads``: torch CPU threads for this run (restored after).
+    ``threads``: torch CPU threads for this run (restored after); None: as many as torch
+    has, fewer while other processes hold the cores (``train``'s ``adapt_threads``).
     """
     if resume not in ("auto", "never", "must"):
         raise ValueError(f"resume must be auto, never or must, got {resume!r}")
@@ -130,14 +139,15 @@ def run(
             raise RunFolderError(f"{out} holds a run with another config; choose another folder")
         if (out / "eval.json").exists():
             return json.loads((out / "eval.json").read_text())
-    before = torch.get_num_threads()
+    before, adapt = torch.get_num_threads(), threads is None
     if threads is not None:
         torch.set_num_threads(require_integer(threads, "threads"))
     try:
         if resume == "must" or (resume == "auto" and (out / "checkpoint.pt").exists()):
-            train(None, out, resume=True, progress=False, callbacks=callbacks)
+            train(None, out, resume=True, progress=False, callbacks=callbacks, adapt_threads=adapt)
         else:
-            train(config, out, overwrite=True, progress=False, callbacks=callbacks)
+            train(config, out, overwrite=True, progress=False, callbacks=callbacks,
+                  adapt_threads=adapt)  # fmt: skip
     finally:
         torch.set_num_threads(before)
     return json.loads((out / "eval.json").read_text())
@@ -181,7 +191,10 @@ class _Trainer:
         self.wall_offset = 0.0  # seconds spent before a resume
 
     # -- the loop ----------------------------------------------------------------------
-    def run(self, resume: bool, progress: bool | None, stop_after: int | None) -> Path:
+    def run(
+        self, resume: bool, progress: bool | None, stop_after: int | None,
+        governor: ThreadGovernor | None = None,
+    ) -> Path:  # fmt: skip
         cfg = self.config
         if resume:
             self._load_checkpoint()
@@ -200,6 +213,8 @@ class _Trainer:
         )
         with bar:
             while self.episode < cfg.episodes:
+                if governor is not None:
+                    governor.adjust()  # fewer threads while others hold the cores
                 rows, losses = self._train_round(self.episode // cfg.num_envs)
                 self._append_rows("metrics.csv", rows)
                 named = dict(zip(self.loss_columns[1:], losses[1:])) if losses else {}
