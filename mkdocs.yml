@@ -42,6 +42,7 @@ nav:
       - "Benchmarks: env throughput": ../benchmarks/results/env_throughput.md
       - "Benchmarks: training throughput": ../benchmarks/results/train_throughput.md
       - "Benchmarks: scaling": ../benchmarks/results/scaling.md
+      - "Benchmarks: a shared machine": ../benchmarks/results/contention.md
 plugins:
   - search
   - mkdocstrings:
