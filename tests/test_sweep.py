@@ -49,6 +49,9 @@ def test_the_smoke_sweep_runs_resumes_and_summarises(tmp_path, capsys):
         ("grid: {lr_actr: [0.1]}\n", "unknown option 'lr_actr'"),
         ("grid: {seed: 3}\n", "grid.seed must be a non-empty list"),
         ("grid: {seed: [0]}\nfixed: {seed: 1}\n", "seed both in grid and fixed"),
+        # a hyphenated grid key and its fixed twin once passed, the fixed value dropped
+        ("grid: {lr-actor: [0.1]}\nfixed: {lr_actor: 0.5}\n", "lr_actor both in grid and fixed"),
+        ("grid: {lr-actor: [0.1], lr_actor: [0.2]}\n", "grid names option lr_actor twice"),
         ("jobs: 0\n", "jobs must be a positive integer"),
     ],
 )

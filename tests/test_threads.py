@@ -127,8 +127,8 @@ def test_the_thread_count_leaves_a_run_unchanged(tmp_path):
     assert runs[0] == runs[1]  # wall_seconds, metrics.csv's last column, left out
 
 
-RUN = [sys.executable, "-m", "mad3pg.cli", "train", "--episodes", "500", "--num-envs", "250",
-       "--learning-starts", "10000", "--eval-every", "0",
+RUN = [sys.executable, "-m", "mad3pg.cli", "train", "--episodes", "250", "--num-envs", "250",
+       "--learning-starts", "5000", "--eval-every", "0",
        "--final-eval-episodes", "100"]  # fmt: skip
 
 

@@ -77,14 +77,26 @@ def load_sweep(path: str | Path) -> Sweep:
     for name, values in grid.items():
         if not isinstance(values, list) or not values:
             raise ValueError(f"{path}: grid.{name} must be a non-empty list, got {values!r}")
-    both = sorted(set(grid) & set(fixed))
+    # names as options spell them (lr-actor -> lr_actor) before any comparison of names
+    clean, fixed = _option_names(grid, path, "grid"), _option_names(fixed, path, "fixed")
+    both = sorted(set(clean) & set(fixed))
     if both:
         raise ValueError(f"{path}: {', '.join(both)} both in grid and fixed")
-    clean = {str(k).replace("-", "_"): v for k, v in grid.items()}
-    fixed = {str(k).replace("-", "_"): v for k, v in fixed.items()}
     for name in ("jobs", "threads"):
         require_integer(data.get(name, 1), f"{path}: {name}")
     return Sweep(clean, fixed, data.get("out"), data.get("jobs", 1), data.get("threads", 1))
+
+
+def _option_names(mapping: dict, path: Path, where: str) -> dict:
+    """``mapping`` keyed by option names (hyphens as underscores); two keys naming one option
+    are refused, not silently merged."""
+    named: dict = {}
+    for key, value in mapping.items():
+        name = str(key).replace("-", "_")
+        if name in named:
+            raise ValueError(f"{path}: {where} names option {name} twice")
+        named[name] = value
+    return named
 
 
 def write_summary(out: Path, sweep: Sweep, runs: dict[Path, TrainConfig]) -> Path:
