@@ -10,7 +10,8 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from mad3pg.training.config import TrainConfig
-from mad3pg.training.jobs import Progress, execute_job
+from mad3pg.training.jobs import execute_job
+from mad3pg.training.progress import STATUS_SECONDS, Plan, Progress
 from mad3pg.training.run_folder import flat_options
 
 
@@ -52,14 +53,16 @@ def execute_runs(
     backend: str = "local",
     ray_address: str | None = None,
     retries: int = 2,
+    progress_every: float = STATUS_SECONDS,
 ) -> list[dict]:
     """The executor of ``reproduce`` and ``sweep``: bring every run folder -> config to its
     end, the costliest first; finished runs are skipped, unfinished ones resumed, a folder
     holding another config is refused before any starts. ``backend="local"``: J worker
     processes here; ``"ray"``: one Ray task per run (``mad3pg.training.ray_backend``), a dead
     worker's task retried up to ``retries`` times. Logs one line per finished run with done /
-    running / failed counts and the time left. Returns what each run reported; a failed run is
-    logged and re-raised at the end."""
+    running / failed counts and the time left, and between them, at least every
+    ``progress_every`` seconds, each running run's episodes (a bar instead on a terminal).
+    Returns what each run reported; a failed run is logged and re-raised at the end."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if backend == "ray":
@@ -74,7 +77,20 @@ def execute_runs(
     )
     for run_dir in runs:
         run_dir.parent.mkdir(parents=True, exist_ok=True)
-    progress = Progress(len(todo), jobs, log)
+    plans = [Plan(Path(task[0]), runs[Path(task[0])].episodes, _cost(runs[Path(task[0])]))
+             for task in todo]  # fmt: skip
+    progress = Progress(len(todo), jobs, log, plans, every=progress_every)
+    with progress.watching():
+        _execute(todo, progress, jobs, backend, ray_address, retries)
+    if progress.failed:
+        raise RunsFailedError(f"{len(progress.failed)} run(s) failed: {', '.join(progress.failed)}")
+    return progress.done
+
+
+def _execute(
+    todo: list[tuple], progress: Progress, jobs: int, backend: str, ray_address, retries: int
+) -> None:
+    """Every job, each reported to ``progress`` as it ends."""
     if backend == "ray" and todo:
         from mad3pg.training.ray_backend import run_on_ray
 
@@ -91,16 +107,17 @@ def execute_runs(
             for future in as_completed(futures):
                 error = future.exception()
                 progress.report(futures[future], None if error else future.result(), error)
-    if progress.failed:
-        raise RunsFailedError(f"{len(progress.failed)} run(s) failed: {', '.join(progress.failed)}")
-    return progress.done
+
+
+def _cost(config: TrainConfig) -> float:
+    """A run's relative cost: the catalogue's cost per agent-episode × agents × episodes."""
+    return config.algorithm.cost * config.graph.num_agents * config.episodes
 
 
 def _jobs_to_run(
     runs: dict[Path, TrainConfig], threads: int, keep_checkpoints: bool, log
 ) -> list[tuple]:
-    """The jobs of the runs not yet finished, the costliest first (the catalogue's relative
-    cost per agent-episode × agents × episodes)."""
+    """The jobs of the runs not yet finished, the costliest first (``_cost``)."""
     costed = []
     for run_dir, config in runs.items():
         state = run_state(run_dir, config)
@@ -108,9 +125,8 @@ def _jobs_to_run(
         if state == "finished" and not trained_only:
             log(f"skip {run_dir.name} (finished)")
         else:
-            cost = config.algorithm.cost * config.graph.num_agents * config.episodes
             task = (str(run_dir), config.to_dict(), state, threads, keep_checkpoints)
-            costed.append((cost, task))
+            costed.append((_cost(config), task))
     return [task for _, task in sorted(costed, key=lambda item: -item[0])]
 
 

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Protocol
 
 import torch
-from tqdm import tqdm
 
 from mad3pg.algorithms.learner import Learner, Metrics
 from mad3pg.buffers import Transitions
@@ -35,6 +34,7 @@ from mad3pg.threads import ThreadGovernor, contention_warning
 from mad3pg.training.budget import check_runnable
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.policy import build_learner
+from mad3pg.training.progress import RunProgress
 from mad3pg.training.run_folder import (
     EVALUATION_COLUMNS,
     RunFolderError,
@@ -69,7 +69,8 @@ def train(
 
     ``resume``: continue the unfinished run in ``out`` from its checkpoint (its saved config is
     used; ``config`` must then be None or equal to it). ``overwrite``: replace whatever run is
-    in ``out``. ``progress``: show a progress bar (None: only on a terminal).
+    in ``out``. ``progress``: show a progress bar (None: on a terminal, else a plain line
+    at least every 20 s).
     ``stop_after_episodes``: stop early, as a killed run would, after that many episodes
     (used to test resuming). ``callbacks``: ``Callback`` objects told of each round, each
     periodic evaluation and the end. ``eval_gif``: at each periodic evaluation, also draw its
@@ -204,13 +205,7 @@ class _Trainer:
             atomic_write_text(self.run_dir / "evaluations.csv", csv_text([EVALUATION_COLUMNS]))
             atomic_write_text(self.run_dir / "evaluations.jsonl", "")
         self.started = time.perf_counter()
-        bar = tqdm(
-            total=cfg.episodes,
-            initial=self.episode,
-            unit="ep",
-            disable=(not progress) if progress is not None else None,
-            desc=f"{cfg.algo} {cfg.graph.name}",
-        )
+        bar = RunProgress(cfg.episodes, self.episode, f"{cfg.algo} {cfg.graph.name}", progress)
         with bar:
             while self.episode < cfg.episodes:
                 if governor is not None:
@@ -232,8 +227,7 @@ class _Trainer:
                     },
                 )
                 previous, self.episode = self.episode, self.episode + cfg.num_envs
-                bar.update(cfg.num_envs)
-                bar.set_postfix(reward=f"{rows[-1][3]:.4f}", updates=self.updates)
+                bar.update(self.episode, reward=f"{rows[-1][3]:.4f}", updates=self.updates)
                 self._periodic(previous)
                 if stop_after is not None and self.episode >= stop_after:
                     return self.run_dir
