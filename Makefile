@@ -1,20 +1,26 @@
 # `make test` and `make run` work from a fresh clone: they create .venv when it is missing.
+# `make run` installs the package alone; `make test` adds the test and docs extras.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+CORE := $(VENV)/.installed-core
+DEV := $(VENV)/.installed-dev
 
 .PHONY: test run lint bench clean
 
-$(STAMP): pyproject.toml constraints.txt
+$(CORE): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e .
+	touch $(CORE)
+
+$(DEV): $(CORE)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,docs]'
-	touch $(STAMP)
+	touch $(DEV)
 
 PYTHON_PATHS := src tests benchmarks experiments examples docs/hooks.py
 
-test: $(STAMP)
+test: $(DEV)
 	$(BIN)/ruff check $(PYTHON_PATHS)
 	$(BIN)/ruff format --check $(PYTHON_PATHS)
 	$(BIN)/lint-imports
@@ -22,12 +28,12 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 	$(BIN)/mkdocs build --strict --site-dir .site
 
-# The main job on its built-in defaults: the quick reproduction of the paper (about 10-12
+# The main job on its built-in defaults: the quick reproduction of the paper (about 11
 # minutes on 2 cores); rerunning it skips the finished runs and redraws the report.
-run: $(STAMP)
+run: $(CORE)
 	$(BIN)/mad3pg reproduce all --preset quick --jobs 2 --out reproduction-quick
 
-bench: $(STAMP)
+bench: $(DEV)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,bench]'
 	$(BIN)/python benchmarks/env_throughput.py
 	$(BIN)/python benchmarks/train_throughput.py

@@ -40,7 +40,7 @@ def reproduce_arguments(parser: argparse.ArgumentParser) -> None:
         "metrics.csv and policy snapshots; by default a finished run is compacted to a record "
         "of tens of kB (curve.csv binned from metrics.csv, actor.pt the final policy)")  # fmt: skip
     add("--preset", choices=tuple(PRESETS), default=None,
-        help="a reduced grid: quick (the README's main job, about 10 minutes on 2 cores) or "
+        help="a reduced grid: quick (the README's main job, about 11 minutes on 2 cores) or "
         "tiny (a seconds-long smoke test); or tuned: the DDPG family with the learner preset "
         "tuned (as train --preset tuned), Table 3's POSG column and Table 4, 5 seeds, into "
         "the same folder beside the faithful runs, which it reports as rows of their own",
