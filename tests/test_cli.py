@@ -1,8 +1,12 @@
 import json
+import logging
 import subprocess
 import sys
 
+import numpy as np
+
 from mad3pg.cli import main
+from mad3pg.topology import resolve_topology
 
 
 def test_render_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
@@ -71,3 +75,44 @@ def test_config_files_round_trip_and_flags_override_them(tmp_path, capsys):
     assert "unknown option 'learning_rate'" in capsys.readouterr().err
     assert main(["train", "--resume", "--out", str(out), "--config", str(flat)]) == 2
     assert "drop --config" in capsys.readouterr().err
+
+
+def test_a_png_render_keeps_its_title_and_a_gif_warns_nothing(tmp_path, monkeypatch, caplog):
+    from matplotlib.figure import Figure
+
+    from mad3pg.env import render
+
+    drawn, save = {}, Figure.savefig
+
+    def keep(figure, *args, **kwargs):  # the figure as written, to measure its title
+        drawn["figure"] = figure
+        return save(figure, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    assert main(["render", "--topology", "paper-n5-a1", "--out", str(tmp_path / "e.png")]) == 0
+    figure = drawn["figure"]
+    box = figure.axes[0].title.get_window_extent(figure.canvas.get_renderer())
+    width, height = figure.canvas.get_width_height()
+    assert box.x0 >= 0 and box.x1 <= width and box.y1 <= height  # nothing cut off
+    assert "tracking reward" in figure.axes[0].get_title()
+    # a wide episode on square frames: matplotlib logged "Ignoring fixed y limits" per frame
+    trail = np.random.default_rng(0).uniform(-1, 1, (9, 4, 2)) * [2.0, 0.5]  # [T, N+1, 2]
+    with caplog.at_level(logging.WARNING, logger="matplotlib"):
+        render.save_trajectory_gif(trail, resolve_topology("paper-n3"), tmp_path / "e.gif")
+    assert not caplog.records, [r.getMessage() for r in caplog.records]
+
+
+def test_a_run_too_short_to_learn_says_so_once_at_the_start(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--episodes", "20", "--num-envs", "10", "--final-eval-episodes", "10"]
+    assert main([*argv, "--eval-every", "0", "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("no updates:") == 1
+    assert printed.startswith(
+        "no updates: the run ends before learning starts at 102,400 transitions (20 episodes × "
+        "100 steps = 2,000 transitions)"
+    )
+    assert "at least 1,024 episodes" in printed
+    assert main(["train", "--algo", "ppo", *argv[1:], "--eval-every", "0", "--out",
+                 str(tmp_path / "ppo"), "--no-progress"]) == 0  # fmt: skip
+    assert "no updates" not in capsys.readouterr().out  # PPO updates every round

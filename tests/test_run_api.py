@@ -132,3 +132,16 @@ def test_eval_gif_draws_the_first_evaluation_episode_at_each_evaluation(tmp_path
     assert gifs == ["episode_000004.gif", "episode_000008.gif"]
     with Image.open(out / "gifs" / gifs[0]) as image:
         assert image.format == "GIF" and image.n_frames == 51  # every 2nd of 100 steps, + last
+
+
+def test_plot_of_a_run_without_updates_draws_no_empty_loss_panels(tmp_path, capsys):
+    from matplotlib.image import imread
+
+    from mad3pg.cli import main
+
+    out = tmp_path / "run"
+    run(config_from_options({**OPTIONS, "learning_starts": 10**6}), out)
+    assert len((out / "losses.csv").read_text().splitlines()) == 1  # the header alone
+    assert main(["plot", str(out)]) == 0
+    image = imread(out / "curves.png")
+    assert image.shape[0] < image.shape[1]  # the reward panel alone

@@ -6,6 +6,7 @@ graph's links, pointing from the agent whose information is received to the rece
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -83,8 +84,12 @@ def save_trajectory_plot(
     figure = Figure(figsize=(6, 6), dpi=100)
     FigureCanvasAgg(figure)
     ax = figure.add_subplot()
-    draw_world(ax, trail, topology, title)
+    # a long title (a run, its graph, seed and reward) would run past the figure's edges
+    wrapped = "\n".join(textwrap.fill(line, 56) for line in (title or "").splitlines())
+    draw_world(ax, trail, topology, wrapped or None)
+    ax.title.set_fontsize(11)
     ax.legend(loc="best", fontsize=8)
+    figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path)
@@ -109,6 +114,9 @@ def save_trajectory_gif(
     for t in [*range(1, len(trail), every), len(trail)]:
         renderer.ax.clear()
         draw_world(renderer.ax, trail[:t], topology, title)
+        # fixed limits keep the frames aligned; with the aspect kept by adjusting the data
+        # limits, matplotlib would ignore them and warn on every frame
+        renderer.ax.set_aspect("equal", adjustable="box")
         renderer.ax.set_xlim(low[0], high[0])
         renderer.ax.set_ylim(low[1], high[1])
         renderer.ax.title.set_fontsize(8)

@@ -248,11 +248,9 @@ def performance_profiles(panels: dict[str, dict[str, dict]], path: Path) -> Path
 
 def run_curves(run_dir: Path, path: Path) -> Path:
     """One run's learning curves (``mad3pg plot RUN_DIR``): the training reward (binned) and
-    the periodic evaluations against episodes, then one panel per column of ``losses.csv``."""
-    header, rows = (
-        read_table(run_dir / "losses.csv") if (run_dir / "losses.csv").exists() else ([], [])
-    )
-    losses = header[2:]
+    the periodic evaluations against episodes, then one panel per column of ``losses.csv``
+    that holds a value (a run too short to update has none, and gets no empty panels)."""
+    losses = _loss_series(run_dir / "losses.csv")
     figure = _figure(6, 2.6 * (1 + len(losses)))
     ax = figure.add_subplot(1 + len(losses), 1, 1)
     ax.plot(*folder_learning_curve(run_dir, bins=100), label="training reward (binned)")
@@ -266,10 +264,24 @@ def run_curves(run_dir: Path, path: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     ax.set_title(run_dir.name, fontsize=9)
-    for k, name in enumerate(losses):
+    for k, (name, (episodes, values)) in enumerate(losses.items()):
         panel = figure.add_subplot(1 + len(losses), 1, k + 2, sharex=ax)
-        panel.plot([int(r[0]) for r in rows], [float(r[k + 2]) for r in rows])
+        panel.plot(episodes, values)
         panel.set_ylabel(name, fontsize=8)
         panel.grid(alpha=0.3)
     figure.axes[-1].set_xlabel("training episodes")
     return _save(figure, path)
+
+
+def _loss_series(losses_csv: Path) -> dict[str, tuple[list[int], list[float]]]:
+    """Each ``losses.csv`` column that has a value: (episodes, values)."""
+    if not losses_csv.exists():
+        return {}
+    header, rows = read_table(losses_csv)
+    series = {}
+    for k, name in enumerate(header[2:], start=2):
+        points = [(int(r[0]), float(r[k])) for r in rows if k < len(r) and r[k] != ""]
+        points = [(e, v) for e, v in points if np.isfinite(v)]
+        if points:
+            series[name] = ([e for e, _ in points], [v for _, v in points])
+    return series

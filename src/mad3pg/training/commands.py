@@ -90,6 +90,8 @@ def train_command(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(config.to_dict(), indent=2))
         return 0
+    if config is not None and (note := no_updates_note(config)):
+        print(note)
     callbacks = []
     if args.tensorboard:
         from mad3pg.training.run_folder import default_run_dir
@@ -108,6 +110,24 @@ def train_command(args: argparse.Namespace) -> int:
         f"{result['episodes']} evaluation episodes, {result['wall_seconds']:.0f} s"
     )
     return 0
+
+
+def no_updates_note(config) -> str | None:
+    """Why an off-policy run too short to reach its first update learns nothing, or None."""
+    from mad3pg.algorithms.catalogue import OFF_POLICY
+
+    if config.algorithm.training != OFF_POLICY:
+        return None
+    steps = config.env.episode_length
+    transitions, starts = config.episodes * steps, config.learning_starts
+    if transitions >= starts:
+        return None
+    return (
+        f"no updates: the run ends before learning starts at {starts:,} transitions "
+        f"({config.episodes:,} episodes × {steps} steps = {transitions:,} transitions), so its "
+        f"policy stays the untrained initial one (it may score below a random policy); train "
+        f"at least {-(-starts // steps):,} episodes or lower --learning-starts"
+    )
 
 
 def _resolved_config(args: argparse.Namespace):
@@ -223,7 +243,7 @@ def render_command(args: argparse.Namespace) -> int:
     positions, rewards = episode_positions(policy, env, seed)
     tracking_reward = rewards.mean().item()
     trail = positions.numpy()  # [T+1, N+1, 2]
-    title = f"{who} on {env.topology.name}, seed {seed}: tracking reward {tracking_reward:.4f}"
+    title = f"{who} on {env.topology.name}, seed {seed}\ntracking reward {tracking_reward:.4f}"
     save = save_trajectory_gif if out.suffix.lower() == ".gif" else save_trajectory_plot
     save(trail, env.topology, out, title)
     print(f"wrote {out} (mean private reward per agent and step {tracking_reward:.4f})")
