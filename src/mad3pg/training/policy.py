@@ -9,6 +9,7 @@ import torch
 from mad3pg.algorithms import registry
 from mad3pg.algorithms.learner import Learner, LearnerSpec
 from mad3pg.options import check_device
+from mad3pg.paths import repository_root
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.run_folder import RunFolderError, load_run_config, load_trusted
 
@@ -82,13 +83,28 @@ def pretrained_policy(
     algo: str,
     seed: int = 0,
     reward: str = "private",
-    root: str | Path = "results/reproduction",
+    root: str | Path | None = None,
 ) -> TrainedPolicy:
     """A committed reproduction policy by graph, algorithm and seed (from a clone of the
     repository: ``root/policies/GRAPH__REWARD__ALGO__seedS.pt``); ``algo`` ``mad3pg-tuned``
-    and the like name a run of the learner preset ``tuned``."""
-    path = Path(root) / "policies" / f"{graph}__{reward}__{algo}__seed{seed}.pt"
+    and the like name a run of the learner preset ``tuned``. ``root`` None: the clone's
+    ``results/reproduction`` (whatever the cwd), else ``results/reproduction`` under the cwd."""
+    root = default_reproduction() if root is None else Path(root)
+    path = root / "policies" / f"{graph}__{reward}__{algo}__seed{seed}.pt"
+    if not path.parent.is_dir():
+        raise RunFolderError(
+            f"no policy {path}: {path.parent} is not there: pretrained policies come with a "
+            "clone of the repository (root= names its results/reproduction)"
+        )
     if not path.exists():
         have = sorted(p.stem for p in path.parent.glob("*.pt"))
         raise RunFolderError(f"no policy {path}; {path.parent} has: {', '.join(have) or 'none'}")
     return TrainedPolicy(path)
+
+
+def default_reproduction() -> Path:
+    """The committed reproduction of the clone this package runs from, else the cwd's."""
+    root = repository_root()
+    if root is not None and (root / "results" / "reproduction").is_dir():
+        return root / "results" / "reproduction"
+    return Path("results") / "reproduction"
