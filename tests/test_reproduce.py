@@ -182,6 +182,7 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
         assert again["episode_rewards"] == expected[run]["episode_rewards"]
     history = json.loads((out / "reproduction.json").read_text())["invocations"]
     assert [m["runs_trained"] for m in history] == [12, 2]
+    assert [m["status"] for m in history] == ["finished", "finished"]
     mad3pg_curve = out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv"
     assert mad3pg_curve.stat().st_mtime_ns == kept  # a finished record is left alone
 
@@ -306,3 +307,55 @@ def test_a_compact_record_and_its_policy_file_evaluate_as_the_full_run_did(tmp_p
     assert main(["render", str(file), "--out", str(tmp_path / "e.png")]) == 0
     with pytest.raises(ValueError, match="has: paper-n3__private__mad3pg__seed0"):
         pretrained_policy("paper-n3", "ppo", root=out)
+
+
+def test_pretrained_policies_come_from_the_clone_whatever_the_cwd(tmp_path, monkeypatch):
+    from mad3pg.training import pretrained_policy
+    from mad3pg.training.policy import default_reproduction
+
+    monkeypatch.chdir(tmp_path)  # not the repository root
+    committed = default_reproduction()
+    assert committed.is_absolute() and committed.parts[-2:] == ("results", "reproduction")
+    policy = pretrained_policy("paper-n3", "mad3pg", seed=0)
+    assert policy.config.algo == "mad3pg" and policy.config.graph.name == "paper-n3"
+    with pytest.raises(ValueError, match="is not there: pretrained policies come with a clone"):
+        pretrained_policy("paper-n3", "mad3pg", root=tmp_path / "nowhere")
+
+
+@pytest.mark.slow  # a tiny table3 grid of 6 runs, 10-25 s
+def test_a_stopped_reproduction_stays_on_record_with_its_path_in_the_repository(
+    tmp_path, monkeypatch, capsys
+):
+    from mad3pg import paths
+    from mad3pg.reproduce import runner
+
+    monkeypatch.setattr(paths, "repository_root", tmp_path.resolve)  # a clone at tmp_path
+    out = tmp_path / "results" / "quick"
+    real = runner.run_grid
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_grid", stopped)
+    argv = ["reproduce", "table3", "--preset", "tiny", "--episodes", "20", "--num-envs", "10"]
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--out", str(out)])
+    (meta,) = json.loads((out / "reproduction.json").read_text())["invocations"]
+    assert meta["status"] == "stopped" and meta["command"].endswith("--out results/quick")
+    monkeypatch.setattr(runner, "run_grid", real)
+    assert main([*argv, f"--out={out}"]) == 0
+    history = json.loads((out / "reproduction.json").read_text())["invocations"]
+    assert [m["status"] for m in history] == ["stopped", "finished"]
+    assert history[1]["command"].endswith("--out=results/quick") and history[1]["runs_trained"]
+    # an older record, written at the end with the absolute path, reads relative too
+    history.insert(0, {**history[1], "command": f"mad3pg reproduce table3 --out {out}"})
+    del history[0]["status"]
+    (out / "reproduction.json").write_text(json.dumps({"invocations": history}))
+    report = write_report(out).read_text().splitlines()
+    lines = [line for line in report if line.startswith("- `mad3pg reproduce")]
+    assert [line.split("`")[1] for line in lines] == [
+        "mad3pg reproduce table3 --out results/quick",
+        " ".join(["mad3pg", *argv, "--out", "results/quick"]),
+        " ".join(["mad3pg", *argv, "--out=results/quick"]),
+    ]
+    assert "stopped after" in lines[1] and str(tmp_path) not in "\n".join(lines)

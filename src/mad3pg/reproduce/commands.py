@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from mad3pg.files import FolderLock, atomic_write_text
+from mad3pg.paths import shown_path, with_option_value
 from mad3pg.reproduce.grid import FULL_GRID, PRESETS, TABLES
 
 
@@ -94,29 +95,43 @@ def _check_counts(args: argparse.Namespace, seeds: int, episodes: int) -> None:
 
 
 def _run_reproduction(args: argparse.Namespace, specs, out: Path, episodes: int, budget: str):
-    """The grid's runs, then a line in DIR/reproduction.json: what ran, where, how long."""
+    """The grid's runs, recorded in DIR/reproduction.json before they start (status
+    ``started``, so a stopped attempt stays on record) and again when they end: what ran,
+    where, how long, how it ended."""
     from mad3pg.reproduce.runner import machine_description, run_grid
 
     meta_path = out / "reproduction.json"
     history = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
+    record = {
+        "command": with_option_value(args.command_line, "--out", shown_path(args.out)),
+        "budget": budget,
+        "status": "started",
+        "runs_trained": None,
+        "machine": machine_description(),
+        "jobs": args.jobs,
+        "threads": args.threads,
+        "backend": args.backend,
+        "wall_seconds": 0.0,
+    }
+    history.append(record)
+    _write_invocations(meta_path, history)
     started = time.perf_counter()
-    ran = run_grid(specs, out, episodes=episodes, num_envs=args.num_envs, jobs=args.jobs,
-                   threads=args.threads, device=args.device,
-                   keep_checkpoints=args.keep_checkpoints, backend=args.backend,
-                   ray_address=args.ray_address)  # fmt: skip
-    history.append(
-        {
-            "command": args.command_line,
-            "budget": budget,
-            "runs_trained": len(ran),
-            "machine": machine_description(),
-            "jobs": args.jobs,
-            "threads": args.threads,
-            "backend": args.backend,
-            "wall_seconds": round(time.perf_counter() - started, 1),
-        }
-    )
-    atomic_write_text(meta_path, json.dumps({"invocations": history}, indent=2) + "\n")
+    try:
+        ran = run_grid(specs, out, episodes=episodes, num_envs=args.num_envs, jobs=args.jobs,
+                       threads=args.threads, device=args.device,
+                       keep_checkpoints=args.keep_checkpoints, backend=args.backend,
+                       ray_address=args.ray_address)  # fmt: skip
+        record.update(status="finished", runs_trained=len(ran))
+    except BaseException as error:  # a failed run, Ctrl-C: recorded, then raised on
+        record["status"] = "stopped" if isinstance(error, KeyboardInterrupt) else "failed"
+        raise
+    finally:
+        record["wall_seconds"] = round(time.perf_counter() - started, 1)
+        _write_invocations(meta_path, history)
+
+
+def _write_invocations(path: Path, history: list[dict]) -> None:
+    atomic_write_text(path, json.dumps({"invocations": history}, indent=2) + "\n")
 
 
 def plot_arguments(parser: argparse.ArgumentParser) -> None:

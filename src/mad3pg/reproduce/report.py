@@ -16,6 +16,7 @@ from mad3pg.files import (
     csv_text,
     refuse_symlink,
 )
+from mad3pg.paths import repository_relative, with_option_value
 from mad3pg.reproduce.aggregate import (
     Run,
     Summary,
@@ -295,7 +296,7 @@ def _write_report(out: Path) -> Path:
         figures.append(performance_profiles(panels, out / "figures" / FIGURES["profiles"]))
     meta_path = out / "reproduction.json"
     invocations = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []
-    lines = [*_preamble(runs, invocations), *_tables_markdown(t3, rewards, t4, graphs)]
+    lines = [*_preamble(runs, invocations, out), *_tables_markdown(t3, rewards, t4, graphs)]
     if panels:
         lines += _statistics_markdown(panels)
     lines += _figures_markdown(figures) + _marl_eval_notes(marl_eval, left_out) + FILES_NOTE
@@ -304,7 +305,7 @@ def _write_report(out: Path) -> Path:
     return report
 
 
-def _preamble(runs: list[Run], invocations: list[dict]) -> list[str]:
+def _preamble(runs: list[Run], invocations: list[dict], out: Path) -> list[str]:
     episodes = sorted({r.episodes for r in runs})
     lines = [
         "# MAD3PG reproduction: Tables 3 and 4, Figures 3-7",
@@ -312,12 +313,7 @@ def _preamble(runs: list[Run], invocations: list[dict]) -> list[str]:
         f"- runs: {len(runs)} finished run folders in `runs/`, "
         f"{', '.join(map(str, episodes))} training episodes each (the paper: 25,000)",
     ]
-    for meta in invocations:
-        lines += [
-            f"- `{meta['command']}`: {meta['budget']}; trained {meta['runs_trained']} run(s) "
-            f"in {meta['wall_seconds']:.0f} s on {meta['machine']}, {meta['jobs']} run(s) at "
-            f"a time, {meta['threads']} torch thread(s) each",
-        ]
+    lines += [_invocation_line(meta, out) for meta in invocations]
     return lines + [
         "- every cell: mean over seeds ± half-width of the 95% Student-t confidence interval "
         "(n=1: a single seed, no interval); evaluation on the same 1000 fixed starts for every run",
@@ -328,6 +324,25 @@ def _preamble(runs: list[Run], invocations: list[dict]) -> list[str]:
         "yardstick, and has no training time",
         "",
     ]
+
+
+def _invocation_line(meta: dict, out: Path) -> str:
+    """One ``reproduce`` of this folder. Each ran with ``--out`` naming this folder, shown
+    relative to the repository when it lies in it (older records hold absolute paths)."""
+    command = meta["command"]
+    if (inside := repository_relative(out)) is not None:
+        command = with_option_value(command, "--out", inside)
+    status = meta.get("status", "finished")  # older records were written at the end only
+    if status == "finished":
+        what = f"trained {meta['runs_trained']} run(s) in {meta['wall_seconds']:.0f} s"
+    elif status == "started":
+        what = "started and did not finish (stopped, or still running)"
+    else:
+        what = f"{status} after {meta['wall_seconds']:.0f} s"
+    return (
+        f"- `{command}`: {meta['budget']}; {what} on {meta['machine']}, {meta['jobs']} run(s) "
+        f"at a time, {meta['threads']} torch thread(s) each"
+    )
 
 
 def _tables_markdown(t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> list[str]:
