@@ -72,6 +72,7 @@ def evaluate_run(
         result = evaluate_under(policy, communication, episodes, seed)
         kept = {k: v for k, v in (previous or {}).items() if k not in result}
         result = {**result, **kept, "policy_episode": policy.episode}
+        path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
     return result, path
 
@@ -125,5 +126,6 @@ def _evaluate_policy_file(
     seed = config.eval_seed if seed is None else seed
     result = evaluate_under(policy, communication, episodes, seed)
     result["policy_episode"] = policy.episode
+    path.parent.mkdir(parents=True, exist_ok=True)  # --out runs/x.json in a fresh clone
     atomic_write_text(path, json_text(result, f"the evaluation of {file}"))
     return result, path
