@@ -126,7 +126,7 @@ class Progress:
             return None
         return tqdm(total=episodes, unit="ep", dynamic_ncols=True,
                     bar_format="{desc} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} ep "
-                               "[{elapsed}] {postfix}")  # fmt: skip
+                               "[{elapsed}]{postfix}")  # fmt: skip
 
     def _write(self, line: str) -> None:
         if self.bar is not None:
@@ -177,13 +177,16 @@ class Progress:
     def status(self) -> str:
         finished = len(self.done) + len(self.failed)
         queued = self.total - finished - len(self.running)
-        runs = ", ".join(f"{name} {episodes}/{self.plans[name].episodes} ep"
-                         for name, episodes in self.running.items())  # fmt: skip
+        runs = self._running_runs()
         return (
             f"progress: {len(self.done)} of {self.total} runs done, {len(self.running)} running, "
             f"{queued} queued, {len(self.failed)} failed" + (f"; {runs}" if runs else "")
             + f"; elapsed {duration(self.clock() - self.started)}; {self.time_left()}"
         )  # fmt: skip
+
+    def _running_runs(self) -> str:
+        return ", ".join(f"{name} {episodes}/{self.plans[name].episodes} ep"
+                         for name, episodes in self.running.items())  # fmt: skip
 
     def time_left(self) -> str:
         if len(self.ended) >= self.total:
@@ -223,7 +226,8 @@ class Progress:
         finished = sum(self.plans[n].episodes for n in self.ended if n in self.plans)
         self.bar.n = finished + sum(self.running.values())
         self.bar.set_description_str(f"{len(self.done)}/{self.total} runs", refresh=False)
-        self.bar.set_postfix_str(f"{len(self.running)} running; {self.time_left()}")
+        runs = f" ({self._running_runs()})" if self.running else ""
+        self.bar.set_postfix_str(f"{len(self.running)} running{runs}; {self.time_left()}")
 
     @contextlib.contextmanager
     def watching(self, seconds: float = POLL_SECONDS) -> Iterator[Progress]:
