@@ -10,7 +10,7 @@ import torch
 from mad3pg.algorithms.registry import ALGORITHMS, OFF_POLICY, ON_POLICY
 from mad3pg.cli import main
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv
-from mad3pg.evaluation import evaluate_policy, random_policy
+from mad3pg.evaluation import bind_policy, evaluate_policy, random_policy
 from mad3pg.training import TrainConfig, build_learner, load_policy, train
 from mad3pg.training.config import config_from_options
 
@@ -73,8 +73,11 @@ def test_every_algorithm_trains_checkpoints_resumes_and_evaluates_through_the_cl
     # the checkpoint reloads into a fresh learner that acts as the saved policy does
     learner = build_learner(config)
     learner.load_state_dict(torch.load(whole / "checkpoint.pt")["learner"])
-    obs = TrackingEnv("paper-n3", num_envs=6).reset(seed=3)
+    env = TrackingEnv("paper-n3", num_envs=6)
+    obs = env.reset(seed=3)
     policy = load_policy(whole)
+    bind_policy(learner, env)  # the MPC plans from the env's state; others ignore it
+    bind_policy(policy, env)
     assert torch.equal(learner.act(obs), policy(obs))
     expected_shape = (6, 3) if config.env.actions == "discrete" else (6, 3, 2)
     assert policy(obs).shape == expected_shape

@@ -9,6 +9,7 @@ the variance over episodes of each episode's tracking reward.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import torch
 
@@ -17,6 +18,25 @@ from mad3pg.options import require_integer
 from mad3pg.topology import Topology
 
 Policy = Callable[[torch.Tensor], torch.Tensor]  # obs [E, N, D] -> actions [E, N, A]
+
+
+@runtime_checkable
+class StateReader(Protocol):
+    """A policy or learner that acts from the true state of the env it acts in, not from
+    eq. (8) alone (the full-information MPC, ``mad3pg.algorithms.mpc``)."""
+
+    def bind_env(self, env: TrackingEnv) -> None:
+        """Act in ``env`` from now on: its ``state`` and ``t`` at each call."""
+        ...
+
+
+def bind_policy(policy: object, env: TrackingEnv) -> None:
+    """Tell a ``StateReader`` which env it acts in; any other policy is left as it is.
+    Whoever makes an env for a policy to act in calls it (the training loop each round,
+    ``evaluate_policy``, ``episode_positions``)."""
+    owner = getattr(policy, "__self__", policy)  # a learner's bound ``act`` stands for it
+    if isinstance(owner, StateReader):
+        owner.bind_env(env)
 
 
 @torch.no_grad()
@@ -37,6 +57,7 @@ def evaluate_policy(
     """
     require_integer(episodes, "evaluation episodes")
     env = TrackingEnv(topology, num_envs=episodes, device=device, config=env_config)
+    bind_policy(policy, env)
     obs = env.reset(seed=seed)
     reward_sum = torch.zeros(episodes, env.num_agents, device=env.device)  # [E, N]
     for _ in range(env.episode_length):
@@ -81,6 +102,7 @@ def episode_positions(policy: Policy, env: TrackingEnv, seed: int):
     """One episode of the env's copy 0 from ``reset(seed=seed)``: where the trackers and the
     target are at each step, and each agent's eq. (9) reward (``graph_reward``) per step, for
     plots and animations.  -> positions [T+1, N+1, 2] (CPU), rewards [T, N]"""
+    bind_policy(policy, env)
     obs = env.reset(seed=seed)
     trail, rewards = [env.pos[0].cpu().clone()], []
     for _ in range(env.episode_length):

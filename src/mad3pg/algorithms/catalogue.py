@@ -111,6 +111,10 @@ METHODS: dict[str, Method] = {
                "distributed consensus-tracking controller (no learning), a yardstick",
                FIXED, "continuous", "mad3pg.algorithms.consensus:Consensus",
                "mad3pg.algorithms.consensus:ConsensusConfig", cost=0.1),
+        Method("mpc", "MPC (full information)", "dimgrey",
+               "receding-horizon planner on the true state of all agents, a yardstick",
+               FIXED, "continuous", "mad3pg.algorithms.mpc:MPC",
+               "mad3pg.algorithms.mpc:MPCConfig", cost=1.0),
     )
 }  # fmt: skip
 

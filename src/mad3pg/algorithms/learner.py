@@ -11,6 +11,14 @@ Three kinds, one per training schedule (``mad3pg.training.schedule``):
 Every learner is built by ``from_spec(spec, config, device=..., generator=...)``, counts its
 gradient steps in ``updates``, and names its per-update diagnostics in ``DIAGNOSTICS``.
 ``update`` and ``learn`` return the same ``Metrics``: one ``[N]`` tensor per diagnostic.
+
+A learner that acts from the true state rather than from eq. (8) (the full-information MPC,
+``mad3pg.algorithms.mpc``) also has ``bind_env(env)``: it is a
+``mad3pg.evaluation.StateReader``, and ``act(obs)`` plans from that env's ``state`` and ``t``.
+Whoever makes an env for a learner or policy to act in passes it on with
+``mad3pg.evaluation.bind_policy(policy, env)`` before acting: the training loop at each
+round, ``evaluate_policy`` and ``episode_positions`` (so ``evaluate``, ``render`` and the
+trajectory records); for every other learner it does nothing.
 """
 
 from __future__ import annotations

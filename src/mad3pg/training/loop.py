@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from mad3pg.algorithms.learner import Learner, Metrics
 from mad3pg.buffers import Transitions
-from mad3pg.evaluation import episode_positions, evaluate_policy
+from mad3pg.evaluation import bind_policy, episode_positions, evaluate_policy
 from mad3pg.files import (
     LOCK_NAME,
     FolderLock,
@@ -262,6 +262,7 @@ class _Trainer:
         Returns the metrics rows and the round's losses row (None without updates)."""
         env, cfg, learner, schedule = self.env, self.config, self.learner, self.schedule
         obs = env.reset(seed=round_seed(cfg.seed, round_index))
+        bind_policy(learner, env)  # again each round: an evaluation bound it to its own env
         schedule.start(obs)
         reward_sum = torch.zeros(env.num_envs, env.num_agents, device=env.device)  # [E, N]
         distance_sum = torch.zeros_like(reward_sum)

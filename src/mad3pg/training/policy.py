@@ -8,6 +8,8 @@ import torch
 
 from mad3pg.algorithms import registry
 from mad3pg.algorithms.learner import Learner, LearnerSpec
+from mad3pg.env.tracking import TrackingEnv
+from mad3pg.evaluation import bind_policy
 from mad3pg.options import check_device
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.run_folder import RunFolderError, load_run_config, load_trusted
@@ -68,6 +70,10 @@ class TrainedPolicy:
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         return self.learner.act(obs)
+
+    def bind_env(self, env: TrackingEnv) -> None:
+        """Pass the env on to a learner that reads its state (``mad3pg.evaluation.StateReader``)."""
+        bind_policy(self.learner, env)
 
 
 def load_policy(run_dir: str | Path, episode: int | None = None) -> TrainedPolicy:
