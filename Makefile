@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 CORE := $(VENV)/.installed-core
 DEV := $(VENV)/.installed-dev
 
-.PHONY: test run lint bench clean
+.PHONY: test snippets run lint bench clean
 
 $(CORE): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ test: $(DEV)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 	$(BIN)/mkdocs build --strict --site-dir .site
+
+# Every code block of the README and docs/, the long examples included (about 6 minutes more).
+snippets: $(DEV)
+	MAD3PG_ALL_SNIPPETS=1 $(BIN)/python -m pytest -q tests/test_snippets.py
 
 # The main job on its built-in defaults: the quick reproduction of the paper (about 11
 # minutes on 2 cores); rerunning it skips the finished runs and redraws the report.

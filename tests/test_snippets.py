@@ -5,7 +5,8 @@ command of this checkout on the PATH.
 
 A block that must not run here carries ``<!-- no-run: why -->`` on the line before it (it
 installs, starts a cluster, needs a package that is no dependency, or is the ``make`` job
-itself); one that takes more than a few seconds carries ``<!-- slow: how long -->``. Blocks
+itself); one that takes more than a few seconds carries ``<!-- slow: how long -->`` and runs
+with ``make snippets`` (``MAD3PG_ALL_SNIPPETS=1``), not in ``make test``. Blocks
 in other languages (``text``, ``yaml``, ``diff``) are not code to run; every block names its
 language, so a snippet cannot hide from this test."""
 
@@ -74,7 +75,12 @@ def _each_param():
         if snippet.marker and snippet.marker[0] == "no-run":
             marks.append(pytest.mark.skip(reason=f"no-run: {snippet.marker[1]}"))
         elif snippet.marker and snippet.marker[0] == "slow":
+            # the long examples (7 s to a minute each, about 6 min in all) run with
+            # `make snippets`; `make test` keeps to its few minutes
             marks.append(pytest.mark.slow)
+            if not os.environ.get("MAD3PG_ALL_SNIPPETS"):
+                why = f"long ({snippet.marker[1]}): make snippets runs it"
+                marks.append(pytest.mark.skip(reason=why))
         yield pytest.param(snippet, id=snippet.name, marks=marks)
 
 
