@@ -20,11 +20,11 @@ import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING
 
 import torch
 
-from mad3pg.algorithms.learner import Learner, LearnerSpec
+from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_non_negative
@@ -55,11 +55,8 @@ def consensus_action(
     return (gain_p * slots[..., :2] + gain_d * slots[..., 2:]).clamp(-1.0, 1.0)
 
 
-class Consensus:
+class Consensus(FixedController):
     """The controller behind the learner contract: it acts and never learns."""
-
-    DIAGNOSTICS: ClassVar[tuple[str, ...]] = ()
-    updates = 0
 
     def __init__(self, config: ConsensusConfig | None = None, slot_width: int = 4) -> None:
         self.config = config or ConsensusConfig()
@@ -76,24 +73,9 @@ class Consensus:
     ) -> Consensus:
         return cls(config, slot_width=spec.slot_width)
 
-    def exploration(self, progress: float) -> float:
-        return 0.0
-
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
         return consensus_action(obs, self.config.gain_p, self.config.gain_d, self.slot_width)
-
-    def policy_state(self) -> dict:
-        return {}
-
-    def load_policy_state(self, state: dict) -> None:
-        pass
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        pass
 
 
 def grid_search(

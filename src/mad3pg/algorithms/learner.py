@@ -123,6 +123,29 @@ class OffPolicyLearner(Learner, Protocol):
         ...
 
 
+class FixedController:
+    """What a controller that never learns shares with the contract: no diagnostics, no
+    updates, no exploration and nothing to save (the consensus law, the MPC yardstick)."""
+
+    DIAGNOSTICS: ClassVar[tuple[str, ...]] = ()
+    updates = 0
+
+    def exploration(self, progress: float) -> float:
+        return 0.0
+
+    def policy_state(self) -> dict:
+        return {}
+
+    def load_policy_state(self, state: dict) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
 class LearnerClass(Protocol):
     """A learner class, as the catalogue names it: built for a task by ``from_spec``."""
 

@@ -31,11 +31,11 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING
 
 import torch
 
-from mad3pg.algorithms.learner import Learner, LearnerSpec
+from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
 from mad3pg.env import physics
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv
 from mad3pg.options import require_field_types, require_integers
@@ -158,12 +158,9 @@ def _apply_cost(cost: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (cost @ x.reshape(x.shape[0], -1)).view_as(x)
 
 
-class MPC:
+class MPC(FixedController):
     """The planner behind the learner contract: it acts (from the bound env's state) and never
     learns."""
-
-    DIAGNOSTICS: ClassVar[tuple[str, ...]] = ()
-    updates = 0
 
     def __init__(self, topology: Topology, config: MPCConfig | None = None) -> None:
         self.topology = topology
@@ -189,9 +186,6 @@ class MPC:
         self.contacts = env.config.contacts and env.num_agents > 1
         if self.contacts:
             self.pairs = physics.ContactPairs.build(env.num_agents, env.device)
-
-    def exploration(self, progress: float) -> float:
-        return 0.0
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
@@ -220,18 +214,6 @@ class MPC:
             return torch.zeros(shape, device=env.device), self.config.first_iterations
         shifted = torch.cat((self.plan[:, 1:], self.plan[:, -1:]), dim=1)
         return shifted, self.config.iterations
-
-    def policy_state(self) -> dict:
-        return {}
-
-    def load_policy_state(self, state: dict) -> None:
-        pass
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        pass
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
