@@ -6,7 +6,8 @@ range-limited, and does training under faults buy robustness?
 On ``paper-n3`` and ``paper-n5-a1`` (POSG, the paper's 25,000 episodes, each algorithm's
 defaults):
 
-- MAD3PG, MADDPG, DDPG, PPO and the consensus law trained on the static graph: the
+- MAD3PG, MADDPG, DDPG, PPO and the yardsticks (the consensus law and the MPC, which do
+  not learn) on the static graph: the
   reproduction's own runs, read from their committed records in
   ``results/reproduction/runs`` (run ``mad3pg reproduce`` for any that are missing);
 - MAD3PG and PPO trained with every link down with probability p = 0.2 per step, trained here
@@ -26,7 +27,7 @@ import dataclasses
 from pathlib import Path
 
 from mad3pg.files import atomic_write_text
-from mad3pg.reproduce.grid import RunSpec
+from mad3pg.reproduce.grid import YARDSTICKS, RunSpec
 from mad3pg.reproduce.runner import run_config
 from mad3pg.robustness import evaluate_grid, settings, write
 from mad3pg.training.config import TrainConfig
@@ -36,7 +37,7 @@ ROOT = Path(__file__).parents[1]
 REPRODUCTION = ROOT / "results" / "reproduction" / "runs"
 OUT = ROOT / "results" / "robustness"
 GRAPHS = ("paper-n3", "paper-n5-a1")
-STATIC = ("mad3pg", "maddpg", "ddpg", "ppo", "consensus")
+STATIC = ("mad3pg", "maddpg", "ddpg", "ppo", *YARDSTICKS)
 FAULT_TRAINED = ("mad3pg", "ppo")
 TRAIN_FAILURE = 0.2
 FAILURES = [0.0, 0.1, 0.2, 0.4]
@@ -64,7 +65,7 @@ def static_records(seeds: int) -> tuple[list[Path], list[str]]:
     found, missing = [], []
     for graph in GRAPHS:
         for algo in STATIC:
-            for seed in range(1 if algo == "consensus" else seeds):
+            for seed in range(1 if algo in YARDSTICKS else seeds):
                 record = REPRODUCTION / RunSpec(algo, graph, "private", seed).name
                 (found if (record / "eval.json").exists() else missing).append(record)
     return found, [p.name for p in missing]

@@ -4,11 +4,12 @@ all-agent critic has 10 or 20 agents' inputs, and how much faster is it?
     python experiments/scaling.py [--jobs 2] [--runs runs/scaling] [--report-only]
 
 The study: POSG (private rewards), the paper's 25,000 episodes, each algorithm's defaults,
-on ``tree-10`` and ``chain-20``: MAD3PG and MADDPG with seeds 0-2, DDPG, PPO and the
-consensus law with seed 0; and ``paper-n3`` beside them (MAD3PG with seeds 0-4, the check
-that the gathered critic still learns as before, the others with seed 0). Each run is an
-ordinary ``mad3pg train`` run in ``RUNS/GRAPH__ALGO__sSEED`` (checkpoints there, not
-committed), one CPU thread, ``jobs`` runs at a time, in the order of ``priority``.
+on ``tree-10`` and ``chain-20``: MAD3PG and MADDPG with seeds 0-2, DDPG, PPO and the two
+yardsticks (the consensus law, and the MPC on its own 1000 episodes) with seed 0; and
+``paper-n3`` beside them (MAD3PG with seeds 0-4, the check that the gathered critic still
+learns as before, the others with seed 0). Each run is an ordinary ``mad3pg train`` run
+in ``RUNS/GRAPH__ALGO__sSEED`` (checkpoints there, not committed), one CPU thread, ``jobs``
+runs at a time, in the order of ``priority``.
 
 As each run finishes, a compact record of it goes to ``results/scaling/runs/NAME/``:
 ``eval.json``, ``evaluations.csv``, the training curve binned to 250 rows (``curve.csv``),
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -28,21 +30,23 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from mad3pg.algorithms.catalogue import get_method
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.reproduce.runner import machine_description
-from mad3pg.reproduce.statistics import probability_of_improvement
+from mad3pg.reproduce.statistics import margin_share, probability_of_improvement, ratio_to_consensus
 from mad3pg.training.records import binned_curve
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"
 REPORT = ROOT / "results" / "scaling.md"
 GRAPHS = ("paper-n3", "tree-10", "chain-20")
-SEEDS = {"mad3pg": (0, 1, 2), "maddpg": (0, 1, 2), "ddpg": (0,), "ppo": (0,), "consensus": (0,)}
+SEEDS = {"mad3pg": (0, 1, 2), "maddpg": (0, 1, 2), "ddpg": (0,), "ppo": (0,), "consensus": (0,),
+         "mpc": (0,)}  # fmt: skip
 SEEDS_AT = {"paper-n3": {**SEEDS, "mad3pg": (0, 1, 2, 3, 4), "maddpg": (0,)}}
 EPISODES = 25_000
 CURVE_ROWS = 250
 # rough cost of a run relative to MAD3PG's
-COST = {"maddpg": 2.0, "mad3pg": 1.0, "ddpg": 0.9, "ppo": 0.8, "consensus": 0.05}
+COST = {"maddpg": 2.0, "mad3pg": 1.0, "ddpg": 0.9, "ppo": 0.8, "consensus": 0.05, "mpc": 0.1}
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,9 @@ def priority(run: Run) -> tuple:
 def train_command(run: Run, runs: Path) -> list[str]:
     mad3pg = Path(sys.executable).parent / "mad3pg"  # the CLI installed beside this Python
     command = [str(mad3pg), "train", "--algo", run.algo, "--topology", run.graph]
-    command += ["--seed", str(run.seed), "--episodes", str(EPISODES), "--reward", "private"]
+    method = get_method(run.algo)  # a yardstick plays its own short budget: it does not learn
+    episodes = EPISODES if method.learns else min(EPISODES, method.episodes)
+    command += ["--seed", str(run.seed), "--episodes", str(episodes), "--reward", "private"]
     command += ["--threads", "1", "--no-progress", "--out", str(runs / run.name)]
     return command
 
@@ -128,13 +134,23 @@ def results_of(graph: str, algo: str) -> list[tuple[int, dict]]:
             if (e := finished(r))]  # fmt: skip
 
 
+def _ratio(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.2f}"
+
+
+def mean_reward(graph: str, algo: str) -> float:
+    """The mean tracking reward of a method's finished runs on a graph (NaN: none)."""
+    return mean_ci(e["tracking_reward"] for _, e in results_of(graph, algo)).mean
+
+
 # -- the report -------------------------------------------------------------------------------
 def report() -> str:
     lines = [
         "# Learning at scale: paper-n3, tree-10 and chain-20 (issue 11)",
         "",
         "`python experiments/scaling.py` (records in `results/scaling/runs/`). POSG, the "
-        f"paper's {EPISODES:,} episodes, each algorithm's defaults (the DDPG family with "
+        f"paper's {EPISODES:,} episodes (the MPC, which does not learn: its default "
+        f"{get_method('mpc').episodes:,}), each algorithm's defaults (the DDPG family with "
         "E = 250 env copies), one CPU thread per run, two runs at a time on "
         f"{machine_description()}. "
         "Tracking reward: the final evaluation (1000 fixed starts), mean ± 95% CI over seeds "
@@ -143,12 +159,18 @@ def report() -> str:
         "of tree-10 and chain-20 also shared it with test runs and other work (not so seed 0), "
         "so their times are inflated; the seed-0 ratio is given beside the mean one.",
         "",
-        "| graph | N | method | critic sees | seeds | tracking reward | per seed "
-        "| wall s per run |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "÷ consensus: the mean tracking reward over the consensus law's (rewards are costs: "
+        "below 1 is better than the law); share of margin: (R − R_consensus) / "
+        "(R_MPC − R_consensus), 1 at the full-information MPC, negative below the law.",
+        "",
+        "| graph | N | method | critic sees | seeds | tracking reward | ÷ consensus "
+        "| share of margin | per seed | wall s per run |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    sees = {"mad3pg": "self + neighbours", "maddpg": "all N", "ddpg": "self", "ppo": "self"}
+    sees = {"mad3pg": "self + neighbours", "maddpg": "all N", "ddpg": "self", "ppo": "self",
+            "mpc": "(plans on all N)"}  # fmt: skip
     for graph in GRAPHS:
+        levels = {y: mean_reward(graph, y) for y in ("consensus", "mpc")}
         for algo in SEEDS:
             results = results_of(graph, algo)
             if not results:
@@ -156,10 +178,12 @@ def report() -> str:
             reward = mean_ci(e["tracking_reward"] for _, e in results)
             seconds = mean_ci(e["wall_seconds"] for _, e in results)
             per_seed = ", ".join(f"{s}: {e['tracking_reward']:.4f}" for s, e in results)
+            ratio = ratio_to_consensus(reward.mean, levels["consensus"])
+            share = margin_share(reward.mean, levels["consensus"], levels["mpc"])
             lines.append(
                 f"| {graph} | {agents(graph)} | {algo} | {sees.get(algo, '–')} | "
-                f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | {per_seed} | "
-                f"{seconds.mean:,.0f} |"
+                f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | {_ratio(ratio)} | "
+                f"{_ratio(share)} | {per_seed} | {seconds.mean:,.0f} |"
             )
     lines += ["", "MAD3PG against MADDPG, read off the rows above:", ""]
     for graph in GRAPHS:

@@ -61,7 +61,7 @@ def test_the_tuned_grid_is_the_ddpg_family_with_the_preset_beside_the_faithful_r
     preset = PRESETS["tuned"]
     specs = grid(preset.tables, preset.seeds, preset.rewards, preset.graphs,
                  preset.table4_methods, preset.table3_methods, preset.learner_preset)  # fmt: skip
-    learners = [s for s in specs if s.algo != "consensus"]
+    learners = [s for s in specs if s.algo not in ("consensus", "mpc")]
     assert len(learners) == 5 * 3 * 5  # paper-n3 POSG and A1-A4, three methods, five seeds
     assert {s.algo for s in learners} == {"mad3pg", "maddpg", "ddpg"}
     assert specs[0].name == "paper-n3__private__mad3pg-tuned__seed0"
@@ -105,7 +105,8 @@ def test_reproduce_with_the_tuned_preset_trains_tuned_runs_and_reports_them(tmp_
     names = sorted(p.name for p in (out / "runs").iterdir())
     assert names == ["paper-n3__private__consensus__seed0", "paper-n3__private__ddpg-tuned__seed0",
                      "paper-n3__private__mad3pg-tuned__seed0",
-                     "paper-n3__private__maddpg-tuned__seed0"]  # fmt: skip
+                     "paper-n3__private__maddpg-tuned__seed0",
+                     "paper-n3__private__mpc__seed0"]  # fmt: skip
     learner = json.loads((out / "runs" / names[2] / "config.json").read_text())["learner"]
     assert {k: learner[k] for k in DOCUMENTED} == DOCUMENTED
     report = (out / "report.md").read_text()

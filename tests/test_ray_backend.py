@@ -163,7 +163,7 @@ def test_reproduce_runs_through_the_cli_on_ray(tmp_path, capsys, local_ray):
     out = tmp_path / "repro"
     args = ["reproduce", "table3", "--preset", "tiny", "--out", str(out), "--backend", "ray"]
     assert main(args) == 0
-    assert "6 to run, on Ray" in capsys.readouterr().out
-    assert len(results(out)) == 6 and (out / "report.md").exists()
+    assert "7 to run, on Ray" in capsys.readouterr().out  # the five methods and two yardsticks
+    assert len(results(out)) == 7 and (out / "report.md").exists()
     invocation = json.loads((out / "reproduction.json").read_text())["invocations"][-1]
-    assert invocation["backend"] == "ray" and invocation["runs_trained"] == 6
+    assert invocation["backend"] == "ray" and invocation["runs_trained"] == 7

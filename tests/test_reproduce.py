@@ -14,7 +14,7 @@ import pytest
 from mad3pg.cli import main
 from mad3pg.reproduce.aggregate import marl_eval_json, mean_ci, read_runs, table3, table4
 from mad3pg.reproduce.figures import FIGURES
-from mad3pg.reproduce.grid import grid
+from mad3pg.reproduce.grid import RunSpec, grid
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.runner import run_config
 from mad3pg.training import TrainConfig, train
@@ -25,17 +25,29 @@ from mad3pg.training.records import trajectory_episodes
 
 def test_grid_counts_and_shared_runs():
     specs = grid(("table3", "table4"), seeds=3)
-    # Table 3: 2 reward columns, Table 4: 4 graphs; each cell 5 methods × 3 seeds + consensus
-    assert len(specs) == (2 + 4) * (5 * 3 + 1)
+    # Table 3: 2 reward columns, Table 4: 4 graphs; each cell 5 methods × 3 seeds and the two
+    # yardsticks once
+    assert len(specs) == (2 + 4) * (5 * 3 + 2)
     assert len({s.name for s in specs}) == len(specs)
     only_posg = grid(("table3",), seeds=2, rewards=("private",))
     assert [s.name for s in only_posg][:2] == [
         "paper-n3__private__mad3pg__seed0",
         "paper-n3__private__maddpg__seed0",
     ]
-    assert sum(s.algo == "consensus" for s in only_posg) == 1
+    assert sum(s.algo == "consensus" for s in only_posg) == sum(s.algo == "mpc" for s in only_posg)
+    assert sum(s.algo == "mpc" for s in only_posg) == 1
     with pytest.raises(ValueError, match="unknown table 'table5'"):
         grid(("table5",), seeds=1)
+
+
+def test_a_yardstick_plays_its_own_short_budget_and_a_learner_the_grids():
+    mpc, law, learner = (run_config(RunSpec(a, "paper-n3", "private", 0), 25_000, None, "cpu")
+                         for a in ("mpc", "consensus", "mad3pg"))  # fmt: skip
+    assert (mpc.episodes, mpc.num_envs) == (1000, 250)
+    assert law.episodes == learner.episodes == 25_000  # the law's cost is the env's
+    assert run_config(RunSpec("mpc", "paper-n3", "private", 0), 100, None, "cpu").episodes == 100
+    # a chosen E: the cap rounded up to a multiple of it
+    assert run_config(RunSpec("mpc", "paper-n3", "private", 0), 25_000, 300, "cpu").episodes == 1200
 
 
 def test_trajectory_points_follow_fig6():
@@ -133,7 +145,7 @@ def _reproduce(out, capsys):
 def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     out = tmp_path / "repro"
     log = _reproduce(out, capsys)
-    assert "0 of 12 runs already finished; 12 to run" in log
+    assert "0 of 14 runs already finished; 14 to run" in log
     for name in ("report.md", "table3.csv", "table4.csv", "tables.json", "marl_eval.json"):
         assert (out / name).exists(), name
     figures = sorted(p.name for p in (out / "figures").iterdir())
@@ -143,7 +155,7 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
         assert f"(figures/{name})" in report
     (meta,) = json.loads((out / "reproduction.json").read_text())["invocations"]
     assert "20 episodes per run" in meta["budget"] and "cores" in meta["machine"]
-    assert meta["runs_trained"] == 12
+    assert meta["runs_trained"] == 14
     # each finished run is compacted to a record of kilobytes
     record = out / "runs" / "paper-n3__private__mad3pg__seed0"
     assert sorted(p.name for p in record.iterdir() if p.name != ".lock") == [
@@ -174,14 +186,14 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     train(run_config(spec, 20, 10, "cpu"), dqn, stop_after_episodes=15)
     kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv").stat().st_mtime_ns
     log = _reproduce(out, capsys)
-    assert "10 of 12 runs already finished; 2 to run" in log
+    assert "12 of 14 runs already finished; 2 to run" in log
     assert "paper-n3__private__ppo__seed0: tracking reward" in log
     for run in (ppo, dqn):
         again = json.loads((run / "eval.json").read_text())
         assert again["tracking_reward"] == expected[run]["tracking_reward"]
         assert again["episode_rewards"] == expected[run]["episode_rewards"]
     history = json.loads((out / "reproduction.json").read_text())["invocations"]
-    assert [m["runs_trained"] for m in history] == [12, 2]
+    assert [m["runs_trained"] for m in history] == [14, 2]
     assert [m["status"] for m in history] == ["finished", "finished"]
     mad3pg_curve = out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv"
     assert mad3pg_curve.stat().st_mtime_ns == kept  # a finished record is left alone

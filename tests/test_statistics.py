@@ -19,8 +19,10 @@ from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.statistics import (
     interquartile_mean,
     iqm_interval,
+    margin_share,
     performance_profile,
     probability_of_improvement,
+    ratio_to_consensus,
 )
 from tests.test_reproduce import _fake_run
 
@@ -74,6 +76,41 @@ def test_probability_of_improvement_counts_pairs():
 def test_performance_profile_is_the_fraction_above_each_threshold():
     fractions = performance_profile([1.0, 2.0, 3.0], [0.0, 1.0, 2.5, 3.0])
     assert fractions.tolist() == pytest.approx([1, 2 / 3, 1 / 3, 0])
+
+
+def test_ratio_and_margin_share_on_a_worked_example():
+    consensus, mpc = -0.005, -0.004  # the margin: 0.001
+    assert ratio_to_consensus(-0.006, consensus) == pytest.approx(1.2)  # 20% worse
+    assert margin_share(-0.0045, consensus, mpc) == pytest.approx(0.5)  # half-way to the MPC
+    assert margin_share(-0.006, consensus, mpc) == pytest.approx(-1.0)  # a margin below it
+    assert margin_share(mpc, consensus, mpc) == pytest.approx(1.0)
+    assert np.isnan(margin_share(-0.006, consensus, float("nan")))  # no MPC run: unknown
+    assert np.isnan(margin_share(-0.006, consensus, consensus))  # no margin to share
+
+
+def test_every_table_cell_is_read_against_both_yardsticks(tmp_path):
+    for graph in ("paper-n3", "paper-n5-a1"):
+        _fake_run(tmp_path, "consensus", graph, "private", 0, -0.005, 1e-6, 1)
+        _fake_run(tmp_path, "mpc", graph, "private", 0, -0.004, 1e-6, 1, episodes=10)
+        for seed, reward in enumerate((-0.0040, -0.0060)):  # mean −0.005: the law's level
+            _fake_run(tmp_path, "mad3pg", graph, "private", seed, reward, 1e-5, 100)
+        _fake_run(tmp_path, "ppo", graph, "private", 0, -0.0055, 1e-5, 100)
+    text = write_report(tmp_path).read_text()
+    assert "100 training episodes per learning run" in text  # the MPC's 10 are not one
+    for title in ("## Table 3", "## Table 4"):
+        section = text.split(title, 1)[1].split("\n## ", 1)[0]  # the table, then its yardsticks
+        rows = {line.split(" | ")[0][2:]: line for line in section.splitlines()
+                if "÷ consensus" not in line and line.startswith("| ")}  # fmt: skip
+        assert rows["PPO"].endswith("| 1.10 | -0.50 |")  # −0.0055: 10% worse, half a margin
+        assert rows["MAD3PG"].endswith("| 1.00 | 0.00 |")
+        assert rows["MPC (full information)"].endswith("| 0.80 | 1.00 |")
+    tables = json.loads((tmp_path / "tables.json").read_text())
+    assert tables["table4"]["ppo"]["paper-n5-a1"]["margin_share"] == pytest.approx(-0.5)
+    assert tables["table3"]["consensus"]["private"]["ratio_to_consensus"] == 1.0
+    header, *rows = (tmp_path / "table3.csv").read_text().splitlines()
+    assert header.endswith("ratio_to_consensus,margin_share")
+    mpc = next(r for r in rows if r.startswith("mpc,"))
+    assert mpc.endswith(",0.8,1.0") and "–" in text.split("MPC (full information) |")[1][:40]
 
 
 def test_report_has_the_robust_statistics_and_the_profiles(tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ from pathlib import Path
 from mad3pg.files import atomic_write_text, csv_text, refuse_symlink
 from mad3pg.options import require_comm_range, require_link_failure
 from mad3pg.reproduce.aggregate import mean_ci
+from mad3pg.reproduce.statistics import margin_share, ratio_to_consensus
 from mad3pg.training.evaluate import evaluate_under
 from mad3pg.training.policy import load_policy
 
@@ -129,8 +131,35 @@ def markdown_table(rows: list[dict], grid: list[Setting]) -> str:
                 interval = "" if reward.n < 2 else f" ± {reward.half_width:.4f}"
                 cells.append(f"{reward.mean:.4f}{interval} ({distance:.3f})")
             lines.append(f"| {method} | {reward.n} | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += ["", *_against_yardsticks(means, graph, methods, grid), ""]
     return "\n".join(lines)
+
+
+def _against_yardsticks(means: dict, graph: str, methods: list[str], grid: list[Setting]):
+    """Per setting, each method's mean over the consensus law's there, and its share of the
+    consensus-to-MPC margin there (both yardsticks under the same links; the MPC reads the
+    true state, so links do not change it). Empty without the consensus law's runs."""
+    if (graph, "consensus", grid[0].name) not in means:
+        return []
+    lines = [
+        "Against the yardsticks under the same setting: the mean over the consensus law's "
+        "(rewards are costs: below 1 is better than the law) / the share of the margin from "
+        "the law to the MPC, (R − R_consensus) / (R_MPC − R_consensus).",
+        "",
+        "| method | " + " | ".join(s.name for s in grid) + " |",
+        "| --- | " + " | ".join("---" for _ in grid) + " |",
+    ]
+    for method in methods:
+        cells = []
+        for setting in grid:
+            level = {y: means.get((graph, y, setting.name)) for y in ("consensus", "mpc")}
+            reward = means[(graph, method, setting.name)][0].mean
+            consensus = level["consensus"][0].mean
+            mpc = level["mpc"][0].mean if level["mpc"] else math.nan
+            share = margin_share(reward, consensus, mpc)
+            cells.append(f"{ratio_to_consensus(reward, consensus):.2f} / {share:.2f}")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def draw(rows: list[dict], grid: list[Setting], path: Path) -> None:

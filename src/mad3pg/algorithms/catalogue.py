@@ -55,6 +55,9 @@ class Method:
     """Relative cost per agent-episode; the runner starts the costliest runs first."""
     num_envs: int = 50
     """Default parallel env copies E."""
+    episodes: int = 25_000
+    """Default training episodes: the paper's 25,000. A fixed method's reward does not change
+    with training, so its runs need no more than a short one (``reproduce`` caps them here)."""
     tuned_colour: str | None = None
     """Its colour under the learner preset ``tuned`` (None: its own colour), for a method of
     a family (the presets apply to families)."""
@@ -114,7 +117,7 @@ METHODS: dict[str, Method] = {
         Method("mpc", "MPC (full information)", "dimgrey",
                "receding-horizon planner on the true state of all agents, a yardstick",
                FIXED, "continuous", "mad3pg.algorithms.mpc:MPC",
-               "mad3pg.algorithms.mpc:MPCConfig", cost=1.0),
+               "mad3pg.algorithms.mpc:MPCConfig", cost=1.0, num_envs=250, episodes=1000),
     )
 }  # fmt: skip
 

@@ -41,6 +41,12 @@ from mad3pg.env.tracking import TrackingConfig, TrackingEnv
 from mad3pg.options import require_field_types, require_integers
 from mad3pg.topology import Topology
 
+# FISTA needs iterations in proportion to √κ, κ = λ_max(Q)/λ_min(Q) (Nesterov): the defaults
+# (30 per step, 500 at the first) suffice up to κ = 100 (paper-n3: 16, tree-10: 84) and are
+# scaled by √(κ/100) above it. grid-10x10 (κ = 2581) gets 153 per step: with 30 it scored
+# −0.0353 on its first 100 starts, below the consensus law's −0.0338; with 150, −0.0235.
+WELL_CONDITIONED = 100.0
+BASE_ITERATIONS, BASE_FIRST_ITERATIONS = 30, 500
 # Above this many trackers Q is used as a sparse matrix (N + 2·|links| entries): at N = 100 on
 # grid-10x10 a solver iteration takes 58 ms with it, 81 ms dense (E = 1000, one thread).
 DENSE_COST_MAX_AGENTS = 15
@@ -52,14 +58,24 @@ class MPCConfig:
 
     horizon: int = 20
     """H, the steps each plan looks ahead (eq. (9) summed over them)."""
-    iterations: int = 30
-    """Solver (FISTA) iterations per step, from the previous plan shifted by one step."""
-    first_iterations: int = 500
-    """Solver iterations at an episode's first step, which has no previous plan."""
+    iterations: int | None = None
+    """Solver (FISTA) iterations per step, from the previous plan shifted by one step. None:
+    30, times √(κ/100) where the plan's cost matrix Q has a condition number κ above 100
+    (grid-10x10: 153)."""
+    first_iterations: int | None = None
+    """Solver iterations at an episode's first step, which has no previous plan. None: 500,
+    or 10 × the per-step iterations where that is more."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
-        require_integers(self, ("horizon", "iterations", "first_iterations"))
+        chosen = [n for n in ("iterations", "first_iterations") if getattr(self, n) is not None]
+        require_integers(self, ("horizon", *chosen))
+
+    def solver_iterations(self, condition: float) -> tuple[int, int]:
+        """(per step, first step) for a plan whose Q has condition number ``condition``."""
+        scale = max(1.0, math.sqrt(condition / WELL_CONDITIONED))
+        steps = self.iterations or math.ceil(BASE_ITERATIONS * scale)
+        return steps, self.first_iterations or max(BASE_FIRST_ITERATIONS, 10 * steps)
 
 
 @dataclass(frozen=True)
@@ -71,6 +87,7 @@ class PlanModel:
     cost: torch.Tensor  # Q  [N, N], dense or sparse (CSR)
     target_weight: torch.Tensor  # m·β  [N]
     step_size: float  # 1/L
+    condition: float  # κ(Q) = λ_max(Q)/λ_min(Q), which sets the iterations a plan needs
     dt: float
     sensitivity: float
 
@@ -84,13 +101,15 @@ class PlanModel:
         gain = torch.where(j < k, dt * b * partial[(k - 1 - j).clamp_min(0)], 0.0)  # [H, H]
         drift = dt * (partial[1:] - 1.0)  # dt·(a + … + a^k)  [H]
         cost, target_weight = eq9_cost(topology, config.reward_k, config.reward_m)
-        lipschitz = 2 * torch.linalg.eigvalsh(gain.T @ gain)[-1] * torch.linalg.eigvalsh(cost)[-1]
+        spectrum = torch.linalg.eigvalsh(cost)  # ascending; λ_min > 0: every agent reaches B
+        lipschitz = 2 * torch.linalg.eigvalsh(gain.T @ gain)[-1] * spectrum[-1]
         if topology.num_agents > DENSE_COST_MAX_AGENTS:
             with warnings.catch_warnings():  # torch calls CSR "beta"; its matmul is all we use
                 warnings.simplefilter("ignore", UserWarning)
                 cost = cost.to_sparse_csr()
         return cls(gain.float(), drift.float(), cost.float(), target_weight.float(),
-                   1.0 / float(lipschitz), dt, config.sensitivity)  # fmt: skip
+                   1.0 / float(lipschitz), float(spectrum[-1] / spectrum[0]), dt,
+                   config.sensitivity)  # fmt: skip
 
 
 def eq9_cost(topology: Topology, k: float, m: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -183,6 +202,7 @@ class MPC(FixedController):
         """Plan from ``env``'s state from now on (see ``mad3pg.evaluation.bind_policy``)."""
         self.env, self.plan = env, None
         self.model = PlanModel.build(env.topology, env.config, self.config.horizon)
+        self.iterations, self.first_iterations = self.config.solver_iterations(self.model.condition)
         self.contacts = env.config.contacts and env.num_agents > 1
         if self.contacts:
             self.pairs = physics.ContactPairs.build(env.num_agents, env.device)
@@ -211,9 +231,9 @@ class MPC(FixedController):
         repeated)."""
         shape = (env.num_agents, self.config.horizon, 2, env.num_envs)
         if env.t == 0 or self.plan is None or self.plan.shape != shape:
-            return torch.zeros(shape, device=env.device), self.config.first_iterations
+            return torch.zeros(shape, device=env.device), self.first_iterations
         shifted = torch.cat((self.plan[:, 1:], self.plan[:, -1:]), dim=1)
-        return shifted, self.config.iterations
+        return shifted, self.iterations
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)

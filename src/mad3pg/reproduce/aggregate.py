@@ -14,7 +14,8 @@ from scipy import stats
 
 from mad3pg.algorithms.presets import preset_of
 from mad3pg.files import read_json_lines, read_table
-from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICK, method_name
+from mad3pg.reproduce.grid import TABLE3_GRAPH, TABLE4_GRAPHS, YARDSTICKS, method_name
+from mad3pg.reproduce.statistics import margin_share, ratio_to_consensus
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,30 @@ def table4(runs: list[Run], methods, graphs) -> dict:
     return table
 
 
+def against_yardsticks(table: dict, key: str) -> dict:
+    """``table`` (method -> task -> cell) with each cell's ``ratio_to_consensus`` and
+    ``margin_share`` (``statistics.py``) added, read from the mean of its ``key`` Summary and
+    the yardsticks' rows of the same table (NaN where one is missing)."""
+    consensus, mpc = table.get("consensus", {}), table.get("mpc", {})
+
+    def level(row: dict, task: str) -> float:
+        return row[task][key].mean if task in row else math.nan
+
+    return {
+        method: {
+            task: {
+                **cell,
+                "ratio_to_consensus": ratio_to_consensus(cell[key].mean, level(consensus, task)),
+                "margin_share": margin_share(
+                    cell[key].mean, level(consensus, task), level(mpc, task)
+                ),
+            }
+            for task, cell in cells.items()
+        }
+        for method, cells in table.items()
+    }
+
+
 def learning_curve(run: Run, bins: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """The run's training reward (``reward_mean`` of metrics.csv) averaged in ``bins`` equal
     stretches of episodes: (last episode of each stretch, mean reward in it)."""
@@ -169,10 +194,10 @@ def _short(values: list[float]) -> list[float]:
 
 def marl_eval_block(run: Run) -> str:
     """The marl-eval environment block of a run: its checker wants every algorithm of a block
-    on every task with the same number of runs, so the tables, the yardstick and the runs of a
-    learner preset (a subset of the methods and tasks) are apart."""
-    if run.algo == YARDSTICK:
-        return "mad3pg_tracking_consensus"
+    on every task with the same number of runs, so the tables, each yardstick and the runs of
+    a learner preset (a subset of the methods and tasks) are apart."""
+    if run.algo in YARDSTICKS:
+        return f"mad3pg_tracking_{run.algo}"
     preset = "" if run.method == run.algo else run.method.split("-", 1)[1] + "_"
     if run.graph == TABLE3_GRAPH:
         return f"mad3pg_tracking_{preset}table3"

@@ -18,7 +18,7 @@ from mad3pg.algorithms.catalogue import COLOURS
 from mad3pg.env.render import draw_world
 from mad3pg.files import atomic_write_with, read_table
 from mad3pg.reproduce.aggregate import Run, folder_learning_curve, learning_curve, select
-from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS
+from mad3pg.reproduce.grid import LABELS, PAPER_TABLE3, REWARDS, learns
 from mad3pg.reproduce.statistics import performance_profile
 from mad3pg.topology import Topology
 
@@ -50,7 +50,7 @@ def _save(figure: Figure, path: Path) -> Path:
 
 def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
     """Each Table 3 cell at (mean training seconds, mean tracking reward), CI bars; the
-    paper's numbers hollow, the consensus law (which does not train) as a dashed level. Log
+    paper's numbers hollow, the yardsticks (which do not train) as dashed levels. Log
     time axis: the paper's runs took 30× ours. Intervals are clipped at 0."""
     figure = _figure(7, 4.5)
     ax = figure.add_subplot()
@@ -58,7 +58,7 @@ def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
         colour = METHOD_COLOURS[method]
         for reward in rewards:
             cell = cells[reward]
-            if method == "consensus":  # no training time: a reference level
+            if not learns(method):  # no training time: a reference level
                 if cell["reward"].n:
                     ax.axhline(cell["reward"].mean, color=colour, ls="--", lw=0.8)
                 continue
@@ -88,7 +88,7 @@ def fig3_reward_vs_time(table: dict, rewards, path: Path) -> Path:
     ax.set_xlabel("training time (s), log scale")
     ax.set_ylabel("evaluation tracking reward")
     for method in table:
-        style = "--" if method == "consensus" else "o"
+        style = "o" if learns(method) else "--"
         ax.plot([], [], style, color=METHOD_COLOURS[method], label=LABELS[method])
     for reward in rewards:
         ax.plot([], [], REWARD_MARKERS[reward], color="0.4", label=REWARDS[reward])
@@ -103,7 +103,7 @@ def fig4_training_time(table: dict, rewards, path: Path) -> Path:
     """Mean training seconds per method and reward scheme (ours), with CI bars."""
     figure = _figure(7, 4)
     ax = figure.add_subplot()
-    methods = [m for m in table if m != "consensus"]  # it does not train
+    methods = [m for m in table if learns(m)]
     width = 0.8 / max(len(rewards), 1)
     for k, reward in enumerate(rewards):
         means = [table[m][reward]["seconds"].mean for m in methods]
@@ -130,7 +130,8 @@ def fig4_training_time(table: dict, rewards, path: Path) -> Path:
 def fig5_learning_curves(runs: list[Run], panels: list[tuple[str, str]], path: Path) -> Path:
     """One panel per (graph, reward): each method's training reward against episodes, the
     mean over seeds as a line and the range over seeds as a band; symlog y axis, since the
-    early rewards are hundreds of times the final ones."""
+    early rewards are hundreds of times the final ones. The yardsticks, which do not learn,
+    are dashed levels: their mean training reward."""
     columns = min(len(panels), 3)
     rows = (len(panels) + columns - 1) // columns
     figure = _figure(5.5 * columns, 4.2 * rows)
@@ -141,10 +142,14 @@ def fig5_learning_curves(runs: list[Run], panels: list[tuple[str, str]], path: P
             if not cell:
                 continue
             curves = [learning_curve(run) for run in cell]
+            colour = METHOD_COLOURS[method]
+            if not learns(method):
+                level = np.mean(np.concatenate([values for _, values in curves]))
+                ax.axhline(level, color=colour, ls=":", lw=1.2, label=f"{LABELS[method]} (level)")
+                continue
             length = min(len(c[0]) for c in curves)
             episodes = curves[0][0][:length]
             values = np.stack([c[1][:length] for c in curves])
-            colour = METHOD_COLOURS[method]
             ax.plot(
                 episodes,
                 values.mean(axis=0),

@@ -12,7 +12,8 @@ from mad3pg.algorithms.catalogue import DDPG, LABELS, family
 from mad3pg.algorithms.catalogue import preset_method as method_name
 
 METHODS = ("mad3pg", "maddpg", "ddpg", "ppo", "dqn")  # the paper's five, in its order
-YARDSTICK = "consensus"  # the control-law row every table gets (ours)
+# the rows every table gets (ours): the consensus law, and the full-information planner above it
+YARDSTICKS = ("consensus", "mpc")
 __all__ = ["LABELS", "method_name"]  # the catalogue's; LABELS is live (later methods too)
 REWARDS = {"shared": "Dec-POMDP", "private": "POSG"}  # Table 3's two columns
 TABLE3_GRAPH = "paper-n3"
@@ -34,6 +35,11 @@ PAPER_TABLE4 = {  # method -> (E(r), D(r)), N = 5 (the paper gives one pair per 
     "ppo": (-1.53e-1, 1.30e-3),
     "dqn": (-1.60e-1, 3.55e-3),
 }
+
+
+def learns(method: str) -> bool:
+    """Whether a table row's method trains: the yardsticks do not."""
+    return method not in YARDSTICKS
 
 
 @dataclass(frozen=True)
@@ -118,8 +124,8 @@ def grid(
     learner_preset: str | None = None,
 ) -> list[RunSpec]:
     """Every run of the chosen tables: the methods with ``seeds`` seeds each (with the learner
-    preset, if given), and the consensus law once per cell (it does not learn: its evaluation
-    is the same for every seed). Table 4 trains on the private (POSG) reward. Runs shared by
+    preset, if given), and each yardstick once per cell (neither learns: its evaluation is
+    the same for every seed). Table 4 trains on the private (POSG) reward. Runs shared by
     two tables appear once."""
     for table in tables:
         if table not in TABLES:
@@ -134,5 +140,5 @@ def grid(
         specs += [
             RunSpec(a, graph, reward, s, learner_preset) for s in range(seeds) for a in methods
         ]
-        specs.append(RunSpec(YARDSTICK, graph, reward, 0))
+        specs += [RunSpec(yardstick, graph, reward, 0) for yardstick in YARDSTICKS]
     return list(dict.fromkeys(specs))

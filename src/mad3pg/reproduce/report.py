@@ -20,6 +20,7 @@ from mad3pg.paths import repository_relative, with_option_value
 from mad3pg.reproduce.aggregate import (
     Run,
     Summary,
+    against_yardsticks,
     balanced_marl_eval,
     marl_eval_json,
     marl_eval_problems,
@@ -45,14 +46,15 @@ from mad3pg.reproduce.grid import (
     REWARDS,
     TABLE3_GRAPH,
     TABLE4_GRAPHS,
-    YARDSTICK,
+    YARDSTICKS,
+    learns,
     method_name,
 )
 from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement
 
 MAD3PG_ROWS = ("mad3pg", method_name("mad3pg", "tuned"))  # Fig. 7's, and P(row > method)
 
-ROWS = (*METHODS, YARDSTICK)  # the faithful rows; a learner preset's follow when it has runs
+ROWS = (*METHODS, *YARDSTICKS)  # the faithful rows; a learner preset's follow when it has runs
 
 
 def _number(value: float) -> float | None:
@@ -64,17 +66,19 @@ def _summary_json(summary: Summary) -> dict:
 
 
 def table_rows(runs: list[Run]) -> list[str]:
-    """The five methods and the consensus law, then each learner preset's rows that have runs."""
+    """The five methods and the yardsticks, then each learner preset's rows that have runs."""
     return [*ROWS, *(m for m in LABELS if m not in ROWS and any(r.method == m for r in runs))]
 
 
 def build_tables(runs: list[Run]) -> tuple[dict, list[str], dict, list[str]]:
     """Table 3 over the reward schemes present on paper-n3, Table 4 over the N = 5 graphs
-    present; rows: ``table_rows``."""
+    present; rows: ``table_rows``; every cell with its ratio to the consensus law and its share
+    of the consensus-to-MPC margin (``against_yardsticks``)."""
     rewards = [r for r in REWARDS if any(x.graph == TABLE3_GRAPH and x.reward == r for x in runs)]
     graphs = [g for g in TABLE4_GRAPHS if any(x.graph == g for x in runs)]
     rows = table_rows(runs)
-    return table3(runs, rows, rewards, TABLE3_GRAPH), rewards, table4(runs, rows, graphs), graphs
+    t3 = against_yardsticks(table3(runs, rows, rewards, TABLE3_GRAPH), "reward")
+    return t3, rewards, against_yardsticks(table4(runs, rows, graphs), "mean"), graphs
 
 
 def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
@@ -90,7 +94,7 @@ def _table3_markdown(table: dict, rewards: list[str]) -> list[str]:
             cells += [
                 cell["reward"].format(4),
                 f"{paper[0]:.3f}" if paper else "",
-                "–" if method == YARDSTICK else cell["seconds"].format(0),
+                cell["seconds"].format(0) if learns(method) else "–",
                 f"{paper[1]}" if paper else "",
             ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -114,6 +118,26 @@ def _table4_markdown(table: dict, graphs: list[str]) -> list[str]:
     return lines
 
 
+def _yardstick_markdown(table: dict, tasks: list[str], names: dict[str, str]) -> list[str]:
+    """Each method's cells against the yardsticks: R / R_consensus (below 1: better than the
+    law) and its share of the consensus-to-MPC margin (1: the MPC's reward)."""
+    header = ["method"]
+    for task in tasks:
+        header += [f"{names[task]} ÷ consensus", f"{names[task]} share of margin"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for method in table:
+        cells = [LABELS[method]]
+        for task in tasks:
+            cell = table[method][task]
+            cells += [_ratio(cell["ratio_to_consensus"]), _ratio(cell["margin_share"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _ratio(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.2f}"
+
+
 def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     atomic_write_text(path, csv_text([header, *rows]))
 
@@ -128,16 +152,20 @@ TABLE3_COLUMNS = [
     "seconds_ci95",
     "paper_tracking_reward",
     "paper_seconds",
+    "ratio_to_consensus",
+    "margin_share",
 ]
 TABLE4_COLUMNS = ["method", "graph", "seeds", "E_r_mean", "E_r_ci95", "D_r_mean", "D_r_ci95",
-                  "seconds_mean", "paper_E_r", "paper_D_r"]  # fmt: skip
+                  "seconds_mean", "paper_E_r", "paper_D_r", "ratio_to_consensus",
+                  "margin_share"]  # fmt: skip
 
 
 def _table3_row(method: str, reward: str, cell: dict) -> list:
     paper = PAPER_TABLE3.get(method, {}).get(reward, (None, None))
     score, seconds = cell["reward"], cell["seconds"]
     return [method, reward, score.n, _number(score.mean), _number(score.half_width),
-            _number(seconds.mean), _number(seconds.half_width), *paper]  # fmt: skip
+            _number(seconds.mean), _number(seconds.half_width), *paper,
+            *_yardstick_values(cell)]  # fmt: skip
 
 
 def _table4_row(method: str, graph: str, cell: dict) -> list:
@@ -145,7 +173,17 @@ def _table4_row(method: str, graph: str, cell: dict) -> list:
     mean, var = cell["mean"], cell["var"]
     return [method, graph, mean.n, _number(mean.mean), _number(mean.half_width),
             _number(var.mean), _number(var.half_width), _number(cell["seconds"].mean),
-            *paper]  # fmt: skip
+            *paper, *_yardstick_values(cell)]  # fmt: skip
+
+
+def _yardstick_values(cell: dict) -> list[float | None]:
+    return [_number(cell["ratio_to_consensus"]), _number(cell["margin_share"])]
+
+
+def _json_value(value):
+    if isinstance(value, Summary):
+        return _summary_json(value)
+    return _number(value) if isinstance(value, float) else value  # NaN is not JSON: null
 
 
 def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list[str]) -> None:
@@ -156,7 +194,7 @@ def write_tables(out: Path, t3: dict, rewards: list[str], t4: dict, graphs: list
     _write_csv(out / "table4.csv", TABLE4_COLUMNS, rows4)
 
     def cell_json(cell: dict) -> dict:
-        return {k: (_summary_json(v) if isinstance(v, Summary) else v) for k, v in cell.items()}
+        return {k: _json_value(v) for k, v in cell.items()}
 
     tables = {
         "table3": {m: {r: cell_json(t3[m][r]) for r in rewards} for m in t3},
@@ -227,7 +265,7 @@ def _statistics_markdown(panels: dict[str, dict]) -> list[str]:
         "(runs resampled within each task, seed 0), and the probability that a MAD3PG run "
         "(faithful, and tuned where tuned runs are) scores above a run of the method (per "
         "task, ties a half; averaged over the tasks both have). The "
-        "consensus law is deterministic: one run per task. Performance profiles: "
+        "yardsticks are deterministic: one run per task. Performance profiles: "
         f"`figures/{FIGURES['profiles']}`.",
         "",
     ]
@@ -306,12 +344,13 @@ def _write_report(out: Path) -> Path:
 
 
 def _preamble(runs: list[Run], invocations: list[dict], out: Path) -> list[str]:
-    episodes = sorted({r.episodes for r in runs})
+    episodes = sorted({r.episodes for r in runs if learns(r.method)})
     lines = [
         "# MAD3PG reproduction: Tables 3 and 4, Figures 3-7",
         "",
         f"- runs: {len(runs)} finished run folders in `runs/`, "
-        f"{', '.join(map(str, episodes))} training episodes each (the paper: 25,000)",
+        f"{', '.join(map(str, episodes))} training episodes per learning run (the paper: "
+        "25,000)",
     ]
     lines += [_invocation_line(meta, out) for meta in invocations]
     return lines + [
@@ -320,8 +359,10 @@ def _preamble(runs: list[Run], invocations: list[dict], out: Path) -> list[str]:
         "- tracking reward: the mean private reward r_i (eq. 9) per agent and step, whatever "
         "the training reward; time: the run's training wall seconds (the final evaluation "
         "included)",
-        "- the consensus law does not learn; it is run once per cell as a control-theory "
-        "yardstick, and has no training time",
+        "- the yardsticks do not learn; each is run once per cell and has no training time: "
+        "the consensus law (distributed, the control-theory yardstick) and the MPC (a "
+        "receding-horizon planner that sees every agent's and the target's true state, the "
+        "ceiling no distributed policy is promised to reach; `docs/algorithms.md`)",
         "",
     ]
 
@@ -349,6 +390,8 @@ def _tables_markdown(t3: dict, rewards: list[str], t4: dict, graphs: list[str]) 
     lines = []
     if rewards:
         lines += ["## Table 3: N = 3 (paper-n3)", "", *_table3_markdown(t3, rewards), ""]
+        names = {reward: REWARDS[reward] for reward in rewards}
+        lines += [*YARDSTICK_NOTE, *_yardstick_markdown(t3, rewards, names), ""]
     if graphs:
         lines += [
             "## Table 4: N = 5, graphs A1-A4, POSG reward",
@@ -359,8 +402,20 @@ def _tables_markdown(t3: dict, rewards: list[str], t4: dict, graphs: list[str]) 
             "",
             *_table4_markdown(t4, graphs),
             "",
+            *YARDSTICK_NOTE,
+            *_yardstick_markdown(t4, graphs, {g: g[-2:].upper() for g in graphs}),
+            "",
         ]
     return lines
+
+
+YARDSTICK_NOTE = [
+    "Against the yardsticks: each cell's mean tracking reward over the consensus law's "
+    "(÷ consensus; rewards are costs, so below 1 is better than the law) and its share of "
+    "the margin from the law to the full-information MPC, (R − R_consensus) / "
+    "(R_MPC − R_consensus): 1 at the MPC, negative below the law.",
+    "",
+]
 
 
 def _figures_markdown(figures: list[Path]) -> list[str]:

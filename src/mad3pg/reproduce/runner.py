@@ -39,9 +39,14 @@ def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) 
     """The run's config: the defaults of its algorithm (and learner preset) with the grid's
     graph, reward, seed and budget; periodic evaluations and policy snapshots at 1/25 of the
     run (Fig. 5, Fig. 6).
-    ``num_envs`` None: the algorithm's own default E (capped at the episodes)."""
+    ``num_envs`` None: the algorithm's own default E (capped at the episodes). A method that
+    does not learn plays at most its own default budget: its reward is the same after any."""
+    algorithm = get_algorithm(spec.algo)
+    if not algorithm.learns:
+        copies = num_envs or 1  # the cap rounded up to a multiple of a chosen E
+        episodes = min(episodes, -(-algorithm.episodes // copies) * copies)
     if num_envs is None:
-        num_envs = default_num_envs(get_algorithm(spec.algo), episodes)
+        num_envs = default_num_envs(algorithm, episodes)
     step = max(num_envs, (episodes // 25) // num_envs * num_envs)
     return config_from_options(
         {

@@ -9,13 +9,16 @@ with numpy and scipy only:
 - the probability of improvement P(X > Y): for each task, the chance that a random run of X
   scores above a random run of Y (ties count a half; Mann-Whitney's U / (n·m)), averaged over
   tasks;
-- the performance profile: the fraction of runs scoring above each threshold τ.
+- the performance profile: the fraction of runs scoring above each threshold τ;
+- against the yardsticks: a reward's ratio to the consensus law's, and its share of the
+  margin between the law and the full-information MPC.
 
 ``Scores`` maps a task (a table cell: a graph and reward scheme) to one score per run.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -69,3 +72,17 @@ def performance_profile(values, thresholds) -> np.ndarray:
     """Fraction of runs scoring above each threshold τ.  # [len(thresholds)]"""
     runs = np.asarray(values, dtype=float).ravel()
     return (runs[None, :] > np.asarray(thresholds, dtype=float)[:, None]).mean(axis=1)
+
+
+def ratio_to_consensus(reward: float, consensus: float) -> float:
+    """R / R_consensus: 1 at the consensus law; rewards are costs (negative), so above 1 is
+    worse than the law and below 1 better. NaN without the law's reward."""
+    return reward / consensus if consensus else math.nan
+
+
+def margin_share(reward: float, consensus: float, mpc: float) -> float:
+    """The share of the consensus-to-MPC margin a reward captures,
+    (R − R_consensus) / (R_MPC − R_consensus): 0 at the law, 1 at the MPC, negative below
+    the law. NaN without both yardsticks (or with no margin between them)."""
+    margin = mpc - consensus
+    return (reward - consensus) / margin if margin else math.nan

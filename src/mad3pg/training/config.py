@@ -36,8 +36,10 @@ class TrainConfig:
     topology: str | Topology = "paper-n3"
     """Preset name, family like ``ring-6``, ``grid-10x10`` or ``geometric-50``, path to a graph
     JSON file, or a ``Topology``."""
-    episodes: int = 25_000
-    """Training episodes (paper: 25,000), summed over all parallel copies."""
+    episodes: int = None  # type: ignore[assignment]  # filled in by __post_init__
+    """Training episodes, summed over all parallel copies. None: the algorithm's default, the
+    paper's 25,000 (1000 for the MPC, a yardstick that does not learn and costs more per
+    step)."""
     seed: int = 0
     """Drives everything: initial weights, exploration noise, replay sampling, episode starts;
     0 ≤ seed < 2**64 (torch's seed range)."""
@@ -78,6 +80,8 @@ class TrainConfig:
             object.__setattr__(self, "env", TrackingConfig(actions=algorithm.actions))
         if self.learner is None:
             object.__setattr__(self, "learner", algorithm.config_class())
+        if self.episodes is None:
+            object.__setattr__(self, "episodes", algorithm.episodes)
         if self.num_envs is None and isinstance(self.episodes, int):
             # a user who did not choose E gets a valid one for a short run too
             object.__setattr__(self, "num_envs", default_num_envs(algorithm, self.episodes))
@@ -257,6 +261,8 @@ def config_from_options(
             known = sorted(run_fields | env_fields | set(learner_owners))
             raise ValueError(f"unknown option {name!r}; the options are: {', '.join(known)}")
     same = algorithm.name == base.algo
+    if "episodes" not in options and base.episodes == base.algorithm.episodes:
+        groups["run"]["episodes"] = None  # base had the default budget: the new run's own
     if "num_envs" not in options and base.num_envs == default_num_envs(
         base.algorithm, base.episodes
     ):
