@@ -61,6 +61,9 @@ class Method:
     tuned_colour: str | None = None
     """Its colour under the learner preset ``tuned`` (None: its own colour), for a method of
     a family (the presets apply to families)."""
+    shared_learner: str | type | None = None
+    """The learner built when its config sets ``share_params`` (one network for all agents,
+    ``module:Class``); None: the method has none."""
 
     def __post_init__(self) -> None:
         if self.training not in TRAINING_KINDS:
@@ -77,6 +80,12 @@ class Method:
         return _resolve(self.learner)
 
     @property
+    def shared_learner_class(self) -> LearnerClass:
+        if self.shared_learner is None:
+            raise ValueError(f"{self.name} has no shared-parameter learner (share_params)")
+        return _resolve(self.shared_learner)
+
+    @property
     def config_class(self) -> type[Any]:
         return _resolve(self.config)
 
@@ -89,19 +98,23 @@ def _resolve(target: str | type) -> Any:
 
 
 _DDPG = ("mad3pg.algorithms.ddpg_family:DDPGFamily", "mad3pg.algorithms.ddpg_family:DDPGConfig")
+_SHARED_DDPG = "mad3pg.algorithms.shared_ddpg:SharedDDPG"
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
         Method("mad3pg", "MAD3PG", "tab:red",
                "MAD3PG: distributed critics over self + graph neighbours (the paper)",
                OFF_POLICY, "continuous", *_DDPG, critic_view="neighbours", family=DDPG,
-               cost=2.0, num_envs=250, tuned_colour="darkred"),
+               cost=2.0, num_envs=250, tuned_colour="darkred",
+               shared_learner=_SHARED_DDPG),
         Method("maddpg", "MADDPG", "tab:blue", "MADDPG: centralised critics over all agents",
                OFF_POLICY, "continuous", *_DDPG, critic_view="all", family=DDPG,
-               cost=2.0, num_envs=250, tuned_colour="navy"),
+               cost=2.0, num_envs=250, tuned_colour="navy",
+               shared_learner=_SHARED_DDPG),
         Method("ddpg", "DDPG", "tab:green", "DDPG: independent critics over self only",
                OFF_POLICY, "continuous", *_DDPG, critic_view="self", family=DDPG,
-               cost=2.0, num_envs=250, tuned_colour="darkgreen"),
+               cost=2.0, num_envs=250, tuned_colour="darkgreen",
+               shared_learner=_SHARED_DDPG),
         Method("ppo", "PPO", "tab:purple",
                "independent PPO, Gaussian policies, clipped objective, GAE",
                ON_POLICY, "continuous", "mad3pg.algorithms.ppo:PPO",

@@ -64,6 +64,19 @@ def get_critic_view(name: str) -> CriticView:
     return CRITIC_VIEWS[name]
 
 
+def hop_view(topology: Topology, hops: int | str) -> torch.Tensor:
+    """The K-hop in-neighbourhood: critic i sees every agent from which a path of at most K
+    links leads to i (K = 0: itself, DDPG; 1: MAD3PG; ``all``: MADDPG). The truncated critic
+    of networked MARL (Qu, Wierman and Li, 2020).  # [N, N] bool"""
+    if hops == "all":
+        return everyone(topology)
+    step = neighbours(topology).to(torch.float32)  # {i} ∪ N_i: one hop, or staying
+    view = torch.eye(topology.num_agents)
+    for _ in range(int(hops)):
+        view = ((view @ step) > 0).to(torch.float32)
+    return view > 0
+
+
 def critic_view(topology: Topology, name: str) -> torch.Tensor:
     """``view[i, j]``: critic i sees agent j's observation and action.  # [N, N] bool"""
     return get_critic_view(name).build(topology)

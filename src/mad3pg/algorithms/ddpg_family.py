@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
-from mad3pg.algorithms.critic_views import critic_view, get_critic_view
+from mad3pg.algorithms.critic_views import critic_view, get_critic_view, hop_view
 from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner, ReplaySchedule
 from mad3pg.buffers import Transitions
 from mad3pg.networks import (
@@ -111,6 +111,12 @@ class DDPGConfig:
     random_start: bool = False
     """Uniformly random exploratory actions in [-1, 1] until the actors' first update (TD3's
     start steps), instead of the untrained actors' plus noise."""
+    critic_hops: int | str | None = None
+    """Critic i reads its K-hop in-neighbourhood instead of the method's view: 0 is DDPG's
+    self-only critic, 1 MAD3PG's, ``all`` MADDPG's. None: the method's own view."""
+    share_params: bool = False
+    """One actor and one critic for all agents, with set encoders that read any graph
+    (``shared_ddpg.py``); a batch is then ``batch_size`` agent-transitions."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -131,11 +137,17 @@ class DDPGConfig:
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
+        hops = self.critic_hops
+        if isinstance(hops, str) and hops.isdigit():  # the flag's text
+            object.__setattr__(self, "critic_hops", hops := int(hops))
+        if hops is not None and hops != "all" and not (type(hops) is int and hops >= 0):
+            raise ValueError(f"option critic_hops must be a count K >= 0 or 'all', got {hops!r}")
 
     @property
     def replay(self) -> ReplaySchedule:
         return ReplaySchedule(self.buffer_size, self.batch_size, self.update_every,
-                              self.learning_starts, self.gamma, self.n_step)  # fmt: skip
+                              self.learning_starts, self.gamma, self.n_step,
+                              agent_transitions=self.share_params)  # fmt: skip
 
 
 def critic_slots(view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -242,10 +254,12 @@ class DDPGFamily:
         self.config = config or DDPGConfig()
         self.device = torch.device(device)
         self.view_name = view
-        self.view = critic_view(topology, view)  # [N, N]
+        hops = self.config.critic_hops
+        self.view = critic_view(topology, view) if hops is None else hop_view(topology, hops)
         # links that vary: MAD3PG's critic i reads the agents it could hear, each only in the
-        # transitions where the link was up; MADDPG (all) and DDPG (self) read as before
-        masks_links = link_slots is not None and get_critic_view(view).reads_links
+        # transitions where the link was up; MADDPG (all), DDPG (self) and a K-hop view read
+        # as before
+        masks_links = link_slots is not None and hops is None and get_critic_view(view).reads_links
         if masks_links:
             self.view = linked_view(link_slots, topology.num_agents)
         hidden = self.config.hidden

@@ -68,6 +68,15 @@ class ReplaySchedule:
     """Discount of the n-step returns the replay stores."""
     n_step: int = 1
     """Steps per stored return (1: one-step TD)."""
+    agent_transitions: bool = False
+    """Whether ``batch_size`` counts agent-transitions (a shared-parameter learner): then a
+    batch is batch_size / N joint transitions, rounded up, with all their agents."""
+
+    def joint_batch(self, num_agents: int) -> int:
+        """Joint transitions to sample per update."""
+        if self.agent_transitions:
+            return -(-self.batch_size // num_agents)
+        return self.batch_size
 
 
 @dataclass(frozen=True)

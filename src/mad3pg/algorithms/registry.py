@@ -44,4 +44,6 @@ def build(
         )
     spec = LearnerSpec(spec.topology, tuple(spec.obs_sizes), spec.obs_dim, spec.slot_width,
                        spec.link_slots, method.critic_view)  # fmt: skip
-    return method.learner_class.from_spec(spec, config, device=device, generator=generator)
+    shared = getattr(config, "share_params", False)  # a config option, not every learner's
+    learner = method.shared_learner_class if shared else method.learner_class
+    return learner.from_spec(spec, config, device=device, generator=generator)

@@ -189,6 +189,10 @@ def evaluate_arguments(parser: argparse.ArgumentParser) -> None:
         help="episode e starts from (seed, e) (default: the run's)")  # fmt: skip
     add("--out", default=None, help="JSON file (default: RUN_DIR/eval.json, or FILE.eval.json)")
     add("--overwrite", action="store_true", help="replace a different eval.json")
+    add("--topology", default=None,
+        help=f"evaluate on another graph, {TOPOLOGY_HELP}, with the run's other options "
+        "(needs --out; a shared-parameter policy runs on any graph, per-agent actors only on "
+        "their own layout)")  # fmt: skip
     group = parser.add_argument_group(
         "communication to evaluate under (default: the run's own; needs --out)"
     )
@@ -200,7 +204,8 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
     communication = {name: getattr(args, name) for name in COMM_OPTIONS if hasattr(args, name)}
     result, path = evaluate_run(args.run_dir, args.episodes, args.seed, out=args.out,
-                                overwrite=args.overwrite, communication=communication)  # fmt: skip
+                                overwrite=args.overwrite, communication=communication,
+                                topology=args.topology)  # fmt: skip
     print(
         f"wrote {path}: tracking reward {result['tracking_reward']:.4f}, "
         f"E(r) {result['episode_reward_mean']:.4g}, D(r) {result['episode_reward_var']:.3g}, "

@@ -13,6 +13,7 @@ from mad3pg.env.task import Task
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.files import FolderLock, atomic_write_text, json_text, refuse_symlink
+from mad3pg.topology import Topology
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.policy import TrainedPolicy, load_policy
 from mad3pg.training.run_folder import TRAINING_FILES, RunFolderError
@@ -25,6 +26,7 @@ def evaluate_run(
     out: str | Path | None = None,
     overwrite: bool = False,
     communication: dict | None = None,
+    topology: str | Topology | None = None,
 ) -> tuple[dict, Path]:
     """Evaluate a run's final policy and write the result (default ``run_dir/eval.json``).
 
@@ -41,8 +43,14 @@ def evaluate_run(
             "an evaluation under other communication options needs --out FILE: eval.json "
             "holds the run's evaluation under its own"
         )
+    if topology is not None and out is None:
+        raise RunFolderError(
+            "an evaluation on another graph needs --out FILE: eval.json holds the run's "
+            "evaluation on its own"
+        )
     if run_dir.is_file():  # a policy file: its evaluation goes beside it by default
-        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite, communication)
+        return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite, communication,
+                                     topology)  # fmt: skip
     path = Path(out) if out is not None else run_dir / "eval.json"
     inside = path.resolve().parent == run_dir.resolve()
     if inside and path.name in TRAINING_FILES or _is_within(path, run_dir / "policies"):
@@ -53,7 +61,7 @@ def evaluate_run(
             f"{run_dir} is unfinished (no eval.json); pass --out FILE outside the run's own "
             "files to evaluate its latest policy without marking it finished"
         )
-    policy = load_policy(run_dir)
+    policy = load_policy(run_dir, topology=topology)
     config = policy.config
     episodes = config.final_eval_episodes if episodes is None else episodes
     seed = config.eval_seed if seed is None else seed
@@ -92,6 +100,7 @@ def evaluate_under(
     result = evaluate_policy(policy, config.graph, task, episodes, seed, config.device)
     if communication:
         result["communication"] = {name: getattr(task, name) for name in COMM_OPTIONS}
+    result["topology"] = config.graph.name  # the graph evaluated on (a transfer: not trained)
     return result
 
 
@@ -113,9 +122,9 @@ def _evaluation_task(config: TrainConfig, communication: dict | None) -> Trackin
 
 def _evaluate_policy_file(
     file: Path, episodes: int | None, seed: int | None, out, overwrite: bool,
-    communication: dict | None = None,
+    communication: dict | None = None, topology: str | Topology | None = None,
 ) -> tuple[dict, Path]:  # fmt: skip
-    policy = load_policy(file)
+    policy = load_policy(file, topology=topology)
     config = policy.config
     path = Path(out) if out is not None else file.with_suffix(".eval.json")
     if path.resolve() == file.resolve():

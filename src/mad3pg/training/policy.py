@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
@@ -12,6 +13,7 @@ from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import bind_policy
 from mad3pg.options import check_device
 from mad3pg.paths import repository_root
+from mad3pg.topology import Topology
 from mad3pg.training.config import TrainConfig
 from mad3pg.training.run_folder import RunFolderError, load_run_config, load_trusted
 
@@ -34,12 +36,12 @@ class TrainedPolicy:
     """The deterministic policy of a run (actors ``a_i = μ_i(o_i)``, PPO's means, DQN's greedy
     moves, the consensus law): obs [E, N, D] -> actions [E, N, A] (DQN: [E, N])."""
 
-    def __init__(self, run_dir: str | Path, episode: int | None = None) -> None:
+    def __init__(self, run_dir: str | Path, episode: int | None = None, topology=None) -> None:
         run_dir = Path(run_dir)
         if run_dir.is_file():  # a policy file that carries its run's config
-            self._load_file(run_dir, episode)
+            self._load_file(run_dir, episode, topology)
             return
-        self.config = load_run_config(run_dir)
+        self.config = on_graph(load_run_config(run_dir), topology)
         check_device(self.config.device)
         saved = {int(p.stem.split("_")[1]): p for p in (run_dir / "policies").glob("episode_*.pt")}
         if not saved and (run_dir / "actor.pt").exists():  # a compact record: the final one
@@ -57,11 +59,11 @@ class TrainedPolicy:
         self.learner = build_learner(self.config)
         self.learner.load_policy_state(state)
 
-    def _load_file(self, path: Path, episode: int | None) -> None:
+    def _load_file(self, path: Path, episode: int | None, topology) -> None:
         state = load_trusted(path, "cpu")
         if "config" not in state:
             raise RunFolderError(f"{path} is not a policy file (it has no run config)")
-        self.config = TrainConfig.from_dict(state["config"])
+        self.config = on_graph(TrainConfig.from_dict(state["config"]), topology)
         if episode is not None and episode != state["episode"]:
             raise RunFolderError(f"{path} holds the policy after episode {state['episode']}")
         check_device(self.config.device)
@@ -77,11 +79,39 @@ class TrainedPolicy:
         bind_policy(self.learner, env)
 
 
-def load_policy(run_dir: str | Path, episode: int | None = None) -> TrainedPolicy:
+def load_policy(
+    run_dir: str | Path, episode: int | None = None, topology: str | Topology | None = None
+) -> TrainedPolicy:
     """The run's latest saved actors, or those saved after ``episode`` training episodes;
     ``run_dir`` may also be a policy file (a record's ``actor.pt``, or one of
-    ``results/reproduction/policies/*.pt``)."""
-    return TrainedPolicy(run_dir, episode)
+    ``results/reproduction/policies/*.pt``). ``topology``: run them on another graph
+    (``on_graph``)."""
+    return TrainedPolicy(run_dir, episode, topology)
+
+
+def on_graph(config: TrainConfig, topology: str | Topology | None) -> TrainConfig:
+    """The run's config with another graph, its other options kept, if its policy can read
+    that graph's observations: a shared-parameter policy (``share_params``) reads any graph
+    whose slots have its width; per-agent actors only the layout they were trained on."""
+    if topology is None:
+        return config
+    other = dataclasses.replace(config, topology=topology)
+    trained, now = config.task.layout, other.task.layout
+    name = other.graph.name
+    if getattr(config.learner, "share_params", False):
+        if trained.slot_width != now.slot_width:
+            raise ValueError(
+                f"the policy reads observation slots of {trained.slot_width} entries; "
+                f"{name}'s would have {now.slot_width} (link flags change the width)"
+            )
+    elif (trained.num_agents, trained.obs_sizes) != (now.num_agents, now.obs_sizes):
+        raise ValueError(
+            f"the policy has {trained.num_agents} per-agent actors reading observations of "
+            f"sizes {list(trained.obs_sizes)}; {name} has {now.num_agents} agents with sizes "
+            f"{list(now.obs_sizes)}. Only a shared-parameter policy (--share-params) runs on "
+            "another graph"
+        )
+    return other
 
 
 def pretrained_policy(

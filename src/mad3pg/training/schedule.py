@@ -56,6 +56,7 @@ class OffPolicy:
         self.replay = config.learner.replay
         self.learning_starts = config.learning_starts
         layout = config.task.layout
+        self.batch_size = self.replay.joint_batch(layout.num_agents)
         # the replay keeps states and rebuilds eq. (8) on sampling (buffers.py), unless links
         # vary: then eq. (8) depends on the link state too and is stored as it was
         self.buffer = ReplayBuffer(
@@ -91,7 +92,7 @@ class OffPolicy:
     def due(self, transitions: int, updates: int) -> Iterator[Metrics]:
         owed = updates_due(transitions, self.learning_starts, self.replay.update_every)
         for _ in range(owed - updates):
-            yield self.learner.update(self.buffer.sample(self.replay.batch_size, self.generator))
+            yield self.learner.update(self.buffer.sample(self.batch_size, self.generator))
 
     def finish(self) -> Iterator[Metrics]:
         for transition in self.returns.flush() if self.returns else []:  # the last steps

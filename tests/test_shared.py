@@ -1,0 +1,208 @@
+"""Shared-parameter learners (``--share-params``) and κ-hop critics (``--critic-hops``): the
+set encoder's invariances, the views on a hand-drawn graph, critics blind outside their view,
+one update against Algorithm 1 written out, a killed run resumed, and a policy on other graphs.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from mad3pg.algorithms.critic_views import hop_view
+from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily
+from mad3pg.algorithms.learner import LearnerSpec
+from mad3pg.algorithms.shared_ddpg import SetEncoder, SharedActor, SharedDDPG, SlotLayout
+from mad3pg.buffers import Transitions
+from mad3pg.cli import main
+from mad3pg.env.tracking import TrackingEnv
+from mad3pg.topology import Topology
+from mad3pg.training import train
+from mad3pg.training.config import config_from_options
+
+# 0 → 1 → 2 → 3 → 4 and 5 → 2 (α_ij > 0: i listens to j); 0 sees the target
+SIX = Topology(
+    [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 1],
+     [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0], [1, 0, 0, 0, 0, 0]],
+    [1, 0, 0, 0, 0, 0], name="six",
+)  # fmt: skip
+
+
+def test_the_k_hop_views_of_a_hand_drawn_graph():
+    def viewed(hops):
+        view = hop_view(SIX, hops)
+        return [sorted(view[i].nonzero().flatten().tolist()) for i in range(6)]
+
+    assert viewed(0) == [[0], [1], [2], [3], [4], [5]]  # DDPG: itself
+    assert viewed(1) == [[0], [0, 1], [1, 2, 5], [2, 3], [3, 4], [0, 5]]  # MAD3PG
+    assert viewed(2) == [[0], [0, 1], [0, 1, 2, 5], [1, 2, 3, 5], [2, 3, 4], [0, 5]]
+    assert viewed("all") == [list(range(6))] * 6  # MADDPG
+    assert viewed(9) == [[0], [0, 1], [0, 1, 2, 5], [0, 1, 2, 3, 5], [0, 1, 2, 3, 4, 5], [0, 5]]
+
+
+def _encoder_and_layout(topology: Topology):
+    torch.manual_seed(0)
+    return SetEncoder(4, 16), SlotLayout.build(topology)
+
+
+def test_the_encoder_ignores_the_order_of_the_neighbour_slots_and_a_masked_slot():
+    # agent 2 listens to 1 and 3 with the same weight; the target is agent 0's alone
+    graph = Topology([[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 1], [1, 0, 0, 0]], [1, 0, 0, 0])
+    encoder, layout = _encoder_and_layout(graph)
+    obs = TrackingEnv(graph, num_envs=3).reset(seed=1)  # [3, 4, D], D = 4 + 4·2
+    assert layout.neighbour[2].tolist() == [True, True]
+    swapped = obs.clone()
+    swapped[:, 2, 4:8], swapped[:, 2, 8:12] = obs[:, 2, 8:12], obs[:, 2, 4:8]
+    torch.testing.assert_close(encoder(swapped, layout)[:, 2], encoder(obs, layout)[:, 2])
+    # one more slot, padding (no neighbour, no target): whatever it holds changes nothing
+    padded = torch.cat([obs, torch.randn(3, 4, 4)], dim=2)
+    wider = SlotLayout(
+        torch.cat([layout.neighbour, torch.zeros(4, 1, dtype=torch.bool)], dim=1),
+        torch.cat([layout.target, torch.zeros(4, 1, dtype=torch.bool)], dim=1),
+        torch.cat([layout.weight, torch.zeros(4, 1)], dim=1),
+        4,
+    )
+    torch.testing.assert_close(encoder(padded, wider), encoder(obs, layout))
+
+
+def test_one_actor_reads_every_graph():
+    actor = SharedActor(4, 16)
+    for name in ("paper-n3", "tree-10", "grid-4x5", "chain-20"):
+        env = TrackingEnv(name, num_envs=2)
+        actions = actor(env.reset(seed=0), SlotLayout.build(env.topology))
+        assert actions.shape == (2, env.num_agents, 2) and actions.abs().max() <= 1
+
+
+def _batch(env: TrackingEnv, steps: int, generator: torch.Generator) -> Transitions:
+    obs = env.reset(seed=0)
+    rows = []
+    for _ in range(steps):
+        actions = torch.rand(env.num_envs, env.num_agents, 2, generator=generator) * 2 - 1
+        next_obs, rewards, terminated, truncated, _ = env.step(actions)
+        rows.append((obs, actions, rewards, next_obs, terminated, truncated))
+        obs = next_obs
+    return Transitions(*(torch.cat(field) for field in zip(*rows)))
+
+
+@pytest.mark.parametrize("hops", [1, 2])
+def test_a_critic_is_blind_outside_its_view_after_updates(hops):
+    config = DDPGConfig(critic_hops=hops, batch_size=8)
+    env = TrackingEnv(SIX, num_envs=4)
+    spec = LearnerSpec(SIX, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    generator = torch.Generator().manual_seed(0)
+    batch = _batch(env, 3, generator)
+    shared = SharedDDPG.from_spec(spec, config, generator=generator)
+    per_agent = DDPGFamily(SIX, list(env.obs_sizes), env.obs_dim, "neighbours", config)
+    for learner in (shared, per_agent):
+        for _ in range(hops):
+            learner.update(batch)
+        outside = ~hop_view(SIX, hops)  # outside[i, j]: j is not in critic i's view
+        for i, j in outside.nonzero().tolist():
+            changed = batch._replace(obs=batch.obs.clone(), actions=batch.actions.clone())
+            changed.obs[:, j] += 3.0
+            changed.actions[:, j] = -changed.actions[:, j]
+            before, after = (_q(learner, b)[:, i] for b in (batch, changed))
+            torch.testing.assert_close(after, before, msg=f"critic {i} saw agent {j}")
+
+
+def _q(learner, batch: Transitions) -> torch.Tensor:
+    """Every critic's Q on the batch's own actions.  -> [B, N]"""
+    with torch.no_grad():
+        if isinstance(learner, SharedDDPG):
+            return learner._q(learner.critic, batch.obs, batch.actions, batch.actions, None)
+        return learner.critic(learner.critic_input(batch.obs, batch.actions)).squeeze(-1).T
+
+
+def test_one_update_is_algorithm_1_written_out():
+    """One agent: the critic step minimises mean (y − Q)², y = r + γ·Q'(o', μ'(o')), with one
+    clipped Adam step; the actor step ascends Q(o, μ(o)) less 1e-3·mean(pre²)."""
+    graph = Topology([[0.0]], [1.0], name="one")
+    env = TrackingEnv(graph, num_envs=8)
+    config = DDPGConfig(batch_size=8, tau=0.5)
+    spec = LearnerSpec(graph, tuple(env.obs_sizes), env.obs_dim, critic_view="self")
+    learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
+    batch = _batch(env, 2, torch.Generator().manual_seed(2))
+    critic = {k: v.clone() for k, v in learner.critic.state_dict().items()}
+    actor = {k: v.clone() for k, v in learner.actor.state_dict().items()}
+
+    def q(params, obs, actions):
+        net = learner.critic
+        view, others = learner.critic_index, learner.others[None]
+        args = (obs, actions, actions, view, others, learner.layout)
+        return torch.func.functional_call(net, params, args)
+
+    with torch.no_grad():
+        mu = torch.func.functional_call(learner.actor, actor, (batch.next_obs, learner.layout))
+        y = batch.rewards + config.gamma * q(critic, batch.next_obs, mu)  # no terminal steps
+    params = {k: v.clone().requires_grad_() for k, v in critic.items()}
+    loss = (y - q(params, batch.obs, batch.actions)).square().mean()
+    grads = torch.autograd.grad(loss, list(params.values()))
+    expected = _adam_step(list(params.values()), grads, config.lr_critic, config.grad_clip)
+    learner.update(batch)
+    for (name, value), want in zip(learner.critic.state_dict().items(), expected):
+        torch.testing.assert_close(value, want, msg=name)
+    # the critic target moved half-way (τ = 0.5) towards the updated critic
+    for name, value in learner.targets["critic"].items():
+        torch.testing.assert_close(value, (critic[name] + learner.critic.state_dict()[name]) / 2)
+
+
+def _adam_step(params, grads, lr: float, clip: float) -> list[torch.Tensor]:
+    """Adam's first step (bias-corrected: a step of lr·g/(|g| + ε)) after clipping the whole
+    gradient to norm ``clip``."""
+    norm = torch.sqrt(sum(g.square().sum() for g in grads))
+    scale = min(1.0, clip / (float(norm) + 1e-6))
+    return [
+        (p - lr * (g * scale) / ((g * scale).abs() + 1e-8)).detach() for p, g in zip(params, grads)
+    ]
+
+
+TINY = {"algo": "mad3pg", "share_params": True, "episodes": 20, "num_envs": 5, "batch_size": 32,
+        "buffer_size": 800, "learning_starts": 300, "update_every": 50, "checkpoint_every": 10,
+        "eval_every": 0, "final_eval_episodes": 10}  # fmt: skip
+
+
+def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_path):
+    whole = train(config_from_options(TINY), tmp_path / "whole", progress=False)
+    options = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items() if k != "share_params"]
+    command = [sys.executable, "-m", "mad3pg.cli", "train", "--share-params", *options,
+               "--threads", "1", "--no-progress", "--out", str(tmp_path / "killed")]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = tmp_path / "killed" / "checkpoint.pt"
+    while process.poll() is None and not checkpoint.exists():
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    if (tmp_path / "killed" / "eval.json").exists():
+        pytest.skip("the run finished before it could be killed")
+    assert main(["train", "--resume", "--out", str(tmp_path / "killed"), "--no-progress"]) == 0
+    a, b = (json.loads((run / "eval.json").read_text()) for run in (whole, tmp_path / "killed"))
+    assert a["episode_rewards"] == b["episode_rewards"]
+    strip = [line.rsplit(",", 1)[0] for line in (whole / "metrics.csv").read_text().split()]
+    again = (tmp_path / "killed" / "metrics.csv").read_text().split()
+    assert [line.rsplit(",", 1)[0] for line in again] == strip  # wall seconds left out
+
+
+def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(tmp_path, capsys):
+    shared = train(config_from_options({**TINY, "topology": "tree-10"}), tmp_path / "s",
+                   progress=False)  # fmt: skip
+    for graph in ("chain-20", "grid-4x5"):
+        out = tmp_path / f"{graph}.json"
+        assert main(["evaluate", str(shared), "--topology", graph, "--out", str(out),
+                     "--episodes", "4"]) == 0  # fmt: skip
+        result = json.loads(out.read_text())
+        assert result["topology"] == graph and len(result["per_agent"]) == int(
+            graph.split("-")[1].replace("4x5", "20")
+        )
+    per_agent = train(config_from_options({**TINY, "topology": "tree-10", "share_params": False}),
+                      tmp_path / "p", progress=False)  # fmt: skip
+    assert main(["evaluate", str(per_agent), "--topology", "chain-20", "--out",
+                 str(tmp_path / "x.json")]) == 2  # fmt: skip
+    error = capsys.readouterr().err
+    assert "10 per-agent actors" in error and "chain-20 has 20 agents" in error
+    assert not (tmp_path / "x.json").exists()
+    assert main(["evaluate", str(shared), "--topology", "chain-20"]) == 2  # eval.json is its own
+    assert "needs --out" in capsys.readouterr().err
