@@ -197,7 +197,7 @@ class SharedDDPG:
             net.to(self.device)
         self.targets = {name: _frozen_copy(net) for name, net in self._networks().items()}
         self.optimizers = {
-            name: torch.optim.Adam(net.parameters(),
+            name: torch.optim.Adam(net.parameters(), fused=True,
                                    lr=config.lr_actor if name == "actor" else config.lr_critic)
             for name, net in self._networks().items()
         }  # fmt: skip
@@ -333,7 +333,7 @@ class SharedDDPG:
         grads = torch.autograd.grad(loss, params)
         for param, grad in zip(params, grads):
             param.grad = grad
-        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip)
+        norm = torch.nn.utils.clip_grad_norm_(params, self.config.grad_clip, foreach=True)
         self.optimizers[name].step()
         return norm.detach()
 

@@ -1,0 +1,268 @@
+"""Learning at scale and across graphs (issue 29): shared-parameter learners against the
+consensus law and the full-information MPC, from N = 3 to N = 100.
+
+    python experiments/learning_at_scale.py [--jobs 2] [--runs runs/learning_at_scale]
+                                            [--only NAME ...] [--report-only]
+
+The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one CPU thread,
+``jobs`` at a time, in the order of ``priority``):
+
+- the yardsticks on every graph: a random policy (evaluated, nothing trained), the consensus
+  law and the MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200
+  evaluation starts, since a plan there costs seconds per step);
+- shared MAD3PG (``--share-params --preset tuned``), seeds 0-2, with ``EPISODES[N]``:
+  25,000 (the paper's) up to N = 20, and 10,000 from N = 50, where a transition holds 50-100
+  agents' experience and an update still reads 1024 agent-transitions;
+- the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
+  ``results/scaling`` and ``results/reproduction`` (not run again).
+
+As each run finishes, a compact record goes to ``results/learning_at_scale/runs/NAME/``
+(``eval.json``, ``config.json``, ``evaluations.csv``, the binned curve, the final actor):
+a run with a record counts as done, so the study resumes from the repository alone.
+``results/learning_at_scale.md`` is drawn from the records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+RESULTS = ROOT / "results" / "learning_at_scale"
+RECORDS = RESULTS / "runs"
+REPORT = ROOT / "results" / "learning_at_scale.md"
+GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-5x10", "geometric-50",
+          "grid-10x10", "geometric-100")  # fmt: skip
+AGENTS = {"paper-n3": 3, "paper-n5-a1": 5, "tree-10": 10, "chain-20": 20, "grid-5x10": 50,
+          "geometric-50": 50, "grid-10x10": 100, "geometric-100": 100}  # fmt: skip
+CURVE_ROWS = 250
+LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
+
+
+def episodes(graph: str) -> int:
+    return 25_000 if AGENTS[graph] < LARGE else 10_000
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    options: tuple[str, ...]  # train's options beyond the graph, seed and output
+    seeds: tuple[int, ...] = (0,)
+    cost: float = 1.0  # relative, for the order of the runs
+
+
+METHODS = {
+    "random": Method("random", (), cost=0.01),
+    "consensus": Method(
+        "consensus", ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0"), cost=0.02
+    ),  # fmt: skip
+    "mpc": Method("mpc", ("--algo", "mpc", "--eval-every", "0"), cost=0.3),
+    "shared-mad3pg": Method(
+        "shared-mad3pg",
+        ("--algo", "mad3pg", "--share-params", "--preset", "tuned"),
+        seeds=(0, 1, 2),
+    ),  # fmt: skip
+}
+# the committed per-agent runs this study reads (graph, method) -> record folders
+PER_AGENT = {
+    ("paper-n3", "mad3pg"): [f"results/scaling/runs/paper-n3__mad3pg__s{s}" for s in range(5)],
+    ("paper-n3", "ppo"): ["results/scaling/runs/paper-n3__ppo__s0"],
+    ("paper-n5-a1", "mad3pg"): [
+        f"results/reproduction/runs/paper-n5-a1__private__mad3pg__seed{s}" for s in range(5)
+    ],  # fmt: skip
+    ("paper-n5-a1", "ppo"): [
+        f"results/reproduction/runs/paper-n5-a1__private__ppo__seed{s}" for s in range(5)
+    ],  # fmt: skip
+    **{
+        (g, a): [f"results/scaling/runs/{g}__{a}__s{s}" for s in range(3 if a == "mad3pg" else 1)]
+        for g in ("tree-10", "chain-20")
+        for a in ("mad3pg", "ppo")
+    },  # fmt: skip
+}
+
+
+@dataclass(frozen=True)
+class Run:
+    graph: str
+    method: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.graph}__{self.method}__s{self.seed}"
+
+
+def study() -> list[Run]:
+    return [Run(g, m, s) for g in GRAPHS for m, method in METHODS.items() for s in method.seeds]
+
+
+def priority(run: Run) -> tuple:
+    """Every graph's yardsticks and seed 0 first, small graphs first, so an interrupted study
+    has answered as much as it could."""
+    return (run.seed, AGENTS[run.graph], METHODS[run.method].cost)
+
+
+def train_command(run: Run, folder: Path) -> list[str]:
+    mad3pg = Path(sys.executable).parent / "mad3pg"
+    method = METHODS[run.method]
+    command = [str(mad3pg), "train", *method.options, "--topology", run.graph, "--seed",
+               str(run.seed), "--reward", "private", "--threads", "1", "--no-progress"]  # fmt: skip
+    if run.method == "shared-mad3pg":
+        command += ["--episodes", str(episodes(run.graph))]
+    if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
+        command += ["--episodes", "50", "--num-envs", "50", "--final-eval-episodes", "200"]
+    return [*command, "--out", str(folder)]
+
+
+def execute(run: Run, runs: Path) -> None:
+    """Train (or resume) the run, or evaluate the random policy, then write its record."""
+    folder = runs / run.name
+    if run.method == "random":
+        write_random_record(run)
+    else:
+        if not (folder / "eval.json").exists():
+            if (folder / "checkpoint.pt").exists():
+                command = [str(Path(sys.executable).parent / "mad3pg"), "train", "--resume",
+                           "--threads", "1", "--no-progress", "--out", str(folder)]  # fmt: skip
+            else:
+                command = train_command(run, folder) + (["--overwrite"] if folder.exists() else [])
+            done = subprocess.run(command, capture_output=True, text=True)
+            if done.returncode:
+                raise RuntimeError(f"{run.name} failed:\n{done.stderr[-2000:]}")
+        write_record(folder, RECORDS / run.name)
+    print(f"{run.name}: done", flush=True)
+
+
+def write_random_record(run: Run) -> None:
+    import torch
+
+    from mad3pg.env.tracking import TrackingConfig
+    from mad3pg.evaluation import evaluate_policy, random_policy
+    from mad3pg.topology import resolve_topology
+
+    torch.set_num_threads(1)
+    count = 200 if AGENTS[run.graph] >= LARGE else 1000
+    result = evaluate_policy(random_policy(torch.Generator().manual_seed(run.seed)),
+                             resolve_topology(run.graph), TrackingConfig(), count,
+                             1_000_000)  # fmt: skip
+    record = RECORDS / run.name
+    record.mkdir(parents=True, exist_ok=True)
+    (record / "eval.json").write_text(json.dumps({**result, "wall_seconds": 0.0}) + "\n")
+
+
+def write_record(folder: Path, record: Path) -> None:
+    from mad3pg.training.records import binned_curve
+
+    record.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "evaluations.csv"):
+        shutil.copyfile(folder / name, record / name)
+    policies = sorted((folder / "policies").glob("episode_*.pt"))
+    if policies:
+        shutil.copyfile(policies[-1], record / "actor.pt")
+    (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", CURVE_ROWS))
+    shutil.copyfile(folder / "eval.json", record / "eval.json")  # last: the record is complete
+
+
+def finished(name: str) -> dict | None:
+    path = RECORDS / name / "eval.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def results_of(graph: str, method: str) -> list[dict]:
+    """The eval.json of each finished run of a method on a graph (per-agent: committed)."""
+    if method in METHODS:
+        runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
+        return [e for r in runs if (e := finished(r.name))]
+    paths = [ROOT / p / "eval.json" for p in PER_AGENT.get((graph, method), [])]
+    return [json.loads(p.read_text()) for p in paths if p.exists()]
+
+
+# -- the report -------------------------------------------------------------------------------
+ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "mad3pg", "ppo")
+LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (full information)",
+          "shared-mad3pg": "MAD3PG, shared (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
+          "ppo": "PPO, per agent"}  # fmt: skip
+
+
+def _ratio(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.2f}"
+
+
+def report() -> str:
+    from mad3pg.reproduce.aggregate import mean_ci
+    from mad3pg.reproduce.statistics import interquartile_mean, margin_share, ratio_to_consensus
+
+    lines = [
+        "# Learning at scale and across graphs (issue 29)",
+        "",
+        "`python experiments/learning_at_scale.py` (records in `results/learning_at_scale/runs/`"
+        "). POSG; tracking reward on the env's evaluation starts (1000; 200 at N ≥ 50 for the "
+        "random policy and the MPC), mean ± 95% t-interval over seeds, IQM over the seeds' "
+        "episodes pooled; ÷ consensus: the mean over the consensus law's (below 1 is better); "
+        "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
+        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50. "
+        "The per-agent rows are the committed runs of `results/scaling.md` and the "
+        "reproduction (faithful defaults).",
+        "",
+        "| graph | N | method | seeds | tracking reward | IQM | ÷ consensus | share of margin "
+        "| wall s per run |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for graph in GRAPHS:
+        level = {y: mean_ci(e["tracking_reward"] for e in results_of(graph, y)).mean
+                 for y in ("consensus", "mpc")}  # fmt: skip
+        for method in ROWS:
+            results = results_of(graph, method)
+            if not results:
+                continue
+            reward = mean_ci(e["tracking_reward"] for e in results)
+            pooled = [x for e in results for x in e.get("episode_rewards", [e["tracking_reward"]])]
+            seconds = mean_ci(e.get("wall_seconds", math.nan) for e in results).mean
+            share = margin_share(reward.mean, level["consensus"], level["mpc"])
+            lines.append(
+                f"| {graph} | {AGENTS[graph]} | {LABELS[method]} | {len(results)} | "
+                f"{reward.format()} | {interquartile_mean(pooled):.4f} | "
+                f"{_ratio(ratio_to_consensus(reward.mean, level['consensus']))} | "
+                f"{_ratio(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
+            )
+    missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
+    lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "learning_at_scale")
+    parser.add_argument("--only", nargs="+", help="run names (GRAPH__METHOD__sSEED) to run")
+    parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
+    args = parser.parse_args()
+    todo = [] if args.report_only else [r for r in study() if not finished(r.name)]
+    if args.only:
+        todo = [r for r in todo if r.name in args.only]
+    todo.sort(key=priority)
+    args.runs.mkdir(parents=True, exist_ok=True)
+    failed = []
+    with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
+        for future in [pool.submit(execute, run, args.runs) for run in todo]:
+            try:
+                future.result()
+            except RuntimeError as error:  # the others go on; this one is left to a rerun
+                failed.append(str(error))
+                print(error, flush=True)
+            REPORT.write_text(report())  # redrawn as runs finish
+    REPORT.write_text(report())
+    print(REPORT.read_text())
+    if failed:
+        raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""experiments/learning_at_scale.py: its commands, the records it resumes from, its report."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+
+
+@pytest.fixture
+def study(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location(
+        "learning_at_scale", ROOT / "experiments" / "learning_at_scale.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclass looks itself up there
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(module, "RECORDS", tmp_path / "records")
+    return module
+
+
+def test_each_cell_gets_its_budget(study, tmp_path):
+    shared = study.train_command(study.Run("grid-10x10", "shared-mad3pg", 1), tmp_path / "x")
+    assert shared[shared.index("--episodes") + 1] == "10000" and "--share-params" in shared
+    assert shared[shared.index("--seed") + 1] == "1" and shared[-1] == str(tmp_path / "x")
+    small = study.train_command(study.Run("tree-10", "shared-mad3pg", 0), tmp_path / "x")
+    assert small[small.index("--episodes") + 1] == "25000"
+    mpc = study.train_command(study.Run("geometric-50", "mpc", 0), tmp_path / "x")
+    assert mpc[mpc.index("--final-eval-episodes") + 1] == "200"
+    names = [r.name for r in sorted(study.study(), key=study.priority)]
+    assert names[0] == "paper-n3__random__s0" and names.index("grid-10x10__mpc__s0") < names.index(
+        "paper-n3__shared-mad3pg__s1"
+    )  # every seed 0 before any seed 1
+
+
+def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(study):
+    run = study.Run("paper-n3", "random", 0)
+    study.execute(run, Path("unused"))
+    result = study.finished(run.name)
+    assert result["episodes"] == 1000 and result["tracking_reward"] < -0.01
+    for method, reward in (("consensus", -0.005), ("mpc", -0.004)):
+        record = study.RECORDS / f"paper-n3__{method}__s0"
+        record.mkdir(parents=True)
+        (record / "eval.json").write_text(
+            json.dumps({"tracking_reward": reward, "wall_seconds": 2})
+        )
+    report = study.report()
+    ratio = result["tracking_reward"] / -0.005
+    share = (result["tracking_reward"] + 0.005) / 0.001
+    assert f"| paper-n3 | 3 | random policy | 1 | {result['tracking_reward']:.4f} (n=1) |" in report
+    assert f"| {ratio:.2f} | {share:.2f} | 0 |" in report
+    assert (
+        "| paper-n3 | 3 | MPC (full information) | 1 | -0.0040 (n=1) | -0.0040 | 0.80 | 1.00 | 2 |"
+        in report
+    )
+    assert "paper-n3__shared-mad3pg__s0" in report  # still to do
