@@ -85,9 +85,14 @@ def vmas(num_envs: int, seconds: float) -> float:
     return num_envs * steps / elapsed
 
 
+IN_PROCESS = False  # --quick: a smoke run measures in this process (no clean timings needed)
+
+
 def isolated(kind: str, *args) -> float:
     """One measurement in a fresh process, so no simulator's leftovers (threads, caches,
     global torch settings) slow down the next one."""
+    if IN_PROCESS:
+        return globals()[kind](*args)
     code = (
         f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import json\n"
         f"import env_throughput as bench; print(json.dumps(bench.{kind}(*{args!r})))"
@@ -131,6 +136,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     seconds = 0.05 if args.quick else args.seconds
+    global IN_PROCESS
+    IN_PROCESS = args.quick
 
     mpe_rate = None if args.quick else isolated("mpe", seconds)
     rows = []

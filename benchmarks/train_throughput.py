@@ -230,8 +230,13 @@ def update_flops(n: int, d: int, a: int, k: int, b: int = BATCH, h: int = HIDDEN
     return target + critic_step + actor_step
 
 
+IN_PROCESS = False  # --quick: a smoke run measures in this process (no clean timings needed)
+
+
 def isolated(function: str, *args) -> dict:
     """One measurement in a fresh process (threads, caches and allocator start clean)."""
+    if IN_PROCESS:
+        return globals()[function](*args)
     code = (
         f"import sys, json; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         f"import train_throughput as bench; print(json.dumps(bench.{function}(*{args!r})))"
@@ -254,6 +259,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.episodes, args.reference_episodes, args.num_envs = 20, 12, [10, 20]
+        global IN_PROCESS
+        IN_PROCESS = True
     small = {} if not args.quick else dict(batch_size=64, learning_starts=500, buffer_size=5000)
 
     ref = None if args.no_reference else isolated("reference", args.reference_episodes)
