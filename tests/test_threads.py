@@ -128,11 +128,12 @@ def test_the_thread_count_leaves_a_run_unchanged(tmp_path):
 
 
 RUN = [sys.executable, "-m", "mad3pg.cli", "train", "--episodes", "250", "--num-envs", "250",
-       "--learning-starts", "5000", "--eval-every", "0",
-       "--final-eval-episodes", "100"]  # fmt: skip
+       "--learning-starts", "15000", "--eval-every", "0",
+       "--final-eval-episodes", "100"]  # fmt: skip  # 100 updates
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # its idle baseline needs the machine to itself
 def test_a_default_run_keeps_its_pace_beside_a_busy_loop(tmp_path):
     def seconds(out) -> float:
         started = time.perf_counter()
