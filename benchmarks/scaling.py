@@ -34,6 +34,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from env_throughput import machine  # noqa: E402
 
 from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily  # noqa: E402
+from mad3pg.algorithms.learner import LearnerSpec  # noqa: E402
+from mad3pg.algorithms.shared_ddpg import SharedDDPG  # noqa: E402
 from mad3pg.buffers import ReplayBuffer, Transitions  # noqa: E402
 from mad3pg.env.tracking import (  # noqa: E402
     Readouts,
@@ -125,8 +127,27 @@ def measure(name: str, device: torch.device, budget: float) -> dict:
             "act_ms": 1e3 * act,
             "full_run_s": steps * (step_seconds + act) + full_run_updates() * update,
         }
+    update, act = time_shared(env, buffer, obs, device, budget)
+    result["shared"] = {
+        "update_ms": 1e3 * update,
+        "act_ms": 1e3 * act,
+        "full_run_s": steps * (step_seconds + act) + full_run_updates() * update,
+    }
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return result
+
+
+def time_shared(env, buffer, obs, device, budget: float) -> tuple[float, float]:
+    """Seconds per update and per act of a fresh shared-parameter MAD3PG (one actor, one
+    critic): a batch of BATCH agent-transitions, BATCH / N joint ones with all their agents."""
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    learner = SharedDDPG.from_spec(spec, DDPGConfig(share_params=True), device=device,
+                                   generator=torch.Generator().manual_seed(0))  # fmt: skip
+    joint = DDPGConfig(share_params=True).replay.joint_batch(env.num_agents)
+    generator = torch.Generator(device).manual_seed(1)
+    update = timed(lambda: learner.update(buffer.sample(joint, generator)), device, budget)
+    act = timed(lambda: learner.act(obs, 0.1, generator), device, budget / 4)
+    return update, act
 
 
 def fill_replay(env, buffer, generator, steps: int) -> torch.Tensor:
@@ -253,6 +274,8 @@ def report(args, rows: list[dict], readouts: list[dict], replay: dict, figure_na
             + f" | {r['peak_rss_mb']:,.0f} |"
         )
     lines += ["", "## Goals", "", *goals(rows), ""]
+    if all("shared" in r for r in rows):
+        lines += shared_section(rows)
     if readouts:
         lines += [
             "## Readouts: eq. (8)/(9) as one dense product or as gathered slots",
@@ -278,6 +301,41 @@ def report(args, rows: list[dict], readouts: list[dict], replay: dict, figure_na
         ]
     lines.append(f"Figure: [{figure_name}]({figure_name}), ms per update against N, log-log.")
     return "\n".join(lines) + "\n"
+
+
+def shared_section(rows: list[dict]) -> list[str]:
+    """Shared-parameter MAD3PG (issue 29) against the per-agent one, and its goal."""
+    lines = [
+        "## Shared parameters (issue 29)",
+        "",
+        f"MAD3PG with `--share-params`: one actor and one critic, an update on {BATCH} "
+        f"agent-transitions (the per-agent learner: {BATCH} joint transitions, every agent's "
+        "networks).",
+        "",
+        "| graph | N | ms/update shared | per agent | shared ÷ per agent | shared vs N = 3 "
+        "| full run s shared |",
+        "| --- " * 7 + "|",
+    ]
+    n3 = {r["graph"].split("-")[0]: r for r in rows if r["n"] == 3}
+    for r in rows:
+        shared, base = r["shared"]["update_ms"], n3.get(r["graph"].split("-")[0])
+        growth = f"{shared / base['shared']['update_ms']:.2f}×" if base else "–"
+        lines.append(
+            f"| {r['graph']} | {r['n']} | {shared:.1f} | {r['views']['mad3pg']['update_ms']:.1f} "
+            f"| {shared / r['views']['mad3pg']['update_ms']:.2f}× | {growth} | "
+            f"{r['shared']['full_run_s']:,.0f} |"
+        )
+    by = {r["graph"]: r for r in rows}
+    lines.append("")
+    for family in ("chain", "tree", "grid"):
+        small, large = by.get(graph_name(family, 3)), by.get(graph_name(family, 100))
+        if small and large:
+            growth = large["shared"]["update_ms"] / small["shared"]["update_ms"]
+            lines.append(
+                f"- shared update, {family}, N = 100 against N = 3: {growth:.2f}× (goal ≤ 2×): "
+                f"{'met' if growth <= 2 else 'not met'}"
+            )
+    return [*lines, ""]
 
 
 def goals(rows: list[dict]) -> list[str]:
