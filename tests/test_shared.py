@@ -16,7 +16,8 @@ import torch
 from mad3pg.algorithms.critic_views import hop_view
 from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily
 from mad3pg.algorithms.learner import LearnerSpec
-from mad3pg.algorithms.shared_ddpg import SetEncoder, SharedActor, SharedDDPG, SlotLayout
+from mad3pg.algorithms.set_encoders import SetEncoder, SharedActor, SlotLayout
+from mad3pg.algorithms.shared_ddpg import SharedDDPG
 from mad3pg.buffers import Transitions
 from mad3pg.cli import main
 from mad3pg.env.tracking import TrackingEnv
@@ -165,9 +166,14 @@ TINY = {"algo": "mad3pg", "share_params": True, "episodes": 20, "num_envs": 5, "
         "eval_every": 0, "final_eval_episodes": 10}  # fmt: skip
 
 
-def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_path):
-    whole = train(config_from_options(TINY), tmp_path / "whole", progress=False)
-    options = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items() if k != "share_params"]
+PPO_TINY = {"algo": "ppo", "share_params": True, "episodes": 20, "num_envs": 5,
+            "checkpoint_every": 10, "eval_every": 0, "final_eval_episodes": 10}  # fmt: skip
+
+
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_path, tiny):
+    whole = train(config_from_options(tiny), tmp_path / "whole", progress=False)
+    options = [f"--{k.replace('_', '-')}={v}" for k, v in tiny.items() if k != "share_params"]
     command = [sys.executable, "-m", "mad3pg.cli", "train", "--share-params", *options,
                "--threads", "1", "--no-progress", "--out", str(tmp_path / "killed")]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -186,8 +192,11 @@ def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_pa
     assert [line.rsplit(",", 1)[0] for line in again] == strip  # wall seconds left out
 
 
-def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(tmp_path, capsys):
-    shared = train(config_from_options({**TINY, "topology": "tree-10"}), tmp_path / "s",
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
+    tmp_path, capsys, tiny
+):
+    shared = train(config_from_options({**tiny, "topology": "tree-10"}), tmp_path / "s",
                    progress=False)  # fmt: skip
     for graph in ("chain-20", "grid-4x5"):
         out = tmp_path / f"{graph}.json"
@@ -197,7 +206,7 @@ def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(tmp
         assert result["topology"] == graph and len(result["per_agent"]) == int(
             graph.split("-")[1].replace("4x5", "20")
         )
-    per_agent = train(config_from_options({**TINY, "topology": "tree-10", "share_params": False}),
+    per_agent = train(config_from_options({**tiny, "topology": "tree-10", "share_params": False}),
                       tmp_path / "p", progress=False)  # fmt: skip
     assert main(["evaluate", str(per_agent), "--topology", "chain-20", "--out",
                  str(tmp_path / "x.json")]) == 2  # fmt: skip

@@ -65,6 +65,9 @@ class PPOConfig:
     """Units in each of the two hidden ReLU layers."""
     log_std_init: float = 0.0
     """Initial log σ of every action dimension (σ = 1)."""
+    share_params: bool = False
+    """One actor, log σ and value function for all agents, on set encoders that read any
+    graph (``shared_ppo.py``)."""
 
     def __post_init__(self) -> None:
         require_field_types(self)

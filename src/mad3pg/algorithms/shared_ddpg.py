@@ -1,17 +1,6 @@
 """The DDPG family with shared parameters (``--share-params``): one actor and one critic
-serve every agent, and their set encoders read any graph, any N and any degree.
-
-An agent's eq. (8) observation is a self part X_i and K slots of width w (4, or 5 with a link
-flag): its neighbours' α_ij·X̃_j, its target slot β_i·X̃_T, and padding. ``SlotLayout``
-reads which slot is which from the graph. The encoder (``SetEncoder``) maps an observation to
-a fixed width, whatever the slots:
-
-    h_i = ReLU(W [X_i, Σ_j α_ij X̃_j, β_i X̃_T, β_i, d_i, mean_j φ(α_ij X̃_j, α_ij)]),
-
-d_i the number of neighbour slots, φ a ReLU layer shared by all slots, and the sums and mean
-over i's neighbour slots only (masked). The plain sum Σ_j α_ij X̃_j is what the consensus law
-reads (``consensus.py``), so the law lies in the actor's reach on every graph; the mean of φ
-is invariant to the slots' order and count. Actor: a_i = tanh(W_2 ReLU(W_1 h_i)).
+serve every agent, and their set encoders (``set_encoders.py``) read any graph, any N and
+any degree. Actor: a_i = tanh(W_2 ReLU(W_1 h_i)), h_i the set encoding of o_i.
 
 Critic i sees its view V_i (the method's, or the K-hop in-neighbourhood, ``critic_hops``)
 as a set too: Q_i = MLP([e_i, a_i, mean_{j ∈ V_i∖i} ψ(e_j, a_j), |V_i∖i|]), e = the critic's
@@ -27,8 +16,7 @@ whole gradient norm.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, TypeVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import nn
@@ -42,93 +30,15 @@ from mad3pg.algorithms.ddpg_family import (
     linked_view,
 )
 from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner
+from mad3pg.algorithms.set_encoders import (
+    ACTION_SIZE,
+    SetEncoder,
+    SharedActor,
+    SlotLayout,
+    initialised,
+)
 from mad3pg.buffers import Transitions
-from mad3pg.env.tracking import observation_slots
 from mad3pg.topology import Topology
-
-ACTION_SIZE = 2
-
-
-@dataclass(frozen=True)
-class SlotLayout:
-    """Which of each agent's K observation slots holds a neighbour, the target or padding,
-    and its weight α_ij or β_i (graph 0's when links vary).  Tensors [N, K]."""
-
-    neighbour: torch.Tensor  # bool
-    target: torch.Tensor  # bool
-    weight: torch.Tensor  # float
-    width: int  # w: 4, or 5 with link flags
-
-    @classmethod
-    def build(cls, topology: Topology, slot_width: int = 4, link_slots=None) -> SlotLayout:
-        n = topology.num_agents
-        if link_slots is not None:  # the union of the graphs in use
-            index = link_slots.index.cpu()
-            real = torch.arange(index.shape[1])[None, :] < torch.tensor(link_slots.counts)[:, None]
-        else:
-            rows = [[j for j, _ in row] for row in observation_slots(topology)]
-            index = torch.full((n, max(1, max(map(len, rows)))), -1, dtype=torch.long)
-            for i, row in enumerate(rows):
-                index[i, : len(row)] = torch.tensor(row, dtype=torch.long)
-            real = index >= 0
-        target = real & (index == n)
-        neighbour = real & ~target
-        alpha, beta = topology.adjacency(), topology.target_links()
-        agent = torch.arange(n)[:, None].expand_as(index)
-        weight = torch.where(neighbour, alpha[agent, index.clamp(0, n - 1)], 0.0)
-        weight = torch.where(target, beta[:, None].expand_as(index), weight)
-        return cls(neighbour, target, weight.float(), slot_width)
-
-    def to(self, device: torch.device) -> SlotLayout:
-        return SlotLayout(self.neighbour.to(device), self.target.to(device),
-                          self.weight.to(device), self.width)  # fmt: skip
-
-
-class SetEncoder(nn.Module):
-    """Eq. (8) observations of any slot layout -> ``hidden`` features (module docstring).
-    obs [..., N, D] (D = 4 + K·w) -> [..., N, hidden]"""
-
-    def __init__(self, width: int, hidden: int) -> None:
-        super().__init__()
-        self.slot = nn.Linear(width + 1, hidden)  # φ(α X̃_j, α)
-        # X_i, Σ_j α X̃_j, β X̃_T, β, d_i, mean φ
-        self.merge = nn.Linear(4 + width + width + 1 + 1 + hidden, hidden)
-
-    def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
-        w = layout.width
-        own = obs[..., :4]
-        slots = obs[..., 4:].unflatten(-1, (-1, w))[..., : layout.weight.shape[1], :]  # [.., K, w]
-        neighbour = layout.neighbour.to(obs.dtype)[..., None]  # [N, K, 1]
-        weight = layout.weight[..., None].expand(*slots.shape[:-1], 1)
-        degree = neighbour.sum(dim=-2)  # [N, 1]
-        summed = (slots * neighbour).sum(dim=-2)  # Σ_j α_ij X̃_j
-        encoded = F.relu(self.slot(torch.cat([slots, weight], dim=-1)))
-        pooled = (encoded * neighbour).sum(dim=-2) / degree.clamp_min(1.0)
-        target = layout.target.to(obs.dtype)[..., None]  # [N, K, 1]
-        target_slot = (slots * target).sum(dim=-2)
-        beta = (layout.weight[..., None] * target).sum(dim=-2)  # [N, 1]
-        lead = obs.shape[:-2]
-        parts = [own, summed, target_slot, beta.expand(*lead, -1, -1),
-                 degree.expand(*lead, -1, -1), pooled]  # fmt: skip
-        return F.relu(self.merge(torch.cat(parts, dim=-1)))
-
-
-class SharedActor(nn.Module):
-    """a_i = tanh(W_2 ReLU(W_1 h_i)), h_i = the set encoding of o_i."""
-
-    def __init__(self, width: int, hidden: int) -> None:
-        super().__init__()
-        self.encoder = SetEncoder(width, hidden)
-        self.hidden = nn.Linear(hidden, hidden)
-        self.out = nn.Linear(hidden, ACTION_SIZE)
-
-    def forward_with_preactivation(self, obs: torch.Tensor, layout: SlotLayout):
-        """obs [..., N, D] -> (actions, the tanh's input), each [..., N, 2]"""
-        pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
-        return torch.tanh(pre), pre
-
-    def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
-        return self.forward_with_preactivation(obs, layout)[0]
 
 
 class SharedCritic(nn.Module):
@@ -186,12 +96,12 @@ class SharedDDPG:
             self.link_where = critic_link_slots(index, valid, link_slots).to(self.device)
         hidden, width = config.hidden, slot_width
         # weights drawn on the CPU from the run's generator, then moved
-        self.actor = _initialised(SharedActor(width, hidden), generator, config.init)
-        self.critic = _initialised(SharedCritic(width, hidden, config.critic_layer_norm),
+        self.actor = initialised(SharedActor(width, hidden), generator, config.init)
+        self.critic = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                    generator, config.init)  # fmt: skip
         self.critic2 = None
         if config.twin_critics:
-            self.critic2 = _initialised(SharedCritic(width, hidden, config.critic_layer_norm),
+            self.critic2 = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                         generator, config.init)  # fmt: skip
         for net in self._networks().values():
             net.to(self.device)
@@ -373,25 +283,6 @@ class SharedDDPG:
         self.noise_generator.set_state(state["noise_generator"])
         self.critic_updates = state["critic_updates"]
         self._last_actor = state["last_actor"]
-
-
-Net = TypeVar("Net", bound=nn.Module)
-
-
-def _initialised(net: Net, generator: torch.Generator | None, init: str) -> Net:
-    """Every layer drawn from ``generator``: ``torch``, nn.Linear's U(±1/√fan_in) for weights
-    and biases, or ``glorot``, Glorot-uniform weights and zero biases."""
-    with torch.no_grad():
-        for layer in net.modules():
-            if isinstance(layer, nn.Linear):
-                fan_out, fan_in = layer.weight.shape
-                bound = math.sqrt(6 / (fan_in + fan_out)) if init == "glorot" else fan_in**-0.5
-                layer.weight.uniform_(-bound, bound, generator=generator)
-                if init == "glorot":
-                    layer.bias.zero_()
-                else:
-                    layer.bias.uniform_(-(fan_in**-0.5), fan_in**-0.5, generator=generator)
-    return net
 
 
 def _frozen_copy(net: nn.Module) -> dict[str, torch.Tensor]:

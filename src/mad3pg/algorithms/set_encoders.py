@@ -1,0 +1,131 @@
+"""Set encoders: eq. (8) observations read as sets, so one network serves any graph.
+
+An agent's observation is a self part X_i and K slots of width w (4, or 5 with a link flag):
+its neighbours' α_ij·X̃_j, its target slot β_i·X̃_T, and padding. ``SlotLayout`` reads which
+slot is which from the graph; ``SetEncoder`` maps an observation to a fixed width whatever
+the slots,
+
+    h_i = ReLU(W [X_i, Σ_j α_ij X̃_j, β_i X̃_T, β_i, d_i, mean_j φ(α_ij X̃_j, α_ij)]),
+
+d_i the number of neighbour slots, φ a ReLU layer shared by all slots, the sums and mean over
+i's neighbour slots only (masked). The plain sum Σ_j α_ij X̃_j is what the consensus law
+reads (``consensus.py``), so the law lies within the actor's reach on every graph; the mean of
+φ is invariant to the slots' order and count. ``SharedActor``: a_i = tanh(W_2 ReLU(W_1 h_i)).
+The shared learners (``shared_ddpg.py``, ``shared_ppo.py``) build on them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TypeVar
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from mad3pg.env.tracking import observation_slots
+from mad3pg.topology import Topology
+
+ACTION_SIZE = 2
+
+
+@dataclass(frozen=True)
+class SlotLayout:
+    """Which of each agent's K observation slots holds a neighbour, the target or padding,
+    and its weight α_ij or β_i (graph 0's when links vary).  Tensors [N, K]."""
+
+    neighbour: torch.Tensor  # bool
+    target: torch.Tensor  # bool
+    weight: torch.Tensor  # float
+    width: int  # w: 4, or 5 with link flags
+
+    @classmethod
+    def build(cls, topology: Topology, slot_width: int = 4, link_slots=None) -> SlotLayout:
+        n = topology.num_agents
+        if link_slots is not None:  # the union of the graphs in use
+            index = link_slots.index.cpu()
+            real = torch.arange(index.shape[1])[None, :] < torch.tensor(link_slots.counts)[:, None]
+        else:
+            rows = [[j for j, _ in row] for row in observation_slots(topology)]
+            index = torch.full((n, max(1, max(map(len, rows)))), -1, dtype=torch.long)
+            for i, row in enumerate(rows):
+                index[i, : len(row)] = torch.tensor(row, dtype=torch.long)
+            real = index >= 0
+        target = real & (index == n)
+        neighbour = real & ~target
+        alpha, beta = topology.adjacency(), topology.target_links()
+        agent = torch.arange(n)[:, None].expand_as(index)
+        weight = torch.where(neighbour, alpha[agent, index.clamp(0, n - 1)], 0.0)
+        weight = torch.where(target, beta[:, None].expand_as(index), weight)
+        return cls(neighbour, target, weight.float(), slot_width)
+
+    def to(self, device: torch.device) -> SlotLayout:
+        return SlotLayout(self.neighbour.to(device), self.target.to(device),
+                          self.weight.to(device), self.width)  # fmt: skip
+
+
+class SetEncoder(nn.Module):
+    """Eq. (8) observations of any slot layout -> ``hidden`` features (module docstring).
+    obs [..., N, D] (D = 4 + K·w) -> [..., N, hidden]"""
+
+    def __init__(self, width: int, hidden: int) -> None:
+        super().__init__()
+        self.slot = nn.Linear(width + 1, hidden)  # φ(α X̃_j, α)
+        # X_i, Σ_j α X̃_j, β X̃_T, β, d_i, mean φ
+        self.merge = nn.Linear(4 + width + width + 1 + 1 + hidden, hidden)
+
+    def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
+        w = layout.width
+        own = obs[..., :4]
+        slots = obs[..., 4:].unflatten(-1, (-1, w))[..., : layout.weight.shape[1], :]  # [.., K, w]
+        neighbour = layout.neighbour.to(obs.dtype)[..., None]  # [N, K, 1]
+        weight = layout.weight[..., None].expand(*slots.shape[:-1], 1)
+        degree = neighbour.sum(dim=-2)  # [N, 1]
+        summed = (slots * neighbour).sum(dim=-2)  # Σ_j α_ij X̃_j
+        encoded = F.relu(self.slot(torch.cat([slots, weight], dim=-1)))
+        pooled = (encoded * neighbour).sum(dim=-2) / degree.clamp_min(1.0)
+        target = layout.target.to(obs.dtype)[..., None]  # [N, K, 1]
+        target_slot = (slots * target).sum(dim=-2)
+        beta = (layout.weight[..., None] * target).sum(dim=-2)  # [N, 1]
+        lead = obs.shape[:-2]
+        parts = [own, summed, target_slot, beta.expand(*lead, -1, -1),
+                 degree.expand(*lead, -1, -1), pooled]  # fmt: skip
+        return F.relu(self.merge(torch.cat(parts, dim=-1)))
+
+
+class SharedActor(nn.Module):
+    """a_i = tanh(W_2 ReLU(W_1 h_i)), h_i = the set encoding of o_i."""
+
+    def __init__(self, width: int, hidden: int) -> None:
+        super().__init__()
+        self.encoder = SetEncoder(width, hidden)
+        self.hidden = nn.Linear(hidden, hidden)
+        self.out = nn.Linear(hidden, ACTION_SIZE)
+
+    def forward_with_preactivation(self, obs: torch.Tensor, layout: SlotLayout):
+        """obs [..., N, D] -> (actions, the tanh's input), each [..., N, 2]"""
+        pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
+        return torch.tanh(pre), pre
+
+    def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
+        return self.forward_with_preactivation(obs, layout)[0]
+
+
+Net = TypeVar("Net", bound=nn.Module)
+
+
+def initialised(net: Net, generator: torch.Generator | None, init: str) -> Net:
+    """Every layer drawn from ``generator``: ``torch``, nn.Linear's U(±1/√fan_in) for weights
+    and biases, or ``glorot``, Glorot-uniform weights and zero biases."""
+    with torch.no_grad():
+        for layer in net.modules():
+            if isinstance(layer, nn.Linear):
+                fan_out, fan_in = layer.weight.shape
+                bound = math.sqrt(6 / (fan_in + fan_out)) if init == "glorot" else fan_in**-0.5
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                if init == "glorot":
+                    layer.bias.zero_()
+                else:
+                    layer.bias.uniform_(-(fan_in**-0.5), fan_in**-0.5, generator=generator)
+    return net
