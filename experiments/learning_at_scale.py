@@ -10,9 +10,10 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
 - the yardsticks on every graph: a random policy (evaluated, nothing trained), the consensus
   law and the MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200
   evaluation starts, since a plan there costs seconds per step);
-- shared MAD3PG (``--share-params --preset tuned``), seeds 0-2, with ``EPISODES[N]``:
-  25,000 (the paper's) up to N = 20, and 10,000 from N = 50, where a transition holds 50-100
-  agents' experience and an update still reads 1024 agent-transitions;
+- shared MAD3PG (``--share-params --preset tuned``) and shared PPO (``--share-params``, its
+  defaults), seeds 0-2, with ``episodes(graph)``: 25,000 (the paper's) up to N = 20, and
+  10,000 from N = 50, where a transition holds 50-100 agents' experience (an update of shared
+  MAD3PG still reads 1024 agent-transitions);
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
   ``results/scaling`` and ``results/reproduction`` (not run again).
 
@@ -69,7 +70,9 @@ METHODS = {
         ("--algo", "mad3pg", "--share-params", "--preset", "tuned"),
         seeds=(0, 1, 2),
     ),  # fmt: skip
+    "shared-ppo": Method("shared-ppo", ("--algo", "ppo", "--share-params"), (0, 1, 2), 1.5),
 }
+LEARNERS = ("shared-mad3pg", "shared-ppo")  # trained for episodes(graph)
 # the committed per-agent runs this study reads (graph, method) -> record folders
 PER_AGENT = {
     ("paper-n3", "mad3pg"): [f"results/scaling/runs/paper-n3__mad3pg__s{s}" for s in range(5)],
@@ -114,7 +117,7 @@ def train_command(run: Run, folder: Path) -> list[str]:
     method = METHODS[run.method]
     command = [str(mad3pg), "train", *method.options, "--topology", run.graph, "--seed",
                str(run.seed), "--reward", "private", "--threads", "1", "--no-progress"]  # fmt: skip
-    if run.method == "shared-mad3pg":
+    if run.method in LEARNERS:
         command += ["--episodes", str(episodes(run.graph))]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
         command += ["--episodes", "50", "--num-envs", "50", "--final-eval-episodes", "200"]
@@ -185,9 +188,10 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "mad3pg", "ppo")
+ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "mad3pg", "ppo")
 LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (full information)",
-          "shared-mad3pg": "MAD3PG, shared (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
+          "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
+          "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 
 
