@@ -66,6 +66,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # SharedStorageError too; ImportError: an optional extra that is not installed
         print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM during a grid: its workers were stopped
+        print(f"mad3pg {args.command}: stopped; run it again to resume from the last "
+              "checkpoints", file=sys.stderr)  # fmt: skip
+        return 130
 
 
 if __name__ == "__main__":

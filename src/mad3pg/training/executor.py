@@ -5,6 +5,9 @@ interrupted grid resumes."""
 
 from __future__ import annotations
 
+import contextlib
+import signal
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -80,7 +83,7 @@ def execute_runs(
     plans = [Plan(Path(task[0]), runs[Path(task[0])].episodes, _cost(runs[Path(task[0])]))
              for task in todo]  # fmt: skip
     progress = Progress(len(todo), jobs, log, plans, every=progress_every)
-    with progress.watching():
+    with progress.watching(), _terminate_as_interrupt():
         _execute(todo, progress, jobs, backend, ray_address, retries)
     if progress.failed:
         raise RunsFailedError(f"{len(progress.failed)} run(s) failed: {', '.join(progress.failed)}")
@@ -103,10 +106,44 @@ def _execute(
                 progress.report(Path(task[0]).name, None, failure)
     elif todo:
         with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(execute_job, *task): Path(task[0]).name for task in todo}
-            for future in as_completed(futures):
-                error = future.exception()
-                progress.report(futures[future], None if error else future.result(), error)
+            try:
+                futures = {pool.submit(execute_job, *task): Path(task[0]).name for task in todo}
+                for future in as_completed(futures):
+                    error = future.exception()
+                    progress.report(futures[future], None if error else future.result(), error)
+            except BaseException:  # Ctrl-C, SIGTERM: without this the pool waits for its runs
+                _stop(pool)
+                raise
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """The queued runs never start and the running ones stop now; each resumes from its last
+    checkpoint when the grid is run again (run folders survive a kill)."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # no public handle
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.join(timeout=10)
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler's stop, ``kill``) raises KeyboardInterrupt here, as Ctrl-C does, so
+    the workers are stopped with the driver instead of running on as orphans."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: signals are the main thread's to handle
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _cost(config: TrainConfig) -> float:
