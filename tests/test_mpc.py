@@ -121,3 +121,18 @@ def test_train_evaluate_and_render_work_on_its_run_folder(tmp_path, capsys):
     assert again["tracking_reward"] == result["tracking_reward"]  # one deterministic run
     assert main(["render", str(run), "--out", str(tmp_path / "episode.png")]) == 0
     assert (tmp_path / "episode.png").stat().st_size > 0
+
+
+def test_the_solver_iterations_follow_the_plans_conditioning():
+    """FISTA needs iterations ∝ √κ(Q): the defaults up to κ = 100, scaled by √(κ/100) above."""
+    config = TrackingConfig()
+
+    def iterations(graph: str, **options) -> tuple[int, int]:
+        model = PlanModel.build(resolve_topology(graph), config, 20)
+        return MPCConfig(**options).solver_iterations(model.condition)
+
+    assert iterations("paper-n3") == (30, 500)  # κ = 16
+    assert iterations("tree-10") == (30, 500)  # κ = 84
+    steps, first = iterations("grid-10x10")  # κ = λ_max/λ_min = 1.561 / 6.05e-4 ≈ 2580
+    assert steps == 153 and first == 1530
+    assert iterations("grid-10x10", iterations=40, first_iterations=100) == (40, 100)
