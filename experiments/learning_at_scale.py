@@ -35,14 +35,20 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from mad3pg.reproduce.aggregate import mean_ci
+
 ROOT = Path(__file__).parents[1]
 RESULTS = ROOT / "results" / "learning_at_scale"
 RECORDS = RESULTS / "runs"
 REPORT = ROOT / "results" / "learning_at_scale.md"
-GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-5x10", "geometric-50",
-          "grid-10x10", "geometric-100")  # fmt: skip
-AGENTS = {"paper-n3": 3, "paper-n5-a1": 5, "tree-10": 10, "chain-20": 20, "grid-5x10": 50,
-          "geometric-50": 50, "grid-10x10": 100, "geometric-100": 100}  # fmt: skip
+GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x10",
+          "geometric-50", "grid-10x10", "geometric-100")  # fmt: skip
+AGENTS = {"paper-n3": 3, "paper-n5-a1": 5, "tree-10": 10, "chain-20": 20, "grid-4x5": 20,
+          "grid-5x10": 50, "geometric-50": 50, "grid-10x10": 100, "geometric-100": 100}  # fmt: skip
+KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --critic-hops K
+HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
+        "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
+TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
 CURVE_ROWS = 250
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 
@@ -72,7 +78,11 @@ METHODS = {
     ),  # fmt: skip
     "shared-ppo": Method("shared-ppo", ("--algo", "ppo", "--share-params"), (0, 1, 2), 1.5),
 }
-LEARNERS = ("shared-mad3pg", "shared-ppo")  # trained for episodes(graph)
+METHODS.update({
+    name: Method(name, (*METHODS["shared-mad3pg"].options, "--critic-hops", hops), (0, 1, 2))
+    for name, hops in HOPS.items()
+})  # fmt: skip
+LEARNERS = ("shared-mad3pg", "shared-ppo", *HOPS)  # trained for episodes(graph)
 # the committed per-agent runs this study reads (graph, method) -> record folders
 PER_AGENT = {
     ("paper-n3", "mad3pg"): [f"results/scaling/runs/paper-n3__mad3pg__s{s}" for s in range(5)],
@@ -103,13 +113,30 @@ class Run:
 
 
 def study() -> list[Run]:
-    return [Run(g, m, s) for g in GRAPHS for m, method in METHODS.items() for s in method.seeds]
+    return [Run(g, m, s) for g in GRAPHS for m, method in METHODS.items() for s in method.seeds
+            if m not in HOPS or g in KAPPA_GRAPHS]  # fmt: skip
 
 
 def priority(run: Run) -> tuple:
-    """Every graph's yardsticks and seed 0 first, small graphs first, so an interrupted study
-    has answered as much as it could."""
-    return (run.seed, AGENTS[run.graph], METHODS[run.method].cost)
+    """Every graph's yardsticks and seed 0 first, small graphs first, the K sweep after the
+    main cells of each seed, so an interrupted study has answered as much as it could."""
+    return (run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
+
+
+def transfer(source: str, seed: int, target: str) -> dict | None:
+    """A shared MAD3PG policy trained on ``source`` evaluated zero-shot on ``target`` (its
+    record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
+    ``RESULTS/transfer``. None while the source run has no record."""
+    actor = RECORDS / f"{source}__shared-mad3pg__s{seed}" / "actor.pt"
+    out = RECORDS.parent / "transfer" / f"{source}__s{seed}__on__{target}.json"
+    if not out.exists() and actor.exists():
+        count = "200" if AGENTS[target] >= LARGE else "1000"
+        command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(actor),
+                   "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode:
+            raise RuntimeError(f"transfer {source} -> {target} failed:\n{done.stderr[-2000:]}")
+    return json.loads(out.read_text()) if out.exists() else None
 
 
 def train_command(run: Run, folder: Path) -> list[str]:
@@ -200,7 +227,6 @@ def _ratio(value: float) -> str:
 
 
 def report() -> str:
-    from mad3pg.reproduce.aggregate import mean_ci
     from mad3pg.reproduce.statistics import interquartile_mean, margin_share, ratio_to_consensus
 
     lines = [
@@ -236,9 +262,67 @@ def report() -> str:
                 f"{_ratio(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{_ratio(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
+    lines += transfer_section() + kappa_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
     return "\n".join(lines)
+
+
+def transfer_section() -> list[str]:
+    """Zero-shot: the shared MAD3PG policies of the transfer sources on every graph, beside
+    the shared MAD3PG trained there (mean over the seeds that have both)."""
+    rows = []
+    for source in TRANSFER_SOURCES:
+        for seed in METHODS["shared-mad3pg"].seeds:
+            cells = [transfer(source, seed, target) for target in GRAPHS]
+            if any(cells):
+                rows.append((source, seed, cells))
+    if not rows:
+        return []
+    native = [mean_reward(g, "shared-mad3pg") for g in GRAPHS]
+    lines = [
+        "## Transfer: shared MAD3PG trained on one graph, evaluated on every graph",
+        "",
+        "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`); the last row: the "
+        "shared MAD3PG trained on that graph itself (mean over its seeds).",
+        "",
+        "| trained on | seed | " + " | ".join(GRAPHS) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in GRAPHS) + " |",
+    ]
+    for source, seed, cells in rows:
+        values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
+        lines.append(f"| {source} | {seed} | " + " | ".join(values) + " |")
+    lines.append("| (each graph itself) | – | " + " | ".join(_reward(v) for v in native) + " |")
+    return [*lines, ""]
+
+
+def kappa_section() -> list[str]:
+    """The K sweep: shared MAD3PG's tracking reward against its critic's hops."""
+    names = {"shared-mad3pg-k0": "0", "shared-mad3pg": "1", "shared-mad3pg-k2": "2",
+             "shared-mad3pg-k4": "4", "shared-mad3pg-kall": "all"}  # fmt: skip
+    if not any(results_of(g, m) for g in KAPPA_GRAPHS for m in HOPS):
+        return []
+    lines = [
+        "## K-hop critics: shared MAD3PG with `--critic-hops K`",
+        "",
+        "Tracking reward, mean ± 95% t-interval over seeds (K = 1 is MAD3PG's view, `all` "
+        "MADDPG's).",
+        "",
+        "| graph | " + " | ".join(f"K = {k}" for k in names.values()) + " |",
+        "| --- | " + " | ".join("---" for _ in names) + " |",
+    ]
+    for graph in KAPPA_GRAPHS:
+        cells = [mean_ci(e["tracking_reward"] for e in results_of(graph, m)) for m in names]
+        lines.append(f"| {graph} | " + " | ".join(c.format() for c in cells) + " |")
+    return [*lines, ""]
+
+
+def mean_reward(graph: str, method: str) -> float:
+    return mean_ci(e["tracking_reward"] for e in results_of(graph, method)).mean
+
+
+def _reward(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.4f}"
 
 
 def main() -> None:

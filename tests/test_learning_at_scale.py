@@ -57,3 +57,15 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
         in report
     )
     assert "paper-n3__shared-mad3pg__s0" in report  # still to do
+
+
+def test_the_k_sweep_runs_on_its_two_graphs_and_is_tabulated_by_k(study):
+    sweep = [r for r in study.study() if r.method in study.HOPS]
+    assert {r.graph for r in sweep} == {"chain-20", "grid-4x5"} and len(sweep) == 2 * 4 * 3
+    command = study.train_command(study.Run("chain-20", "shared-mad3pg-kall", 2), Path("x"))
+    assert command[command.index("--critic-hops") + 1] == "all"
+    for method, reward in (("shared-mad3pg-k0", -0.01), ("shared-mad3pg", -0.008)):
+        record = study.RECORDS / f"chain-20__{method}__s0"
+        record.mkdir(parents=True)
+        (record / "eval.json").write_text(json.dumps({"tracking_reward": reward}))
+    assert "| chain-20 | -0.0100 (n=1) | -0.0080 (n=1) | – | – | – |" in study.report()
