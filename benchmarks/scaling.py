@@ -219,6 +219,14 @@ def measure_full_replay(name: str, capacity: int, device: torch.device) -> dict:
 
 # -- the table --------------------------------------------------------------------------------
 def child(args: argparse.Namespace, *task: str) -> dict:
+    if args.quick:  # a smoke run measures in this process (no clean timings needed)
+        kind, value = task
+        device = torch.device(args.device)
+        if kind == "--one":
+            return measure(value, device, args.budget)
+        if kind == "--readouts":
+            return measure_readouts(int(value), device, args.budget)
+        return measure_full_replay(value, args.replay_capacity, device)
     command = [sys.executable, __file__, "--threads", str(args.threads), "--device", args.device]
     command += ["--budget", str(args.budget), "--replay-capacity", str(args.replay_capacity), *task]
     out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
