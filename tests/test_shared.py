@@ -168,9 +168,11 @@ TINY = {"algo": "mad3pg", "share_params": True, "episodes": 20, "num_envs": 5, "
 
 PPO_TINY = {"algo": "ppo", "share_params": True, "episodes": 20, "num_envs": 5,
             "checkpoint_every": 10, "eval_every": 0, "final_eval_episodes": 10}  # fmt: skip
+DQN_TINY = {**TINY, "algo": "dqn"}
+SHARED = pytest.mark.parametrize("tiny", [TINY, PPO_TINY, DQN_TINY], ids=["mad3pg", "ppo", "dqn"])
 
 
-@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+@SHARED
 def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_path, tiny):
     whole = train(config_from_options(tiny), tmp_path / "whole", progress=False)
     options = [f"--{k.replace('_', '-')}={v}" for k, v in tiny.items() if k != "share_params"]
@@ -192,7 +194,7 @@ def test_a_shared_run_killed_after_its_checkpoint_resumes_bit_identically(tmp_pa
     assert [line.rsplit(",", 1)[0] for line in again] == strip  # wall seconds left out
 
 
-@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+@SHARED
 def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
     tmp_path, capsys, tiny
 ):

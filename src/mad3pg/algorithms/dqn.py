@@ -69,6 +69,9 @@ class DQNConfig:
     """ε after the decay, kept to the end."""
     epsilon_fraction: float = 0.1
     """Fraction of the training episodes over which ε decays linearly."""
+    share_params: bool = False
+    """One Q-network for all agents, on set encoders that read any graph (``shared_dqn.py``);
+    a batch is then ``batch_size`` agent-transitions."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
@@ -84,7 +87,8 @@ class DQNConfig:
     @property
     def replay(self) -> ReplaySchedule:
         return ReplaySchedule(self.buffer_size, self.batch_size, self.update_every,
-                              self.learning_starts, self.gamma)  # fmt: skip
+                              self.learning_starts, self.gamma,
+                              agent_transitions=self.share_params)  # fmt: skip
 
 
 def dqn_target(
