@@ -2,6 +2,7 @@ import json
 import logging
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -116,3 +117,25 @@ def test_a_run_too_short_to_learn_says_so_once_at_the_start(tmp_path, capsys):
     assert main(["train", "--algo", "ppo", *argv[1:], "--eval-every", "0", "--out",
                  str(tmp_path / "ppo"), "--no-progress"]) == 0  # fmt: skip
     assert "no updates" not in capsys.readouterr().out  # PPO updates every round
+
+
+def test_a_config_files_switches_must_be_what_they_say(tmp_path, capsys):
+    """YAML's "false" is a string, and bool("false") is True: refused, not applied."""
+    flat = tmp_path / "run.yaml"
+    cases = [('paper_hparams: "false"\n', "must be true or false, got 'false'"),
+             ("preset: [tuned]\n", "must be a preset's name, got ['tuned']")]  # fmt: skip
+    for text, problem in cases:
+        flat.write_text(text)
+        assert main(["train", "--config", str(flat), "--print-config"]) == 2
+        assert problem in capsys.readouterr().err
+    flat.write_text("paper_hparams: false\nalgo: ppo\n")
+    assert main(["train", "--config", str(flat), "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["learner"]["lr"] == 3e-4  # not the paper's 0.01
+
+
+def test_sweep_jobs_0_on_the_command_line_is_refused(tmp_path, capsys):
+    sweep = Path(__file__).parents[1] / "examples" / "sweep_smoke.yaml"
+    out = tmp_path / "o"
+    assert main(["sweep", str(sweep), "--jobs", "0", "--out", str(out)]) == 2
+    assert "--jobs must be a positive integer, got 0" in capsys.readouterr().err
+    assert not out.exists()

@@ -137,8 +137,8 @@ def sweep_command(args: argparse.Namespace) -> int:
     check_backend(args)
     sweep = load_sweep(args.file)
     out = Path(args.out or sweep.out or Path("sweeps") / Path(args.file).stem)
-    jobs = args.jobs or sweep.jobs
-    threads = args.threads or sweep.threads
+    jobs = sweep.jobs if args.jobs is None else args.jobs  # --jobs 0 is refused, not ignored
+    threads = sweep.threads if args.threads is None else args.threads
     for name, value in (("--jobs", jobs), ("--threads", threads)):
         if value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value}")

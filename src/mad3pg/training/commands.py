@@ -146,8 +146,13 @@ def _resolved_config(args: argparse.Namespace):
             raise ValueError(f"--resume takes every option from DIR/config.json; drop {given}")
         return None
     base, file_options = config_file(args.config) if args.config else (None, {})
-    paper_hparams = args.paper_hparams or bool(file_options.pop("paper_hparams", False))
+    from_file = file_options.pop("paper_hparams", False)
+    if not isinstance(from_file, bool):  # bool("false") is True
+        raise ValueError(f"paper_hparams in {args.config} must be true or false, got {from_file!r}")
     preset = args.preset or file_options.pop("preset", None)
+    if preset is not None and not isinstance(preset, str):
+        raise ValueError(f"preset in {args.config} must be a preset's name, got {preset!r}")
+    paper_hparams = args.paper_hparams or from_file
     return config_from_options(
         {**file_options, **options}, base, paper_hparams=paper_hparams, preset=preset
     )
