@@ -409,3 +409,27 @@ def test_metric_columns_are_what_the_strict_reader_checks(tmp_path):
     assert read_rows(path, metric_columns(1)) == [["1", "100", "0", "-1", "-1", "0.5", "0.1"]]
     with pytest.raises(RunFileError, match="line 1: expected the header"):
         read_rows(path, metric_columns(2))
+
+
+def test_train_refuses_a_folder_whose_policies_belong_to_no_run(tmp_path, capsys):
+    """A reproduction folder holds policies/ (the pretrained ones) and no run: train --out on
+    it must not call it an unfinished run, and --overwrite must not delete them."""
+    folder = tmp_path / "reproduction"
+    (folder / "policies").mkdir(parents=True)
+    (folder / "policies" / "paper-n3__private__mad3pg__seed0.pt").write_bytes(b"weights")
+    (folder / "report.md").write_text("# a report\n")
+    for extra in ([], ["--overwrite"]):
+        assert main(["train", "--episodes", "10", "--num-envs", "10", "--out", str(folder),
+                     *extra]) == 2  # fmt: skip
+        error = capsys.readouterr().err
+        assert "no run (no config.json)" in error and "unfinished" not in error
+    assert (folder / "policies" / "paper-n3__private__mad3pg__seed0.pt").read_bytes() == b"weights"
+
+
+def test_evaluate_never_replaces_another_runs_result_unasked(tmp_path, capsys):
+    options = {"episodes": 10, "num_envs": 10, "eval_every": 0, "final_eval_episodes": 5}
+    runs = [train(config_from_options(options), tmp_path / n, progress=False) for n in "ab"]
+    theirs = (runs[1] / "eval.json").read_text()
+    assert main(["evaluate", str(runs[0]), "--out", str(runs[1] / "eval.json")]) == 2
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+    assert (runs[1] / "eval.json").read_text() == theirs

@@ -70,6 +70,8 @@ def evaluate_run(
     as_seed(seed)  # refused before comparing with the previous evaluation, not after
     refuse_symlink(path)
     previous = json.loads(path.read_text()) if path.exists() else None
+    if previous is not None and not overwrite and not inside:  # another run's, or any file
+        raise RunFolderError(f"{path} exists; pass --overwrite to replace it")
     if previous is not None and not overwrite:
         if (previous.get("episodes"), previous.get("seed")) != (episodes, seed):
             raise RunFolderError(

@@ -161,8 +161,15 @@ def resolve_run(
 
 
 def check_fresh(run_dir: Path, overwrite: bool) -> None:
+    """Refuse a folder that holds a run unless ``overwrite``; refuse one whose ``policies/``
+    belongs to no run (a reproduction's, say) even then: --overwrite would delete it."""
     present = [name for name in RUN_FILES if (run_dir / name).exists()]
     if (run_dir / "policies").exists():
+        if "config.json" not in present:
+            raise RunFolderError(
+                f"{run_dir} holds a policies/ folder but no run (no config.json): it is not a "
+                "run folder, and --overwrite would delete those policies; choose another --out"
+            )
         present.append("policies/")
     if present and not overwrite:
         state = "a finished run" if "eval.json" in present else "an unfinished run"
