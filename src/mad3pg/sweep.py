@@ -27,8 +27,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
+from mad3pg.documents import read_document
 from mad3pg.files import FolderLock, atomic_write_text, csv_text
 from mad3pg.options import require_integer
 from mad3pg.training import TrainConfig, run_name
@@ -61,10 +60,7 @@ class Sweep:
 
 def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ValueError(f"{path}: not YAML: {error}") from None
+    data = read_document(path, str(path))
     if not isinstance(data, dict):
         raise ValueError(f"{path} must hold a mapping with the keys {', '.join(SWEEP_KEYS)}")
     unknown = sorted(set(data) - set(SWEEP_KEYS))
@@ -84,6 +80,8 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ValueError(f"{path}: {', '.join(both)} both in grid and fixed")
     for name in ("jobs", "threads"):
         require_integer(data.get(name, 1), f"{path}: {name}")
+    if not isinstance(data.get("out", ""), str):
+        raise ValueError(f"{path}: out must be a folder name, got {data['out']!r}")
     return Sweep(clean, fixed, data.get("out"), data.get("jobs", 1), data.get("threads", 1))
 
 

@@ -162,14 +162,10 @@ def config_file(path: str):
     """A ``--config`` file (YAML, or JSON, which YAML reads too): either a full config in the
     ``config.json`` layout (what ``--print-config`` prints), giving the base config, or flat
     train options by flag name (``lr_actor`` or ``lr-actor``). Returns (base, options)."""
-    import yaml
-
+    from mad3pg.documents import read_document
     from mad3pg.training.config import TrainConfig
 
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except yaml.YAMLError as error:
-        raise ValueError(f"--config {path}: not YAML or JSON: {error}") from None
+    data = read_document(path, f"--config {path}")
     if not isinstance(data, dict):
         raise ValueError(f"--config {path} must hold a mapping of options, got {data!r}")
     if isinstance(data.get("env"), dict) or isinstance(data.get("learner"), dict):
