@@ -3,7 +3,6 @@ integrity checks, symlink refusals, and every check made before the first write.
 
 import json
 import os
-import pickle
 import signal
 import subprocess
 import sys
@@ -20,7 +19,12 @@ from mad3pg.files import FolderLock, RunFileError, json_text, read_json_lines, r
 from mad3pg.topology import Topology
 from mad3pg.training import TrainConfig, evaluate_run, train
 from mad3pg.training.config import config_from_options
-from mad3pg.training.run_folder import default_run_dir, load_trusted, metric_columns
+from mad3pg.training.run_folder import (
+    RunFolderError,
+    default_run_dir,
+    load_trusted,
+    metric_columns,
+)
 
 # 8 episodes in 2 rounds of 4 copies, learning from transition 400 on: a checkpoint after
 # each round, so there is something to resume from, and updates on both sides of it.
@@ -205,7 +209,7 @@ class _Payload:
 def test_checkpoint_loading_never_unpickles_code(tmp_path, capsys):
     path = tmp_path / "evil.pt"
     torch.save({"episode": _Payload()}, path)
-    with pytest.raises(pickle.UnpicklingError):
+    with pytest.raises(RunFolderError, match="holds more than tensors"):
         load_trusted(path, "cpu")
     assert "this code ran" not in capsys.readouterr().out
 
@@ -433,3 +437,22 @@ def test_evaluate_never_replaces_another_runs_result_unasked(tmp_path, capsys):
     assert main(["evaluate", str(runs[0]), "--out", str(runs[1] / "eval.json")]) == 2
     assert "exists; pass --overwrite" in capsys.readouterr().err
     assert (runs[1] / "eval.json").read_text() == theirs
+
+
+def test_a_broken_policy_file_is_one_line(tmp_path, capsys):
+    """Empty, text, truncated, or missing its episode: refused by name, not a traceback."""
+    record = Path(__file__).parents[1] / "results/reproduction/policies"
+    good = (record / "paper-n3__private__mad3pg__seed0.pt").read_bytes()
+    state = torch.load(record / "paper-n3__private__mad3pg__seed0.pt", weights_only=True)
+    del state["episode"]
+    torch.save(state, tmp_path / "no_episode.pt")
+    (tmp_path / "empty.pt").write_bytes(b"")
+    (tmp_path / "text.pt").write_text("hello\n")
+    (tmp_path / "cut.pt").write_bytes(good[: len(good) // 2])
+    for name, problem in (("empty", "cut short"), ("text", "cut short"), ("cut", "cut short"),
+                          ("no_episode", "not a policy file")):  # fmt: skip
+        assert (
+            main(["evaluate", str(tmp_path / f"{name}.pt"), "--out", str(tmp_path / "o.json")]) == 2
+        )
+        error = capsys.readouterr().err
+        assert len(error.strip().splitlines()) == 1 and problem in error, error

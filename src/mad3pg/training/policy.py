@@ -61,8 +61,8 @@ class TrainedPolicy:
 
     def _load_file(self, path: Path, episode: int | None, topology) -> None:
         state = load_trusted(path, "cpu")
-        if "config" not in state:
-            raise RunFolderError(f"{path} is not a policy file (it has no run config)")
+        if "config" not in state or "episode" not in state:
+            raise RunFolderError(f"{path} is not a policy file (it has no run config or episode)")
         self.config = on_graph(TrainConfig.from_dict(state["config"]), topology)
         if episode is not None and episode != state["episode"]:
             raise RunFolderError(f"{path} holds the policy after episode {state['episode']}")

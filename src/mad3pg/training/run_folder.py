@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 import re
 import shutil
 from pathlib import Path
@@ -194,7 +195,16 @@ def load_trusted(path: Path, device: str) -> dict:
     """``torch.load`` of one of our files: tensors and plain containers only, never code
     (``weights_only=True``; a crafted pickle cannot run)."""
     refuse_symlink(path)
-    return torch.load(path, map_location=device, weights_only=True)
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError:  # what weights_only refuses: code in the pickle
+        raise RunFolderError(f"{path} holds more than tensors (code?); it was not run") from None
+    except (EOFError, RuntimeError, KeyError, ValueError, OSError) as error:  # empty, cut, text
+        raise RunFolderError(f"{path} is not a file torch saved, or is cut short "
+                             f"({type(error).__name__})") from None  # fmt: skip
+    if not isinstance(state, dict):
+        raise RunFolderError(f"{path} holds a {type(state).__name__}, not a saved state")
+    return state
 
 
 def save_snapshot(run_dir: Path, episode: int, policy_state: dict) -> None:
