@@ -456,3 +456,13 @@ def test_a_broken_policy_file_is_one_line(tmp_path, capsys):
         )
         error = capsys.readouterr().err
         assert len(error.strip().splitlines()) == 1 and problem in error, error
+
+
+def test_resume_with_an_edited_config_is_refused_by_name(tmp_path, capsys):
+    run = stopped_run(tmp_path)
+    config = json.loads((run / "config.json").read_text())
+    config["learner"]["hidden"] = 16  # the checkpoint's networks have 64 units
+    (run / "config.json").write_text(json.dumps(config))
+    assert main(["train", "--resume", "--out", str(run)]) == 2
+    error = capsys.readouterr().err
+    assert len(error.strip().splitlines()) == 1 and "does not fit the run's config.json" in error

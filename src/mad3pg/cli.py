@@ -64,7 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.handler(args)
     except (ValueError, OSError, MemoryError, ImportError) as error:  # TopologyError, RunFileError,
         # SharedStorageError too; ImportError: an optional extra that is not installed
-        print(f"mad3pg {args.command}: error: {error}", file=sys.stderr)
+        message = str(error) or {MemoryError: "out of memory"}.get(type(error), repr(error))
+        print(f"mad3pg {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM during a grid: its workers were stopped
         print(f"mad3pg {args.command}: stopped; run it again to resume from the last "

@@ -382,8 +382,15 @@ class _Trainer:
         state = read_checkpoint(self.run_dir, self.config.device)
         self.episode, self.transitions = state["episode"], state["transitions"]
         self.updates, self.wall_offset = state["updates"], state["wall_seconds"]
-        self.learner.load_state_dict(state["learner"])
-        self.schedule.load_state_dict(state["buffer"])
+        try:
+            self.learner.load_state_dict(state["learner"])
+            self.schedule.load_state_dict(state["buffer"])
+        except (RuntimeError, KeyError, ValueError) as error:  # shapes, missing parts
+            first = str(error).strip().splitlines()[0][:300]
+            raise RunFolderError(
+                f"{self.run_dir}/checkpoint.pt does not fit the run's config.json (was it "
+                f"edited after the run started?): {first}"
+            ) from None
         self.generator.set_state(state["generator"].cpu())
         cfg = self.config
         evaluations = evaluations_until(self.episode, cfg.eval_every, cfg.num_envs)
