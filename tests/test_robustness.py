@@ -84,6 +84,16 @@ def test_a_missing_run_is_named(tmp_path, capsys):
     assert "no such run folder or policy file" in capsys.readouterr().err
 
 
+def test_an_unfinished_run_is_refused_not_read_as_its_last_snapshot(tmp_path, capsys):
+    options = {**TINY, "algo": "ppo", "checkpoint_every": 4}
+    killed = train(config_from_options(options), tmp_path / "killed", progress=False,
+                   stop_after_episodes=4)  # fmt: skip
+    args = ["robustness", str(killed), "--link-failure", "0", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    assert "unfinished run(s) (no eval.json)" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_the_study_trains_the_reproductions_cells_with_failures_on():
     import importlib.util
     from pathlib import Path

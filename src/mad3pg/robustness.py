@@ -263,6 +263,12 @@ def robustness_command(args: argparse.Namespace) -> int:
     missing = [str(run) for run in runs if not run.exists()]
     if missing:
         raise ValueError(f"no such run folder or policy file: {', '.join(missing)}")
+    unfinished = [str(run) for run in runs if run.is_dir() and not (run / "eval.json").exists()]
+    if unfinished:  # its latest snapshot is not its result
+        raise ValueError(
+            f"unfinished run(s) (no eval.json): {', '.join(unfinished)}; their latest snapshot "
+            "is not their result: finish them first (mad3pg train --resume --out RUN)"
+        )
     out = Path(args.out)
     refuse_existing(out, args.overwrite)  # before the evaluations, not after
     rows = evaluate_grid(runs, grid, failure_scope=args.failure_scope, episodes=args.episodes)
