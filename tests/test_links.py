@@ -90,12 +90,13 @@ def hand_placed(num_envs: int = 1) -> torch.Tensor:
 
 
 def test_a_down_link_zeroes_its_slot_and_reward_term_and_sets_its_flag():
-    env = TrackingEnv("paper-n5-a2", num_envs=1, comm_range=0.5, contacts=False)
+    k, m = 0.2, 0.05  # apart, so a neighbour's weight cannot stand in for the target's
+    env = TrackingEnv("paper-n5-a2", num_envs=1, comm_range=0.5, contacts=False, reward_k=k,
+                      reward_m=m)  # fmt: skip
     env.reset(seed=0)
     env.set_state(hand_placed())
     obs, rewards = env.links.readouts(env.state)
     state = hand_placed()[0]
-    k = m = 0.1
     assert env.obs_dim == 9  # own 4, one slot of 4 + its flag
     for i, j, up in [(0, 2, False), (1, 2, True), (2, 3, True), (3, 4, False), (4, 5, True)]:
         expected_slot = (state[j] - state[i]) if up else torch.zeros(4)
@@ -141,6 +142,45 @@ def test_the_graph_switches_at_step_k():
                 real = s < env.links.slots.counts[i]
                 present = real and (graph.B[i] > 0 if j == 5 else graph.A[i][j] > 0)
                 assert bool(up[i, s]) == present, (t, i, j)
+
+
+def test_set_state_with_a_delay_shows_the_placed_neighbours_not_the_reset_ones():
+    # at t = 0 the delay history holds one state, the episode's first: after set_state that
+    # is the placed one, so a delayed slot reads the placed neighbour (eq. 8 by hand)
+    env = TrackingEnv("paper-n5-a2", num_envs=1, delay=2, contacts=False)
+    env.reset(seed=3)
+    env.set_state(hand_placed())
+    state = hand_placed()[0]
+    obs = env.observe()[0]
+    for i, j in [(0, 2), (1, 2), (2, 3), (3, 4), (4, 5)]:
+        assert torch.allclose(obs[i, 4:8], state[j] - state[i], atol=1e-6), (i, j)
+    # and two steps on, the delayed slots still read the placed state (k = 2 steps back)
+    env.step(torch.zeros(1, 5, 2))
+    obs = env.step(torch.zeros(1, 5, 2))[0][0]
+    now = env.physical_state()[0]
+    for i, j in [(0, 2), (1, 2), (2, 3), (3, 4)]:
+        assert torch.allclose(obs[i, 4:8], state[j] - now[i], atol=1e-6), (i, j)
+
+
+def test_the_readouts_weight_the_slots_by_the_graph_in_use():
+    # A1 (0 ← 1, 1 ← 2, 2 ← 3, 3 ← 4, 4 ← T) at even steps, A2 (0 ← 2, 1 ← 2, ...) at odd ones;
+    # agent 0's slots are agent 1 (A1 only), then agent 2 (A2 only). At t = 1 A2 is in use:
+    # agent 0 reads agent 2, not agent 1, and its reward is −k‖p_0 − p_2‖² (by hand)
+    k, m = 0.3, 0.05
+    env = TrackingEnv("paper-n5-a1", num_envs=1, switch_graphs="paper-n5-a1,paper-n5-a2",
+                      switch_every=1, contacts=False, reward_k=k, reward_m=m)  # fmt: skip
+    env.reset(seed=0)
+    env.step(torch.zeros(1, 5, 2))  # t = 1
+    places = [[0.0, 0.0, 0.1, 0.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.4, -0.1, 0.2],
+              [0.3, 0.3, 0.0, 0.0], [0.6, 0.6, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]]  # fmt: skip
+    env.set_state(torch.tensor([places]))
+    obs, rewards = env.links.readouts(env.state)
+    assert env.obs_dim == 4 + 2 * 5  # two slots of 4 + a flag
+    assert obs[0, 0, 4:9].tolist() == [0.0] * 5  # 0 ← 1 is not in A2: zeros, flag 0
+    assert torch.allclose(obs[0, 0, 9:14], torch.tensor([0.0, 0.4, -0.2, 0.2, 1.0]))  # 0 ← 2
+    assert rewards[0, 0].item() == pytest.approx(-k * 0.4**2)
+    assert rewards[0, 1].item() == pytest.approx(-k * (0.5**2 + 0.4**2))  # 1 ← 2 in both
+    assert rewards[0, 4].item() == pytest.approx(-m * (0.4**2 + 0.4**2))  # 4 ← T
 
 
 @pytest.mark.parametrize(
