@@ -15,7 +15,7 @@ import torch
 
 from mad3pg import Topology, TrackingEnv
 from mad3pg.env.tracking import TrackingConfig
-from mad3pg.evaluation import evaluate_policy
+from mad3pg.evaluation import episode_positions, evaluate_policy
 from mad3pg.topology import resolve_topology
 
 
@@ -108,3 +108,33 @@ def test_a_single_evaluation_episode_has_zero_variance():
     assert result["episode_reward_var"] == 0.0
     assert result["episode_rewards"] == pytest.approx([float(np.mean(reward))], rel=1e-5)
     assert result["final_distance_mean"] == pytest.approx(float(np.mean(final)), rel=1e-5)
+
+
+def still(obs: torch.Tensor) -> torch.Tensor:
+    """Trackers that never move (actions 0), whatever they observe."""
+    return torch.zeros(*obs.shape[:2], 2)
+
+
+def test_with_every_link_down_the_score_is_still_eq_9_over_the_whole_graph():
+    # the tracking reward is eq. (9) over every link of the graph, up or down: with every link
+    # down and trackers standing still it is the hand-computed reward of the same starts
+    # (failures leave the motion alone), not the 0.0 of the terms whose links are up
+    topology, config = CASES["weighted-n4"]
+    faulty = TrackingConfig.from_options(config, link_failure=1.0)
+    episodes, seed = 3, 11
+    result = evaluate_policy(still, topology, faulty, episodes, seed)
+    env = TrackingEnv(topology, num_envs=episodes, config=config)
+    env.reset(seed=seed)
+    by_hand = np.zeros((env.episode_length, episodes))
+    for t in range(env.episode_length):
+        env.step(torch.zeros(episodes, topology.num_agents, 2))
+        for e in range(episodes):
+            pos = env.pos[e].double().numpy()
+            by_hand[t, e] = np.mean(
+                private_rewards_by_hand(pos, topology, config.reward_k, config.reward_m)
+            )
+    assert result["episode_rewards"] == pytest.approx(by_hand.mean(axis=0).tolist(), rel=1e-5)
+    assert max(result["episode_rewards"]) < 0
+    # the per-step rewards that plots and animations show are the same figures
+    _, rewards = episode_positions(still, TrackingEnv(topology, config=faulty), seed)
+    assert rewards.mean(dim=1).tolist() == pytest.approx(by_hand[:, 0].tolist(), rel=1e-4)

@@ -325,6 +325,31 @@ def test_reward_scheme_reaches_the_learner_while_metrics_and_evaluation_stay_pri
     assert len({a["tracking_reward"] for a in final["per_agent"]}) == 3
 
 
+def test_the_training_curve_scores_every_link_even_when_every_link_is_down(tmp_path):
+    """metrics.csv's rewards are eq. (9) over the whole graph, as evaluations score: with every
+    link down the consensus law reads zeros and stands still, so they are the rewards of
+    trackers standing still from the round's starts, by hand (not the 0.0 of the up links)."""
+    from mad3pg.training.seeds import round_seed
+
+    steps, copies = 20, 2
+    config = config_from_options({"algo": "consensus", "link_failure": 1.0, "episodes": copies,
+                                  "num_envs": copies, "episode_length": steps,
+                                  "eval_every": copies, "eval_episodes": 1,
+                                  "final_eval_episodes": 1})  # fmt: skip
+    run = train(config, tmp_path / "run", progress=False)
+    env = TrackingEnv("paper-n3", num_envs=copies, episode_length=steps)
+    env.reset(seed=round_seed(config.seed, 0))
+    positions = []
+    for _ in range(steps):
+        env.step(torch.zeros(copies, 3, 2))
+        positions.append(env.pos.clone())
+    private = paper_n3_private_rewards(torch.stack(positions).double())  # [T, E, 3]
+    for e, row in enumerate(rows(run / "metrics.csv")):
+        per_agent = [float(row[f"reward_agent_{i}"]) for i in range(3)]
+        assert per_agent == pytest.approx(private[:, e].mean(dim=0).tolist(), rel=1e-5)
+        assert max(per_agent) < 0
+
+
 @pytest.mark.parametrize("algo", ["mad3pg", "dqn"])
 def test_resume_after_the_replay_buffer_wrapped_gives_the_uninterrupted_run(tmp_path, algo):
     """A replay of 777 transitions, 500 written per round of 10 × 50 steps: at the checkpoint
