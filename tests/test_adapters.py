@@ -72,6 +72,20 @@ def test_torchrl_rollout_replays_the_batched_env_with_the_same_seed(topology):
         assert torch.equal(rollout["next", "state"][:, t], expected_state)
 
 
+def test_torchrl_a_seed_applies_to_the_next_reset_only():
+    # set_seed(s) makes the next reset the batched env's reset(seed=s); the resets after it
+    # continue the copies' streams (reset() with no seed), so the episodes differ
+    env = mad3pg_torchrl.TrackingEnv("paper-n3", num_envs=2)
+    reference = TrackingEnv("paper-n3", num_envs=2)
+    env.set_seed(5)
+    first = env.reset()["agents", "observation"]
+    assert torch.equal(first, reference.reset(seed=5))
+    for _ in range(2):
+        later = env.reset()["agents", "observation"]
+        assert torch.equal(later, reference.reset())
+        assert not torch.equal(later, first)
+
+
 def test_torchrl_episodes_end_together_and_reset_on_their_own():
     env = mad3pg_torchrl.TrackingEnv("paper-n3", num_envs=2, episode_length=5)
     rollout = env.rollout(12, break_when_any_done=False)
