@@ -72,6 +72,19 @@ def test_the_tuned_grid_is_the_ddpg_family_with_the_preset_beside_the_faithful_r
     assert preset_of(faithful.algo, faithful.to_dict()["learner"]) is None
 
 
+@pytest.mark.parametrize("algo", ["mad3pg", "maddpg", "ddpg"])
+def test_a_partly_tuned_run_is_not_labelled_tuned(algo):
+    # a run is "tuned" only if it holds every one of the preset's options: the faithful
+    # learner with any single one of them, or with all of them but one, is not
+    faithful = config_from_options({"algo": algo}).to_dict()["learner"]
+    assert preset_of(algo, {**faithful, **DOCUMENTED}) == "tuned"
+    for key, value in DOCUMENTED.items():
+        assert preset_of(algo, {**faithful, key: value}) is None, key
+        all_but_one = {**faithful, **DOCUMENTED, key: faithful[key]}
+        assert faithful[key] != value and preset_of(algo, all_but_one) is None, key
+    assert preset_of("ppo", {**faithful, **DOCUMENTED}) is None  # not a family it covers
+
+
 def test_the_report_gives_tuned_runs_rows_and_a_marl_eval_block_of_their_own(tmp_path):
     for seed, (faithful, tuned) in enumerate([(-0.010, -0.004), (-0.030, -0.006)]):
         _fake_run(tmp_path, "mad3pg", "paper-n3", "private", seed, faithful, 1e-5, 100)
