@@ -368,3 +368,77 @@ def test_after_training_unseen_agents_still_leave_q_and_target_q_unchanged(view)
                 for i in range(5):
                     sees = j in viewed_agents(WEIGHTED_N5, view, i)
                     assert torch.equal(changed[i], base[i]) != sees, (view, i, j)
+
+
+# -- varying links: MAD3PG's critic i hears agent j only in the transitions where i ← j was up
+COMPLETE_4 = resolve_topology("complete-4")  # every agent hears the 3 others (0 also T)
+
+
+def linked_learner(**options) -> DDPGFamily:
+    """MAD3PG on complete-4 with random link failures: agent i's env slots are its three
+    neighbours in increasing order (then the target for agent 0, padding for the others)."""
+    env = TrackingEnv(COMPLETE_4, link_failure=0.5)
+    return DDPGFamily(COMPLETE_4, env.obs_sizes, env.obs_dim, "neighbours", DDPGConfig(**options),
+                      generator=torch.Generator().manual_seed(0),
+                      link_slots=env.links.slots)  # fmt: skip
+
+
+def random_links(batch: int, seed: int) -> torch.Tensor:
+    """[B, N, K] link states, each slot up with probability 1/2."""
+    return torch.rand(batch, 4, 4, generator=torch.Generator().manual_seed(seed)) < 0.5
+
+
+def test_each_neighbour_slot_follows_its_own_link_and_the_own_slot_is_always_read():
+    # by hand from the two documented layouts: critic i's slots are i, then the other agents
+    # in increasing order; env slot s of agent i is its s-th neighbour in increasing order. So
+    # critic slot v ≥ 1 holds [o_j, a_j] when links[b, i, s] is up (j the s-th neighbour) and
+    # zeros when down, and slot 0 always holds [o_i, a_i]. Agents with 3 neighbours tell the
+    # link of slot s of agent i apart from that of slot i of agent s.
+    learner = linked_learner()
+    batch = random_batch(learner, batch=32)
+    links = random_links(32, seed=2)
+    inputs = learner.critic_input(batch.obs, batch.actions, links)  # [N, B, V·F]
+    per_agent = torch.cat([batch.obs, batch.actions], dim=2)  # [B, N, F]
+    width = per_agent.shape[2]
+    for i in range(4):
+        assert torch.equal(inputs[i, :, :width], per_agent[:, i])  # itself, links or not
+        for s, j in enumerate(COMPLETE_4.neighbours(i)):
+            v = 1 + s  # the neighbours come in increasing order in both layouts
+            expected = per_agent[:, j] * links[:, i, s, None]
+            assert torch.equal(inputs[i, :, v * width : (v + 1) * width], expected), (i, j)
+
+
+def test_with_every_link_down_a_critic_still_reacts_to_its_own_agent_only():
+    learner = linked_learner()
+    batch = random_batch(learner, batch=16)
+    down = torch.zeros(16, 4, 4, dtype=torch.bool)
+    base = learner.critic(learner.critic_input(batch.obs, batch.actions, down)).squeeze(-1)
+    for j in range(4):
+        obs, actions = batch.obs.clone(), batch.actions.clone()
+        obs[:, j, :4] += 0.5
+        actions[:, j] = -actions[:, j]
+        for changed in (learner.critic_input(obs, batch.actions, down),
+                        learner.critic_input(batch.obs, actions, down)):  # fmt: skip
+            q = learner.critic(changed).squeeze(-1)
+            for i in range(4):
+                assert torch.equal(q[i], base[i]) == (i != j), (i, j)
+
+
+def test_the_td_target_masks_the_next_step_by_the_next_links():
+    # y_i = r_i + γ·Q'_i(o'_{i∪N_i}, μ'(o')) read through the links at o' (next_links): with
+    # every next link down, critic i's next input is [o'_i, μ'_i(o'_i)] then zeros, built by
+    # hand here, whatever the links at o were; with every next link up, it is the full input
+    learner = linked_learner()
+    batch = random_batch(learner, batch=8)
+    up, down = torch.ones(8, 4, 4, dtype=torch.bool), torch.zeros(8, 4, 4, dtype=torch.bool)
+    next_actions = learner.target_actions(batch.next_obs).transpose(0, 1)  # [B, N, A]
+    own = torch.cat([batch.next_obs, next_actions], dim=2).transpose(0, 1)  # [N, B, F]
+    alone = torch.cat([own, torch.zeros(4, 8, 3 * own.shape[2])], dim=2)
+    full = learner.critic_input(batch.next_obs, next_actions)  # no links: every slot read
+    gamma = learner.config.gamma
+    for next_links, inputs in ((down, alone), (up, full)):
+        q_next = learner.critic(inputs, learner.critic_target).squeeze(-1)
+        expected = batch.rewards.T + gamma * q_next
+        for links in (up, down):
+            got = learner.td_target(batch._replace(links=links, next_links=next_links))
+            torch.testing.assert_close(got, expected)
