@@ -9,7 +9,6 @@ import pytest
 import torch
 from test_ddpg_family import make_learner, random_batch
 
-from mad3pg.networks import StackedMLP
 from mad3pg.training import train
 from mad3pg.training.config import config_from_options
 
@@ -96,15 +95,41 @@ def test_random_start_acts_uniformly_until_the_actors_first_update():
     assert (noisy - learner.act(obs)).abs().max() <= 0.1 * 6  # the actors plus noise again
 
 
-def test_critic_layer_norm_normalises_each_hidden_layer():
-    mask = torch.ones(2, 5, dtype=torch.bool)
-    net = StackedMLP(mask, 1, hidden=8, layer_norm=True, generator=torch.Generator().manual_seed(0))
-    x = torch.randn(2, 4, 5)
-    (w1, b1), (w2, b2), (w3, b3) = net.layers()
+def test_critic_layer_norm_reaches_the_learners_critics_and_not_its_actors():
+    # the option set on a run's config: each hidden layer of both twin critics (and so of
+    # their targets, the same networks with other weights) is normalised over its units, no
+    # learned scale, by hand below; the actors stay plain MLPs
+    from mad3pg.training import build_learner
+
+    config = config_from_options({"algo": "mad3pg", "critic_layer_norm": True,
+                                  "twin_critics": True, "hidden": 8})  # fmt: skip
+    learner = build_learner(config)
     ln = torch.nn.functional.layer_norm
-    h = ln(x @ w1 + b1, (8,)).relu()
-    h = ln(h @ w2 + b2, (8,)).relu()
-    assert torch.allclose(net(x), h @ w3 + b3, atol=1e-6)
+    for net, params in ((learner.critic, None), (learner.critic2, None),
+                        (learner.critic, learner.critic_target)):  # fmt: skip
+        x = torch.randn(3, 4, net.in_features, generator=torch.Generator().manual_seed(0))
+        (w1, b1), (w2, b2), (w3, b3) = net.layers(params)
+        by_hand = ln(ln(x @ w1 + b1, (8,)).relu() @ w2 + b2, (8,)).relu() @ w3 + b3
+        plain = ((x @ w1 + b1).relu() @ w2 + b2).relu() @ w3 + b3
+        assert torch.allclose(net(x, params), by_hand, atol=1e-5)
+        assert not torch.allclose(by_hand, plain, atol=1e-3)  # the norm changes the output
+    x = torch.randn(3, 4, learner.actor.in_features)
+    (w1, b1), (w2, b2), (w3, b3) = learner.actor.layers()
+    plain = torch.tanh(((x @ w1 + b1).relu() @ w2 + b2).relu() @ w3 + b3)
+    assert torch.allclose(learner.actor(x), plain, atol=1e-6)
+
+
+def test_the_twin_targets_move_by_polyak_tau_each_after_its_own_critic():
+    """θ'_2 ← 0.75·θ'_2 + 0.25·θ_2 (τ = 0.25), as critic 1's target follows critic 1; each
+    target starts as a copy of its own critic."""
+    learner = make_learner("neighbours", twin_critics=True, tau=0.25)
+    assert torch.equal(learner.critic2_target, learner.critic2.params)
+    assert not torch.equal(learner.critic2.params, learner.critic.params)  # drawn apart
+    target1, target2 = learner.critic_target.clone(), learner.critic2_target.clone()
+    learner.update(random_batch(learner))
+    critic1, critic2 = learner.critic.params.detach(), learner.critic2.params.detach()
+    torch.testing.assert_close(learner.critic_target, 0.75 * target1 + 0.25 * critic1)
+    torch.testing.assert_close(learner.critic2_target, 0.75 * target2 + 0.25 * critic2)
 
 
 def test_a_learner_with_every_option_resumes_from_its_state_bit_for_bit():
