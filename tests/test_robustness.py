@@ -64,6 +64,24 @@ def test_the_faults_change_the_evaluation_of_a_policy_trained_without_them(runs,
     assert evaluated["tracking_reward"] == pytest.approx(cut, rel=1e-6)
 
 
+def test_the_failure_scope_reaches_the_evaluations(runs, tmp_path):
+    # --failure-scope episode: each copy's links fail once per episode, as in
+    # ``mad3pg evaluate --failure-scope episode``, which draws differently from per step
+    static = runs[0]
+    out = tmp_path / "rob"
+    args = ["robustness", str(static), "--link-failure", "0.5", "--failure-scope", "episode",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    (row,) = json.loads((out / "robustness.json").read_text())
+    scoped = {}
+    for scope in ("episode", "step"):
+        scoped[scope], _ = evaluate_run(static, out=tmp_path / f"{scope}.json",
+                                        communication={"link_failure": 0.5,
+                                                       "failure_scope": scope})  # fmt: skip
+    assert row["tracking_reward"] == pytest.approx(scoped["episode"]["tracking_reward"], rel=1e-6)
+    assert scoped["episode"]["tracking_reward"] != scoped["step"]["tracking_reward"]
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
