@@ -35,9 +35,16 @@ def iqm_by_hand(values) -> float:
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
-    assert interquartile_mean([8, 1, 7, 2, 6, 3, 5, 4]) == pytest.approx(4.5)  # (3+4+5+6)/4
-    assert interquartile_mean([-100.0, 1, 2, 3, 4, 5, 6, 7]) == pytest.approx(iqm_by_hand(
-        [-100.0, 1, 2, 3, 4, 5, 6, 7]))  # fmt: skip
+    # skewed values, so that the IQM is neither the mean, nor the median, nor a mean trimmed
+    # of another share (symmetric ones give all of these alike)
+    values = [64, 0, 16, 2, 32, 1, 8, 4]  # sorted: 0 1 | 2 4 8 16 | 32 64
+    assert interquartile_mean(values) == pytest.approx((2 + 4 + 8 + 16) / 4)  # 7.5
+    assert np.mean(values) == 15.875 and np.median(values) == 6.0  # not the IQM
+    assert np.mean(sorted(values)[1:-1]) == 10.5  # 1/8 cut from each end: not the IQM either
+    outlier = [21, -100.0, 13, 1, 8, 2, 5, 3]  # sorted: −100 1 | 2 3 5 8 | 13 21
+    assert interquartile_mean(outlier) == pytest.approx((2 + 3 + 5 + 8) / 4)  # 4.5
+    assert interquartile_mean(outlier) == pytest.approx(iqm_by_hand(outlier))
+    assert np.median(outlier) == 4.0 and np.mean(sorted(outlier)[1:-1]) == pytest.approx(32 / 6)
 
 
 def test_bootstrap_equals_an_independent_resampling_loop():
