@@ -359,12 +359,16 @@ def test_reset_takes_numpy_seeds_and_64_bit_seeds_do_not_fold_onto_small_ones():
 
 
 def test_training_seeds_above_32_bits_do_not_share_episode_starts():
+    from mad3pg.env.rng import mix32_int
     from mad3pg.training.seeds import exploration_seed, round_seed
 
     assert round_seed(1, 0) != round_seed(2**32 + 1, 0)
     assert round_seed(0, 0) != round_seed(2**32 + 1, 0)
     assert exploration_seed(1) != exploration_seed(2**32)
-    assert round_seed(3, 5) == round_seed(3, 5)
+    # the first scheme folds the 64-bit words of (seed << 40) | (round << 1) | 1 together,
+    # which maps seed 2**32 + 3 onto seed 2; past 2**24 seeds take the second scheme, apart
+    folded_alias = mix32_int(((2**32 + 3) << 40) | (5 << 1) | 1)
+    assert folded_alias == round_seed(2, 5) != round_seed(2**32 + 3, 5)
 
 
 def test_seeds_never_share_training_episode_starts_and_old_runs_keep_theirs():
