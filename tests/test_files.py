@@ -3,6 +3,7 @@ before it replaces the old file and never touches the old file in place, the row
 an episode given twice, and a left-over ``.tmp`` checkpoint is promoted only when it is the one
 its checksum names."""
 
+import errno
 import os
 
 import pytest
@@ -90,3 +91,17 @@ def test_a_left_over_tmp_checkpoint_is_promoted_only_if_its_hash_is_the_recorded
     stray.write_bytes(b"the checkpoint")  # a kill between the checksum and the rename
     verify_checksum(path)
     assert path.read_bytes() == b"the checkpoint" and not stray.exists()
+
+
+def test_a_full_disk_leaves_the_old_file_and_no_temporary_and_names_the_file(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"the old checkpoint")
+
+    def fills_the_disk(file):
+        file.write(b"half of a new one")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(RunFileError, match=f"no space left on the device writing {path}"):
+        atomic_write_with(path, fills_the_disk)
+    assert path.read_bytes() == b"the old checkpoint"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]

@@ -49,10 +49,19 @@ def _write_temporary(path: Path, write: Callable[[BinaryIO], None]) -> Path:
     temporary = path.with_name(path.name + ".tmp")
     if temporary.is_symlink():
         temporary.unlink()
-    with os.fdopen(_write_fd(temporary, os.O_CREAT | os.O_TRUNC), "wb") as file:
-        write(file)
-        file.flush()
-        os.fsync(file.fileno())
+    try:
+        with os.fdopen(_write_fd(temporary, os.O_CREAT | os.O_TRUNC), "wb") as file:
+            write(file)
+            file.flush()
+            os.fsync(file.fileno())
+    except OSError as error:  # a half-written temporary is of no use to anyone: removed
+        temporary.unlink(missing_ok=True)
+        if error.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise RunFileError(
+                f"no space left on the device writing {path} (its old version, if any, is "
+                "intact); free some space, then resume or rerun"
+            ) from None
+        raise
     return temporary
 
 
