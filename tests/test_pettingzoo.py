@@ -82,3 +82,13 @@ def test_padded_observations_share_one_space_and_hold_the_true_ones():
         size = short[agent].shape[0]
         assert np.array_equal(long[agent][:size], short[agent])
         assert not long[agent][size:].any()  # zero padding, as in the batched env
+
+
+def test_a_nan_action_in_the_aec_view_is_refused_and_does_not_wedge_it():
+    env = mad3pg.aec_env("paper-n3")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="tracker_0's action .* is not finite"):
+        env.step(np.array([np.nan, 0.0], dtype=np.float32))
+    for _ in range(6):  # two whole steps of every agent, the first agent's turn again
+        env.step(np.zeros(2, dtype=np.float32))
+    assert env.agent_selection == "tracker_0"

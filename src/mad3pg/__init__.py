@@ -27,7 +27,8 @@ def parallel_env(topology="paper-n3", render_mode=None, **options):
 
 def aec_env(topology="paper-n3", render_mode=None, **options):
     """A PettingZoo ``AECEnv`` (agents act in turn) over one copy: ``parallel_env`` through
-    PettingZoo's ``parallel_to_aec``; the step happens once every agent has acted."""
-    from pettingzoo.utils import parallel_to_aec
+    PettingZoo's ``parallel_to_aec``; the step happens once every agent has acted, and each
+    action is checked as it is given."""
+    from mad3pg.env.pettingzoo import checked_aec_env
 
-    return parallel_to_aec(parallel_env(topology, render_mode=render_mode, **options))
+    return checked_aec_env(parallel_env(topology, render_mode=render_mode, **options))

@@ -132,3 +132,21 @@ class TrackingParallelEnv(ParallelEnv):
             agent: rows[self._index[agent], : self._size(self._index[agent])].copy()
             for agent in self.agents
         }
+
+
+def checked_aec_env(parallel: TrackingParallelEnv):
+    """``parallel`` through PettingZoo's ``parallel_to_aec``, with each agent's action checked
+    when it is given: the wrapper keeps actions until every agent has acted, so a NaN found
+    then would stay in its buffer and fail every later step until ``reset()``."""
+    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    class CheckedAEC(parallel_to_aec_wrapper):
+        def step(self, action):
+            if action is not None and not np.all(np.isfinite(np.asarray(action, dtype=float))):
+                raise ValueError(
+                    f"{self.agent_selection}'s action {action!r} is not finite; it was not taken"
+                )
+            super().step(action)
+
+    return OrderEnforcingWrapper(CheckedAEC(parallel))
