@@ -145,3 +145,19 @@ def test_plot_of_a_run_without_updates_draws_no_empty_loss_panels(tmp_path, caps
     assert main(["plot", str(out)]) == 0
     image = imread(out / "curves.png")
     assert image.shape[0] < image.shape[1]  # the reward panel alone
+
+
+def test_a_refused_run_with_tensorboard_leaves_nothing_and_a_link_is_not_followed(tmp_path):
+    pytest.importorskip("tensorboard")
+    from mad3pg.cli import main
+
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in OPTIONS.items()]
+    refused = tmp_path / "refused"
+    assert main(["train", *flags, "--batch-size", "0", "--out", str(refused), "--tensorboard"]) == 2
+    assert not refused.exists()  # the writer had not opened: no event file, no folder
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (linked / "tensorboard").symlink_to(tmp_path / "elsewhere")
+    assert main(["train", *flags, "--out", str(linked), "--tensorboard", "--no-progress"]) == 2
+    assert list((tmp_path / "elsewhere").iterdir()) == []

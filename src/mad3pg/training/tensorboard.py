@@ -7,8 +7,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mad3pg.files import refuse_symlink
+
 
 class TensorBoardLogger:
+    """The writer opens with the first record, so a run refused by its checks leaves no
+    event file behind; it never writes through a symlinked ``tensorboard/``."""
+
     def __init__(self, log_dir: str | Path) -> None:
         try:
             from torch.utils.tensorboard import SummaryWriter
@@ -16,7 +21,14 @@ class TensorBoardLogger:
             raise ValueError(
                 "--tensorboard needs the tensorboard package: pip install 'mad3pg[tensorboard]'"
             ) from None
-        self.writer = SummaryWriter(str(log_dir))
+        self.log_dir, self._open, self._writer = Path(log_dir), SummaryWriter, None
+
+    @property
+    def writer(self):
+        if self._writer is None:
+            refuse_symlink(self.log_dir)
+            self._writer = self._open(str(self.log_dir))
+        return self._writer
 
     def on_round(self, record: dict) -> None:
         step = record["episode"]
