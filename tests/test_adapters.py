@@ -209,3 +209,22 @@ def test_examples_run_end_to_end(script, args):
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     assert "vs uniform random" in done.stdout
+
+
+def test_torchrl_env_answers_what_a_vmas_script_asks():
+    """The calls TorchRL's multi-agent examples make of a VmasEnv, with VMAS's meanings."""
+    from torchrl.envs.utils import check_env_specs
+
+    from mad3pg.torchrl import TrackingEnv as TorchRLTrackingEnv
+
+    env = TorchRLTrackingEnv("paper-n5-a1", num_envs=4, max_steps=30, continuous_actions=True)
+    check_env_specs(env)
+    assert env.group_map == {"agents": [f"tracker_{i}" for i in range(5)]}
+    assert env.agent_names == env.group_map["agents"] and env.n_agents == 5
+    assert (env.num_envs, env.max_steps, env.continuous_actions) == (4, 30, True)
+    rollout = env.rollout(max_steps=40, break_when_any_done=True)
+    assert rollout.batch_size[1] == 30  # the episode ends after max_steps
+    frame = env.render(mode="rgb_array")
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype.name == "uint8"
+    moves = TorchRLTrackingEnv("paper-n3", num_envs=2, continuous_actions=False)
+    assert not moves.continuous_actions and moves.env.discrete

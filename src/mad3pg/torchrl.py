@@ -33,15 +33,25 @@ __all__ = ["TrackingEnv"]
 
 class TrackingEnv(EnvBase):
     """``TrackingEnv(topology, num_envs, device, **options)``: the options are those of
-    ``mad3pg.TrackingEnv`` (reward, actions, target, episode_length, ...)."""
+    ``mad3pg.TrackingEnv`` (reward, actions, target, episode_length, ...). As in VMAS's
+    ``VmasEnv``, ``max_steps`` may stand for episode_length and ``continuous_actions`` for the
+    action mode, and ``group_map``, ``agent_names``, ``num_envs``, ``max_steps``,
+    ``continuous_actions`` and ``render()`` mean what they mean there, so a script written
+    for VMAS needs only its import and constructor changed."""
 
     def __init__(
         self,
         topology: str | Path | Topology = "paper-n3",
         num_envs: int = 1,
         device: str | torch.device = "cpu",
+        max_steps: int | None = None,
+        continuous_actions: bool | None = None,
         **options,
     ) -> None:
+        if max_steps is not None:
+            options["episode_length"] = max_steps
+        if continuous_actions is not None:
+            options["actions"] = "continuous" if continuous_actions else "discrete"
         env = BatchedTrackingEnv(topology, num_envs=num_envs, device=device, **options)
         super().__init__(batch_size=torch.Size([num_envs]), device=env.device)
         self.env = env
@@ -79,6 +89,37 @@ class TrackingEnv(EnvBase):
         self.done_spec = Composite(
             done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(e,)
         )
+
+    @property
+    def agent_names(self) -> list[str]:
+        return [f"tracker_{i}" for i in range(self.n_agents)]
+
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        """VMAS's: the one group ``"agents"`` holds every tracker."""
+        return {"agents": self.agent_names}
+
+    @property
+    def num_envs(self) -> int:
+        return self.env.num_envs
+
+    @property
+    def max_steps(self) -> int:
+        return self.env.episode_length
+
+    @property
+    def continuous_actions(self) -> bool:
+        return not self.env.discrete
+
+    def render(self, mode: str = "rgb_array", env_index: int = 0):
+        """VMAS's ``render``: an RGB frame [H, W, 3] of copy ``env_index`` as it is now."""
+        if mode != "rgb_array":
+            raise ValueError(f"render mode must be 'rgb_array', got {mode!r}")
+        from mad3pg.env.render import FrameRenderer
+
+        if getattr(self, "_renderer", None) is None:
+            self._renderer = FrameRenderer(self.env.topology)
+        return self._renderer.draw(self.env.pos[env_index : env_index + 1].cpu().numpy())
 
     def _set_seed(self, seed: int | None) -> None:
         self._pending_seed = seed
