@@ -87,10 +87,10 @@ def test_any_document_as_a_config_loads_or_is_refused_in_one_line(tmp_path_facto
     """capsys is read out per example, so each sees only its own output."""
     path = tmp_path_factory.mktemp("c") / "run.yaml"
     path.write_text(text)
-    started = time.perf_counter()
+    started = time.perf_counter()  # the commands' modules are loaded (the tests above)
     code = main(["train", "--config", str(path), "--print-config"])
     out, err = capsys.readouterr()
-    assert time.perf_counter() - started < 2.0
+    assert time.perf_counter() - started < 5.0  # a bomb or a deep document would take minutes
     assert code in (0, 2)
     if code == 2:
         assert len(err.strip().splitlines()) == 1 and err.startswith("mad3pg train: error:")

@@ -350,8 +350,8 @@ def test_a_stopped_reproduction_stays_on_record_with_its_path_in_the_repository(
 
     monkeypatch.setattr(runner, "run_grid", stopped)
     argv = ["reproduce", "table3", "--preset", "tiny", "--episodes", "20", "--num-envs", "10"]
-    with pytest.raises(KeyboardInterrupt):
-        main([*argv, "--out", str(out)])
+    assert main([*argv, "--out", str(out)]) == 130  # Ctrl-C: one line, and how to resume
+    assert "stopped; run it again to resume" in capsys.readouterr().err
     (meta,) = json.loads((out / "reproduction.json").read_text())["invocations"]
     assert meta["status"] == "stopped" and meta["command"].endswith("--out results/quick")
     monkeypatch.setattr(runner, "run_grid", real)

@@ -146,7 +146,7 @@ def register(method: Method) -> Method:
 
 
 def get_method(name: str) -> Method:
-    if name not in METHODS:
+    if not isinstance(name, str) or name not in METHODS:  # a config file may hold anything
         raise ValueError(f"unknown algo {name!r}; choose one of {', '.join(METHODS)}")
     return METHODS[name]
 

@@ -232,6 +232,18 @@ def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> to
     return torch.cat([inputs[..., :obs_dim], own, inputs[..., obs_dim + ACTION_SIZE :]], dim=2)
 
 
+def view_of(topology: Topology, view: str, hops, link_slots) -> tuple[torch.Tensor, bool]:
+    """Critic i's view ``[N, N]`` and whether it is masked by the links: the method's view, or
+    the K-hop one (``critic_hops``). When links vary, MAD3PG's critic i reads the agents it
+    could hear, each only in the transitions where the link was up; MADDPG (all), DDPG
+    (self) and a K-hop view read as without links."""
+    if hops is not None:
+        return hop_view(topology, hops), False
+    if link_slots is not None and get_critic_view(view).reads_links:
+        return linked_view(link_slots, topology.num_agents), True
+    return critic_view(topology, view), False
+
+
 class DDPGFamily:
     """N actors ``μ_i(o_i)`` and N critics under one critic view, stacked (see networks.py)."""
 
@@ -254,14 +266,7 @@ class DDPGFamily:
         self.config = config or DDPGConfig()
         self.device = torch.device(device)
         self.view_name = view
-        hops = self.config.critic_hops
-        self.view = critic_view(topology, view) if hops is None else hop_view(topology, hops)
-        # links that vary: MAD3PG's critic i reads the agents it could hear, each only in the
-        # transitions where the link was up; MADDPG (all), DDPG (self) and a K-hop view read
-        # as before
-        masks_links = link_slots is not None and hops is None and get_critic_view(view).reads_links
-        if masks_links:
-            self.view = linked_view(link_slots, topology.num_agents)
+        self.view, masks_links = view_of(topology, view, self.config.critic_hops, link_slots)
         hidden = self.config.hidden
         # weights drawn on the CPU so a seed gives the same networks on every device
         self.actor = StackedMLP(

@@ -22,12 +22,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mad3pg.algorithms.critic_views import critic_view, get_critic_view, hop_view
 from mad3pg.algorithms.ddpg_family import (
     DDPGConfig,
     critic_link_slots,
     critic_slots,
-    linked_view,
+    view_of,
 )
 from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner
 from mad3pg.algorithms.set_encoders import (
@@ -86,7 +85,7 @@ class SharedDDPG:
         self.config, self.device = config, torch.device(device)
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
-        self.view, masks_links = self._view(topology, view, link_slots)
+        self.view, masks_links = view_of(topology, view, config.critic_hops, link_slots)
         index, valid = critic_slots(self.view)
         others = valid.clone()
         others[:, 0] = False  # slot 0 is agent i itself
@@ -117,14 +116,6 @@ class SharedDDPG:
         self.critic_updates = 0
         unlearnt = torch.full((self.num_agents,), math.nan, device=self.device)
         self._last_actor = {"actor_loss": unlearnt, "actor_grad_norm": unlearnt}
-
-    def _view(self, topology: Topology, view: str, link_slots) -> tuple[torch.Tensor, bool]:
-        hops = self.config.critic_hops
-        if hops is not None:
-            return hop_view(topology, hops), False
-        if link_slots is not None and get_critic_view(view).reads_links:
-            return linked_view(link_slots, topology.num_agents), True
-        return critic_view(topology, view), False
 
     def _networks(self) -> dict[str, nn.Module]:
         nets: dict[str, nn.Module] = {"actor": self.actor, "critic": self.critic}

@@ -35,19 +35,11 @@ def evaluate_run(
     evaluation must go to another file (``out``), since ``eval.json`` marks a run finished.
     ``out`` may not be one of the files training writes. ``communication``: link options
     (``mad3pg.env.links.COMM_OPTIONS``) to evaluate under instead of the training ones; the
-    result then goes to ``out``, which must be given, and records them.
+    result then goes to ``out``, which must be given, and records them. ``topology``: evaluate
+    on another graph with the run's other options (``policy.on_graph``; into ``out`` too).
     """
     run_dir = Path(run_dir)
-    if communication and out is None:
-        raise RunFolderError(
-            "an evaluation under other communication options needs --out FILE: eval.json "
-            "holds the run's evaluation under its own"
-        )
-    if topology is not None and out is None:
-        raise RunFolderError(
-            "an evaluation on another graph needs --out FILE: eval.json holds the run's "
-            "evaluation on its own"
-        )
+    _require_out(out, communication, topology)
     if run_dir.is_file():  # a policy file: its evaluation goes beside it by default
         return _evaluate_policy_file(run_dir, episodes, seed, out, overwrite, communication,
                                      topology)  # fmt: skip
@@ -85,6 +77,17 @@ def evaluate_run(
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json_text(result, f"the evaluation of {run_dir}"))
     return result, path
+
+
+def _require_out(out, communication: dict | None, topology) -> None:
+    """``eval.json`` holds the run's evaluation on its own task: another task's needs ``out``."""
+    other = "under other communication options" if communication else None
+    other = "on another graph" if topology is not None else other
+    if other and out is None:
+        raise RunFolderError(
+            f"an evaluation {other} needs --out FILE: eval.json holds the run's evaluation "
+            "on its own task"
+        )
 
 
 def _is_within(path: Path, folder: Path) -> bool:
