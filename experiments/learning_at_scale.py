@@ -84,7 +84,12 @@ METHODS.update({
 })  # fmt: skip
 LEARNERS = ("shared-mad3pg", "shared-ppo", *HOPS)  # trained for episodes(graph)
 # the committed per-agent runs this study reads (graph, method) -> record folders
+TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
+    **{
+        (g, "mad3pg-tuned"): [TUNED.format(g, s) for s in range(5)]
+        for g in ("paper-n3", "paper-n5-a1")
+    },  # fmt: skip
     ("paper-n3", "mad3pg"): [f"results/scaling/runs/paper-n3__mad3pg__s{s}" for s in range(5)],
     ("paper-n3", "ppo"): ["results/scaling/runs/paper-n3__ppo__s0"],
     ("paper-n5-a1", "mad3pg"): [
@@ -215,10 +220,11 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "mad3pg", "ppo")
+ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "mad3pg-tuned", "mad3pg",
+        "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
-          "mad3pg": "MAD3PG, per agent (faithful)",
+          "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 
 
@@ -265,6 +271,10 @@ def report() -> str:
     lines += transfer_section() + kappa_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
+    lines += [
+        "Figure: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -325,6 +335,32 @@ def _reward(value: float) -> str:
     return "–" if math.isnan(value) else f"{value:.4f}"
 
 
+def figure(path: Path) -> None:
+    """Tracking reward against N: each method's mean over seeds per graph (graphs of one N
+    side by side), the yardsticks as lines; symlog y, as the rewards span orders."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    positions = {g: k for k, g in enumerate(GRAPHS)}
+    for method in ROWS:
+        points = [(positions[g], mean_reward(g, method)) for g in GRAPHS]
+        points = [(x, y) for x, y in points if not math.isnan(y)]
+        if points and method != "random":
+            style = "--" if method in ("consensus", "mpc") else "o-"
+            ax.plot(*zip(*points), style, label=LABELS[method])
+    ax.set_xticks(range(len(GRAPHS)), [f"{g}\nN={AGENTS[g]}" for g in GRAPHS], fontsize=7)
+    ax.set_yscale("symlog", linthresh=0.01)
+    ax.set_ylabel("tracking reward (symlog)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--jobs", type=int, default=2)
@@ -347,6 +383,7 @@ def main() -> None:
                 print(error, flush=True)
             REPORT.write_text(report())  # redrawn as runs finish
     REPORT.write_text(report())
+    figure(REPORT.with_suffix(".png"))
     print(REPORT.read_text())
     if failed:
         raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")
