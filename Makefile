@@ -25,8 +25,7 @@ test: $(DEV)
 	$(BIN)/ruff format --check $(PYTHON_PATHS)
 	$(BIN)/lint-imports
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q -n auto -m "not serial"
-	$(BIN)/python -m pytest -q -m serial
+	$(BIN)/python -m pytest -q -n auto
 	$(BIN)/mkdocs build --strict --site-dir .site
 
 # Every code block of the README and docs/, the long examples included (about 6 minutes more).

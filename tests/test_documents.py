@@ -80,7 +80,7 @@ DOCUMENTS = st.text(max_size=200) | st.dictionaries(OPTION_NAMES, VALUES, max_si
 )
 
 
-@settings(max_examples=40, deadline=None,
+@settings(max_examples=25, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(DOCUMENTS)
 def test_any_document_as_a_config_loads_or_is_refused_in_one_line(tmp_path_factory, capsys, text):

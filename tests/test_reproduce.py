@@ -14,7 +14,7 @@ import pytest
 from mad3pg.cli import main
 from mad3pg.reproduce.aggregate import marl_eval_json, mean_ci, read_runs, table3, table4
 from mad3pg.reproduce.figures import FIGURES
-from mad3pg.reproduce.grid import RunSpec, grid
+from mad3pg.reproduce.grid import PRESETS, RunSpec, grid
 from mad3pg.reproduce.report import write_report
 from mad3pg.reproduce.runner import run_config
 from mad3pg.training import TrainConfig, train
@@ -183,7 +183,8 @@ def test_tiny_reproduction_end_to_end_resumes_and_replots(tmp_path, capsys):
     (ppo / "eval.json").unlink()
     shutil.rmtree(dqn)
     spec = next(s for s in grid(("table4",), 1, graphs=("paper-n5-a1",)) if s.algo == "dqn")
-    train(run_config(spec, 20, 10, "cpu"), dqn, stop_after_episodes=15)
+    tiny = PRESETS["tiny"].evaluation_episodes  # the grid's evaluation sizes
+    train(run_config(spec, 20, 10, "cpu", tiny), dqn, stop_after_episodes=15)
     kept = (out / "runs" / "paper-n3__private__mad3pg__seed0" / "curve.csv").stat().st_mtime_ns
     log = _reproduce(out, capsys)
     assert "12 of 14 runs already finished; 2 to run" in log

@@ -26,8 +26,9 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_a_stopped_grid_stops_its_workers_and_keeps_its_record(tmp_path, stop):
+def test_a_stopped_grid_stops_its_workers_and_keeps_its_record(tmp_path):
+    """SIGTERM is turned into the KeyboardInterrupt that Ctrl-C (SIGINT) raises: one path."""
+    stop = signal.SIGTERM
     out = tmp_path / "grid"
     command = [sys.executable, "-m", "mad3pg.cli", "reproduce", "table3", "--preset", "tiny",
                "--episodes", "400", "--num-envs", "10", "--jobs", "2",

@@ -1,7 +1,7 @@
 """Threads on a shared machine (mad3pg.threads): the OpenMP setting made at import, the
-governor that lowers torch's threads while other processes hold the cores, the warning, and
-a run's speed beside a busy loop against its own idle speed (a loose smoke test: the figures
-are in benchmarks/results/contention.md)."""
+governor that lowers torch's threads while other processes hold the cores, and the warning.
+A run's speed beside a busy loop is measured, not asserted: benchmarks/contention.py and
+benchmarks/results/contention.md."""
 
 import csv
 import json
@@ -125,24 +125,3 @@ def test_the_thread_count_leaves_a_run_unchanged(tmp_path):
     finally:
         torch.set_num_threads(before)
     assert runs[0] == runs[1]  # wall_seconds, metrics.csv's last column, left out
-
-
-RUN = [sys.executable, "-m", "mad3pg.cli", "train", "--episodes", "250", "--num-envs", "250",
-       "--learning-starts", "15000", "--eval-every", "0",
-       "--final-eval-episodes", "100"]  # fmt: skip  # 100 updates
-
-
-@pytest.mark.slow
-@pytest.mark.serial  # its idle baseline needs the machine to itself
-def test_a_default_run_keeps_its_pace_beside_a_busy_loop(tmp_path):
-    def seconds(out) -> float:
-        started = time.perf_counter()
-        clean = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT",)}
-        subprocess.run([*RUN, "--out", str(out)], check=True, capture_output=True, env=clean)
-        return time.perf_counter() - started
-
-    idle = seconds(tmp_path / "idle")
-    with BusyLoops(threads.usable_cores()):
-        loaded = seconds(tmp_path / "loaded")
-    # with OpenMP's default spin-waiting and 2 threads this ran about 100× slower
-    assert loaded <= 5 * idle, f"{loaded:.1f} s beside a busy loop, {idle:.1f} s idle"

@@ -73,7 +73,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with FolderLock(out):
-        _run_reproduction(args, specs, out, episodes, budget)
+        _run_reproduction(args, specs, out, episodes, budget, preset.evaluation_episodes)
     print(f"wrote {write_report(out)}")
     return 0
 
@@ -94,7 +94,10 @@ def _check_counts(args: argparse.Namespace, seeds: int, episodes: int) -> None:
         )
 
 
-def _run_reproduction(args: argparse.Namespace, specs, out: Path, episodes: int, budget: str):
+def _run_reproduction(
+    args: argparse.Namespace, specs, out: Path, episodes: int, budget: str,
+    evaluation_episodes: int | None = None,
+):  # fmt: skip
     """The grid's runs, recorded in DIR/reproduction.json before they start (status
     ``started``, so a stopped attempt stays on record) and again when they end: what ran,
     where, how long, how it ended."""
@@ -120,6 +123,7 @@ def _run_reproduction(args: argparse.Namespace, specs, out: Path, episodes: int,
         ran = run_grid(specs, out, episodes=episodes, num_envs=args.num_envs, jobs=args.jobs,
                        threads=args.threads, device=args.device,
                        keep_checkpoints=args.keep_checkpoints, backend=args.backend,
+                       evaluation_episodes=evaluation_episodes,
                        ray_address=args.ray_address)  # fmt: skip
         record.update(status="finished", runs_trained=len(ran))
     except BaseException as error:  # a failed run, Ctrl-C: recorded, then raised on

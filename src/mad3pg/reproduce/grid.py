@@ -75,6 +75,7 @@ class Preset:
     table4_methods: tuple[str, ...] = METHODS
     table3_methods: tuple[str, ...] = METHODS
     learner_preset: str | None = None  # every learning run with these learner settings
+    evaluation_episodes: int | None = None  # periodic and final; None: the runs' own (100, 1000)
 
 
 FULL_GRID = Preset(
@@ -98,6 +99,7 @@ PRESETS = {
         graphs=("paper-n5-a1",),
         seeds=1,
         episodes=100,
+        evaluation_episodes=20,
     ),
     "tuned": Preset(
         "the DDPG family with the learner preset tuned (mad3pg train --preset tuned), beside "

@@ -35,12 +35,19 @@ def machine_description() -> str:
     return text
 
 
-def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) -> TrainConfig:
+def run_config(
+    spec: RunSpec,
+    episodes: int,
+    num_envs: int | None,
+    device: str,
+    evaluation_episodes: int | None = None,
+) -> TrainConfig:
     """The run's config: the defaults of its algorithm (and learner preset) with the grid's
     graph, reward, seed and budget; periodic evaluations and policy snapshots at 1/25 of the
     run (Fig. 5, Fig. 6).
     ``num_envs`` None: the algorithm's own default E (capped at the episodes). A method that
-    does not learn plays at most its own default budget: its reward is the same after any."""
+    does not learn plays at most its own default budget: its reward is the same after any.
+    ``evaluation_episodes``: the periodic and final evaluations' size (None: the defaults)."""
     algorithm = get_algorithm(spec.algo)
     if not algorithm.learns:
         copies = num_envs or 1  # the cap rounded up to a multiple of a chosen E
@@ -48,8 +55,12 @@ def run_config(spec: RunSpec, episodes: int, num_envs: int | None, device: str) 
     if num_envs is None:
         num_envs = default_num_envs(algorithm, episodes)
     step = max(num_envs, (episodes // 25) // num_envs * num_envs)
+    sizes = {} if evaluation_episodes is None else {
+        "eval_episodes": evaluation_episodes, "final_eval_episodes": evaluation_episodes
+    }  # fmt: skip
     return config_from_options(
         {
+            **sizes,
             "algo": spec.algo,
             "topology": spec.graph,
             "reward": spec.reward,
@@ -75,6 +86,7 @@ def run_grid(
     threads: int = 1,
     device: str = "cpu",
     keep_checkpoints: bool = False,
+    evaluation_episodes: int | None = None,
     log=print,
     **backend,
 ) -> list[dict]:
@@ -82,6 +94,7 @@ def run_grid(
     finished run reported; finished runs are skipped, unfinished ones resumed. ``backend``:
     ``execute_runs``'s backend, ray_address and retries."""
     runs = Path(out) / "runs"
-    named = {runs / spec.name: run_config(spec, episodes, num_envs, device) for spec in specs}
+    named = {runs / spec.name: run_config(spec, episodes, num_envs, device, evaluation_episodes)
+             for spec in specs}  # fmt: skip
     return execute_runs(named, jobs=jobs, threads=threads, keep_checkpoints=keep_checkpoints,
                         log=log, **backend)  # fmt: skip
