@@ -132,11 +132,11 @@ def transfer(source: str, seed: int, target: str) -> dict | None:
     """A shared MAD3PG policy trained on ``source`` evaluated zero-shot on ``target`` (its
     record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
     ``RESULTS/transfer``. None while the source run has no record."""
-    actor = RECORDS / f"{source}__shared-mad3pg__s{seed}" / "actor.pt"
+    record = RECORDS / f"{source}__shared-mad3pg__s{seed}"  # config.json and actor.pt
     out = RECORDS.parent / "transfer" / f"{source}__s{seed}__on__{target}.json"
-    if not out.exists() and actor.exists():
+    if not out.exists() and (record / "actor.pt").exists():
         count = "200" if AGENTS[target] >= LARGE else "1000"
-        command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(actor),
+        command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(record),
                    "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode:
