@@ -64,8 +64,8 @@ def test_an_address_space_limit_binds():
 @pytest.mark.skipif(resource.getrlimit(resource.RLIMIT_AS)[0] != resource.RLIM_INFINITY,
                     reason="runs under its own address-space limit")  # fmt: skip
 def test_a_run_under_ulimit_v_is_refused_in_one_line(tmp_path):
-    # the paper's 25,000 episodes fill a replay of 2.5 million transitions: more than 200 MB
-    script = LIMITED.format(mb=200) + (
+    # the paper's 25,000 episodes fill a replay of 2.5 million transitions (4.6 GiB here)
+    script = LIMITED.format(mb=600) + (
         f"sys.exit(main(['train', '--buffer-size', '30000000', '--out', "
         f"{str(tmp_path / 'run')!r}]))"
     )
