@@ -245,7 +245,7 @@ def report() -> str:
         "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
         "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50. "
         "The per-agent rows are the committed runs of `results/scaling.md` and the "
-        "reproduction (faithful defaults).",
+        "reproduction (faithful defaults, and `--preset tuned` where it ran).",
         "",
         "| graph | N | method | seeds | tracking reward | IQM | ÷ consensus | share of margin "
         "| wall s per run |",
