@@ -232,6 +232,29 @@ def with_own_action(inputs: torch.Tensor, own: torch.Tensor, obs_dim: int) -> to
     return torch.cat([inputs[..., :obs_dim], own, inputs[..., obs_dim + ACTION_SIZE :]], dim=2)
 
 
+def noise_schedule(config: DDPGConfig, progress: float) -> float:
+    """σ of the exploration noise after ``progress`` (0..1) of the training episodes."""
+    if config.noise_std_final is None:
+        return config.noise_std
+    return config.noise_std + (config.noise_std_final - config.noise_std) * progress
+
+
+def exploring(actions: torch.Tensor, sigma: float, uniform: bool, generator) -> torch.Tensor:
+    """The actions a collecting actor takes: with ``sigma`` > 0, uniformly random ones in
+    [−1, 1] (``uniform``: TD3's start steps) or ``actions`` plus Gaussian noise of σ, clipped;
+    else ``actions`` themselves."""
+    if sigma > 0 and uniform:
+        draw = torch.rand(actions.shape, generator=generator, device=actions.device,
+                          dtype=actions.dtype)  # fmt: skip
+        return draw * 2.0 - 1.0
+    if sigma > 0:
+        noise = torch.randn(
+            actions.shape, generator=generator, device=actions.device, dtype=actions.dtype
+        )
+        actions = (actions + sigma * noise).clamp_(-1.0, 1.0)
+    return actions
+
+
 def view_of(topology: Topology, view: str, hops, link_slots) -> tuple[torch.Tensor, bool]:
     """Critic i's view ``[N, N]`` and whether it is masked by the links: the method's view, or
     the K-hop one (``critic_hops``). When links vary, MAD3PG's critic i reads the agents it
@@ -344,11 +367,7 @@ class DDPGFamily:
         return 4 * 4 * batch_size * n * width
 
     def exploration(self, progress: float) -> float:
-        """σ of the exploration noise after ``progress`` (0..1) of the training episodes."""
-        cfg = self.config
-        if cfg.noise_std_final is None:
-            return cfg.noise_std
-        return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * progress
+        return noise_schedule(self.config, progress)
 
     @property
     def actor_has_learnt(self) -> bool:
@@ -371,16 +390,8 @@ class DDPGFamily:
         """Decentralised actions ``a_i = μ_i(o_i)`` (+ Gaussian noise of σ = ``exploration``,
         clipped).  obs [E, N, D] -> [E, N, A]"""
         actions = self.actor(obs.transpose(0, 1)).transpose(0, 1)
-        if exploration > 0 and self.config.random_start and not self.actor_has_learnt:
-            uniform = torch.rand(actions.shape, generator=generator, device=actions.device,
-                                 dtype=actions.dtype)  # fmt: skip
-            return uniform * 2.0 - 1.0
-        if exploration > 0:
-            noise = torch.randn(
-                actions.shape, generator=generator, device=actions.device, dtype=actions.dtype
-            )
-            actions = (actions + exploration * noise).clamp_(-1.0, 1.0)
-        return actions
+        uniform = self.config.random_start and not self.actor_has_learnt
+        return exploring(actions, exploration, uniform, generator)
 
     def update(self, batch: Transitions) -> Metrics:
         """One update of every agent: critic, then actor, then targets (Algorithm 1, lines 12-19;

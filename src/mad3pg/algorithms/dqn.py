@@ -91,6 +91,23 @@ class DQNConfig:
                               agent_transitions=self.share_params)  # fmt: skip
 
 
+def epsilon_schedule(config: DQNConfig, progress: float) -> float:
+    """ε after ``progress`` (0..1) of the training episodes: linear, then constant."""
+    if config.epsilon_fraction == 0:
+        return config.epsilon_final
+    fraction = min(progress / config.epsilon_fraction, 1.0)
+    return config.epsilon_start + (config.epsilon_final - config.epsilon_start) * fraction
+
+
+def epsilon_greedy(greedy: torch.Tensor, epsilon: float, generator) -> torch.Tensor:
+    """``greedy`` moves, each replaced with probability ε by a uniformly random one."""
+    if epsilon <= 0:
+        return greedy
+    explore = torch.rand(greedy.shape, generator=generator, device=greedy.device)
+    random = torch.randint(NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device)
+    return torch.where(explore < epsilon, random, greedy)
+
+
 def dqn_target(
     rewards: torch.Tensor,
     terminated: torch.Tensor,
@@ -150,12 +167,7 @@ class DQN:
         return 4 * 4 * batch_size * n * (self.obs_dim + 2 + 2 * self.config.hidden)
 
     def exploration(self, progress: float) -> float:
-        """ε after ``progress`` (0..1) of the training episodes: linear, then constant."""
-        cfg = self.config
-        if cfg.epsilon_fraction == 0:
-            return cfg.epsilon_final
-        fraction = min(progress / cfg.epsilon_fraction, 1.0)
-        return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * fraction
+        return epsilon_schedule(self.config, progress)
 
     @torch.no_grad()
     def act(
@@ -167,11 +179,7 @@ class DQN:
         """obs [E, N, D] -> move indices [E, N]: argmax_a Q_i(o_i, a), or with probability
         ε = ``exploration`` a uniformly random move."""
         greedy = self.q(obs.transpose(0, 1)).argmax(dim=-1).T
-        if exploration <= 0:
-            return greedy
-        explore = torch.rand(greedy.shape, generator=generator, device=greedy.device)
-        random = torch.randint(NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device)
-        return torch.where(explore < exploration, random, greedy)
+        return epsilon_greedy(greedy, exploration, generator)
 
     def update(self, batch: Transitions) -> Metrics:
         """One Huber-loss step of every agent's Q-network, then the target update."""

@@ -26,6 +26,8 @@ from mad3pg.algorithms.ddpg_family import (
     DDPGConfig,
     critic_link_slots,
     critic_slots,
+    exploring,
+    noise_schedule,
     view_of,
 )
 from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner
@@ -141,10 +143,7 @@ class SharedDDPG:
         return 4 * 4 * batch_size * width
 
     def exploration(self, progress: float) -> float:
-        cfg = self.config
-        if cfg.noise_std_final is None:
-            return cfg.noise_std
-        return cfg.noise_std + (cfg.noise_std_final - cfg.noise_std) * progress
+        return noise_schedule(self.config, progress)
 
     @property
     def actor_has_learnt(self) -> bool:
@@ -155,13 +154,8 @@ class SharedDDPG:
         """a_i = μ(o_i), plus clipped Gaussian noise of σ = ``exploration``.
         obs [E, N, D] -> [E, N, 2]"""
         actions = self.actor(obs, self.layout)
-        if exploration > 0 and self.config.random_start and not self.actor_has_learnt:
-            uniform = torch.rand(actions.shape, generator=generator, device=actions.device)
-            return uniform * 2.0 - 1.0
-        if exploration > 0:
-            noise = torch.randn(actions.shape, generator=generator, device=actions.device)
-            actions = (actions + exploration * noise).clamp_(-1.0, 1.0)
-        return actions
+        uniform = self.config.random_start and not self.actor_has_learnt
+        return exploring(actions, exploration, uniform, generator)
 
     def _heard(self, links: torch.Tensor | None) -> torch.Tensor:
         """[B or 1, N, V]: 1 where critic i's slot v is a viewed other agent whose link was up."""

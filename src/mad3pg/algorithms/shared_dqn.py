@@ -14,7 +14,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mad3pg.algorithms.dqn import NUM_ACTIONS, DQNConfig, dqn_target
+from mad3pg.algorithms.dqn import (
+    NUM_ACTIONS,
+    DQNConfig,
+    dqn_target,
+    epsilon_greedy,
+    epsilon_schedule,
+)
 from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner
 from mad3pg.algorithms.set_encoders import SetEncoder, SlotLayout, initialised
 from mad3pg.buffers import Transitions
@@ -60,21 +66,12 @@ class SharedDQN:
         return 4 * 4 * batch_size * 4 * self.config.hidden
 
     def exploration(self, progress: float) -> float:
-        cfg = self.config
-        if cfg.epsilon_fraction == 0:
-            return cfg.epsilon_final
-        fraction = min(progress / cfg.epsilon_fraction, 1.0)
-        return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * fraction
+        return epsilon_schedule(self.config, progress)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
         """obs [E, N, D] -> move indices [E, N], ε-greedy with ε = ``exploration``."""
-        greedy = self.q(obs, self.layout).argmax(dim=-1)
-        if exploration <= 0:
-            return greedy
-        explore = torch.rand(greedy.shape, generator=generator, device=greedy.device)
-        random = torch.randint(NUM_ACTIONS, greedy.shape, generator=generator, device=greedy.device)
-        return torch.where(explore < exploration, random, greedy)
+        return epsilon_greedy(self.q(obs, self.layout).argmax(dim=-1), exploration, generator)
 
     def update(self, batch: Transitions) -> Metrics:
         """One Huber-loss step on B/N joint transitions × N agents, then the target update."""
