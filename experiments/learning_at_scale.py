@@ -228,12 +228,13 @@ LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (
           "ppo": "PPO, per agent"}  # fmt: skip
 
 
-def _ratio(value: float) -> str:
-    return "–" if math.isnan(value) else f"{value:.2f}"
-
-
 def report() -> str:
-    from mad3pg.reproduce.statistics import interquartile_mean, margin_share, ratio_to_consensus
+    from mad3pg.reproduce.statistics import (
+        interquartile_mean,
+        margin_share,
+        ratio_text,
+        ratio_to_consensus,
+    )
 
     lines = [
         "# Learning at scale and across graphs (issue 29)",
@@ -265,8 +266,8 @@ def report() -> str:
             lines.append(
                 f"| {graph} | {AGENTS[graph]} | {LABELS[method]} | {len(results)} | "
                 f"{reward.format()} | {interquartile_mean(pooled):.4f} | "
-                f"{_ratio(ratio_to_consensus(reward.mean, level['consensus']))} | "
-                f"{_ratio(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
+                f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
+                f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
     lines += transfer_section() + kappa_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -33,7 +32,12 @@ from pathlib import Path
 from mad3pg.algorithms.catalogue import get_method
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.reproduce.runner import machine_description
-from mad3pg.reproduce.statistics import margin_share, probability_of_improvement, ratio_to_consensus
+from mad3pg.reproduce.statistics import (
+    margin_share,
+    probability_of_improvement,
+    ratio_text,
+    ratio_to_consensus,
+)
 from mad3pg.training.records import binned_curve
 
 ROOT = Path(__file__).parents[1]
@@ -134,10 +138,6 @@ def results_of(graph: str, algo: str) -> list[tuple[int, dict]]:
             if (e := finished(r))]  # fmt: skip
 
 
-def _ratio(value: float) -> str:
-    return "–" if math.isnan(value) else f"{value:.2f}"
-
-
 def mean_reward(graph: str, algo: str) -> float:
     """The mean tracking reward of a method's finished runs on a graph (NaN: none)."""
     return mean_ci(e["tracking_reward"] for _, e in results_of(graph, algo)).mean
@@ -182,8 +182,8 @@ def report() -> str:
             share = margin_share(reward.mean, levels["consensus"], levels["mpc"])
             lines.append(
                 f"| {graph} | {agents(graph)} | {algo} | {sees.get(algo, '–')} | "
-                f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | {_ratio(ratio)} | "
-                f"{_ratio(share)} | {per_seed} | {seconds.mean:,.0f} |"
+                f"{len(results)}/{len(seeds(graph, algo))} | {reward.format()} | "
+                f"{ratio_text(ratio)} | {ratio_text(share)} | {per_seed} | {seconds.mean:,.0f} |"
             )
     lines += ["", "MAD3PG against MADDPG, read off the rows above:", ""]
     for graph in GRAPHS:

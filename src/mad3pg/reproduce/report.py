@@ -50,7 +50,7 @@ from mad3pg.reproduce.grid import (
     learns,
     method_name,
 )
-from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement
+from mad3pg.reproduce.statistics import iqm_interval, probability_of_improvement, ratio_text
 
 MAD3PG_ROWS = ("mad3pg", method_name("mad3pg", "tuned"))  # Fig. 7's, and P(row > method)
 
@@ -129,13 +129,9 @@ def _yardstick_markdown(table: dict, tasks: list[str], names: dict[str, str]) ->
         cells = [LABELS[method]]
         for task in tasks:
             cell = table[method][task]
-            cells += [_ratio(cell["ratio_to_consensus"]), _ratio(cell["margin_share"])]
+            cells += [ratio_text(cell["ratio_to_consensus"]), ratio_text(cell["margin_share"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
-
-
-def _ratio(value: float) -> str:
-    return "–" if math.isnan(value) else f"{value:.2f}"
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:

@@ -86,3 +86,8 @@ def margin_share(reward: float, consensus: float, mpc: float) -> float:
     the law. NaN without both yardsticks (or with no margin between them)."""
     margin = mpc - consensus
     return (reward - consensus) / margin if margin else math.nan
+
+
+def ratio_text(value: float) -> str:
+    """A ratio or share for a table: two decimals, or – when it is unknown (NaN)."""
+    return "–" if math.isnan(value) else f"{value:.2f}"
