@@ -167,3 +167,20 @@ def test_reproduce_runs_through_the_cli_on_ray(tmp_path, capsys, local_ray):
     assert len(results(out)) == 7 and (out / "report.md").exists()
     invocation = json.loads((out / "reproduction.json").read_text())["invocations"][-1]
     assert invocation["backend"] == "ray" and invocation["runs_trained"] == 7
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [("127.0.0.1:1", "cannot reach a Ray cluster at 127.0.0.1:1"), ("nohost", "HOST:PORT")],
+)
+def test_an_unreachable_or_malformed_cluster_address_is_refused_at_once(
+    tmp_path, capsys, address, message
+):  # fmt: skip
+    out = tmp_path / "repro"
+    args = ["reproduce", "table3", "--preset", "tiny", "--out", str(out), "--backend", "ray"]
+    started = time.perf_counter()
+    assert main([*args, "--ray-address", address]) == 2
+    assert time.perf_counter() - started < 30  # ray.init there waits for minutes (issue 25)
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and not ray.is_initialized()

@@ -53,6 +53,12 @@ def test_the_smoke_sweep_runs_resumes_and_summarises(tmp_path, capsys):
         ("grid: {lr-actor: [0.1]}\nfixed: {lr_actor: 0.5}\n", "lr_actor both in grid and fixed"),
         ("grid: {lr-actor: [0.1], lr_actor: [0.2]}\n", "grid names option lr_actor twice"),
         ("jobs: 0\n", "jobs must be a positive integer"),
+        ("grid: {lr_actor: [0.001, 1.0e-3]}\n", "repeats the run"),  # one run, trained once
+        # 4^10 runs: refused at once (checking each config would take most of an hour)
+        ("grid: {" + ", ".join(f"{k}: [1, 2, 3, 4]" for k in ("seed", "num_envs", "hidden",
+         "batch_size", "buffer_size", "episode_length", "eval_every", "snapshot_every",
+         "updates_per_round", "warmup_episodes")) + "}\n",
+         "the grid makes 1,048,576 runs, more than --max-runs 10,000"),
     ],
 )
 def test_bad_sweeps_are_refused_naming_the_key_and_write_nothing(tmp_path, capsys, text, message):
@@ -69,3 +75,5 @@ def test_dry_run_lists_the_runs(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == f"18 runs into {tmp_path / 'x'}/runs:" and len(lines) == 19
     assert not (tmp_path / "x").exists()
+    assert main(["sweep", str(example), "--dry-run", "--max-runs", "17"]) == 2
+    assert "the grid makes 18 runs, more than --max-runs 17" in capsys.readouterr().err

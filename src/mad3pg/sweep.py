@@ -23,7 +23,9 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +36,7 @@ from mad3pg.training import TrainConfig, run_name
 from mad3pg.training.config import config_from_options
 
 SWEEP_KEYS = ("out", "jobs", "threads", "grid", "fixed")
+MAX_RUNS = 10_000  # checking a run's config takes a few ms: 10,000 take about half a minute
 
 
 @dataclass(frozen=True)
@@ -44,17 +47,36 @@ class Sweep:
     jobs: int = 1
     threads: int = 1
 
-    def runs(self, out: Path) -> dict[Path, TrainConfig]:
-        """Run folder -> config, one per combination of the grid's values (all checked)."""
+    @property
+    def size(self) -> int:
+        return math.prod(len(values) for values in self.grid.values())
+
+    def runs(self, out: Path, max_runs: int = MAX_RUNS) -> dict[Path, TrainConfig]:
+        """Run folder -> config, one per combination of the grid's values (all checked; a
+        few ms each, so a grid above ``max_runs`` is refused before any is built, and a long
+        check shows its progress on stderr)."""
+        if self.size > max_runs:
+            raise ValueError(
+                f"the grid makes {self.size:,} runs, more than --max-runs {max_runs:,}; "
+                "shrink it, or raise --max-runs"
+            )
         names, values = list(self.grid), list(self.grid.values())
-        runs = {}
-        for combination in itertools.product(*values):
+        runs: dict[Path, TrainConfig] = {}
+        shown = time.monotonic()
+        for count, combination in enumerate(itertools.product(*values), 1):
             options = {**self.fixed, **dict(zip(names, combination))}
             try:
                 config = config_from_options(options)
             except ValueError as error:
                 raise ValueError(f"sweep run {dict(zip(names, combination))}: {error}") from None
-            runs[out / "runs" / run_name(config)] = config
+            run_dir = out / "runs" / run_name(config)
+            if run_dir in runs:  # two spellings of one config would train it once, not twice
+                raise ValueError(f"sweep run {dict(zip(names, combination))} repeats the run "
+                                 f"{run_dir.name} of another combination")  # fmt: skip
+            runs[run_dir] = config
+            if time.monotonic() - shown > 2:
+                print(f"checked {count:,} of {self.size:,} runs", file=sys.stderr, flush=True)
+                shown = time.monotonic()
         return runs
 
 
@@ -125,6 +147,8 @@ def sweep_arguments(parser: argparse.ArgumentParser) -> None:
     add("--jobs", type=int, default=None, help="runs at a time")
     add("--threads", type=int, default=None, help="torch threads per run")
     add("--dry-run", action="store_true", help="list the runs and write nothing")
+    add("--max-runs", type=int, default=MAX_RUNS,
+        help=f"refuse a grid of more runs than this (default {MAX_RUNS:,})")  # fmt: skip
     backend_arguments(parser)
 
 
@@ -137,10 +161,10 @@ def sweep_command(args: argparse.Namespace) -> int:
     out = Path(args.out or sweep.out or Path("sweeps") / Path(args.file).stem)
     jobs = sweep.jobs if args.jobs is None else args.jobs  # --jobs 0 is refused, not ignored
     threads = sweep.threads if args.threads is None else args.threads
-    for name, value in (("--jobs", jobs), ("--threads", threads)):
+    for name, value in (("--jobs", jobs), ("--threads", threads), ("--max-runs", args.max_runs)):
         if value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value}")
-    runs = sweep.runs(out)  # every config checked before anything is written
+    runs = sweep.runs(out, args.max_runs)  # every config checked before anything is written
     if args.dry_run:
         print(f"{len(runs)} runs into {out}/runs:")
         for run_dir in runs:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import time
 from pathlib import Path
 
@@ -185,3 +186,21 @@ def check_backend(args: argparse.Namespace) -> None:
         from mad3pg.training.ray_backend import require_ray
 
         require_ray()  # before anything is written
+        if args.ray_address not in (None, "auto"):
+            check_ray_address(args.ray_address)
+
+
+def check_ray_address(address: str, timeout: float = 5.0) -> None:
+    """Refuse a cluster address that does not parse or where nothing listens, before anything
+    is written: ``ray.init`` on such an address waits for minutes, then retries forever."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--ray-address must be auto or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ValueError(
+            f"cannot reach a Ray cluster at {address}: {reason} (is `ray start --head` running "
+            "there, and the port open?)"
+        ) from None
