@@ -59,8 +59,9 @@ def test_config_files_round_trip_and_flags_override_them(tmp_path, capsys):
     assert main(["train", "--config", str(tmp_path / "run.yaml"), "--out", str(out), *small]) == 0
     written = json.loads((out / "config.json").read_text())
     expected = json.loads(printed)
-    assert {k: v for k, v in written.items() if k not in ("final_eval_episodes", "eval_every")} == {
-        k: v for k, v in expected.items() if k not in ("final_eval_episodes", "eval_every")
+    changed = ("final_eval_episodes", "eval_every", "machine")  # machine: config.json's alone
+    assert {k: v for k, v in written.items() if k not in changed} == {
+        k: v for k, v in expected.items() if k not in changed
     }
     assert written["learner"]["lr_actor"] == 0.002 and written["final_eval_episodes"] == 4
     capsys.readouterr()

@@ -470,3 +470,23 @@ def test_resume_with_an_edited_config_is_refused_by_name(tmp_path, capsys):
     assert main(["train", "--resume", "--out", str(run)]) == 2
     error = capsys.readouterr().err
     assert len(error.strip().splitlines()) == 1 and "does not fit the run's config.json" in error
+
+
+def test_config_json_records_the_machine_and_a_resume_elsewhere_warns(tmp_path):
+    import mad3pg.training.loop as loop
+    from mad3pg.machine import machine_facts
+
+    run = stopped_run(tmp_path)
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["machine"] == machine_facts()  # issue 25 §3: CPU, capability, torch, BLAS
+    assert saved["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert TrainConfig.load(run / "config.json").to_dict() == {
+        k: v for k, v in saved.items() if k != "machine"
+    }  # the machine is no part of the config: resume and --config leave it out
+    saved["machine"]["cpu_capability"] = "AVX512"
+    (run / "config.json").write_text(json.dumps(saved))
+    assert loop.machine_change(run) == [
+        f"cpu_capability: AVX512 -> {torch.backends.cpu.get_cpu_capability()}"
+    ]  # fmt: skip
+    with pytest.warns(RuntimeWarning, match="was started on another machine"):
+        train(None, run, resume=True, progress=False, stop_after_episodes=8)

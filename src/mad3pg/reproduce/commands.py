@@ -102,7 +102,8 @@ def _run_reproduction(
     """The grid's runs, recorded in DIR/reproduction.json before they start (status
     ``started``, so a stopped attempt stays on record) and again when they end: what ran,
     where, how long, how it ended."""
-    from mad3pg.reproduce.runner import machine_description, run_grid
+    from mad3pg.machine import machine_description
+    from mad3pg.reproduce.runner import run_grid
 
     meta_path = out / "reproduction.json"
     history = json.loads(meta_path.read_text())["invocations"] if meta_path.exists() else []

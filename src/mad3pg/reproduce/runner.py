@@ -1,38 +1,17 @@
 """Run a reproduction grid: each spec's config, run by the executor
 (``mad3pg.training.executor``: J runs at a time, finished runs skipped, unfinished ones
-resumed, each run's ``trajectories.json`` written for the figures), and the machine it ran on
-for the report.
+resumed, each run's ``trajectories.json`` written for the figures).
 """
 
 from __future__ import annotations
 
-import os
-import platform
 from pathlib import Path
-
-import torch
 
 from mad3pg.algorithms.registry import get_algorithm
 from mad3pg.reproduce.grid import RunSpec
 from mad3pg.training import TrainConfig
 from mad3pg.training.config import config_from_options, default_num_envs
 from mad3pg.training.executor import execute_runs
-
-
-def machine_description() -> str:
-    """CPU model and core count (and the GPU, if torch sees one), for the report."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    text = f"{model}, {os.cpu_count()} cores, torch {torch.__version__}"
-    if torch.cuda.is_available():
-        text += f", GPU {torch.cuda.get_device_name()}"
-    return text
 
 
 def run_config(

@@ -149,8 +149,8 @@ class TrainConfig:
     def from_dict(cls, data: dict) -> TrainConfig:
         """The config of a ``to_dict`` layout, checked: every key known, every run key present,
         each value of its type (an empty or foreign JSON must not run on defaults)."""
+        data = {k: v for k, v in data.items() if k != "machine"}  # what ran it, not config
         _require_keys(data, {f.name for f in dataclasses.fields(cls)}, "the config", all_=True)
-        data = dict(data)
         graph = data["topology"]
         if isinstance(graph, dict):
             _require_keys(graph, {"A", "B", "name"}, "topology", required={"A", "B"})
@@ -168,8 +168,11 @@ class TrainConfig:
         data["learner"] = learner_class(**(getattr(learner_class, "LEGACY_DEFAULTS", {}) | learner))
         return cls(**data)
 
-    def save(self, path: Path) -> None:
-        atomic_write_text(path, json_text(self.to_dict(), str(path)))
+    def save(self, path: Path, machine: dict | None = None) -> None:
+        """``to_dict`` as JSON, with ``machine`` (``mad3pg.machine.machine_facts``: what the
+        same seed reproduces on) under its own key, which ``from_dict`` leaves out."""
+        data = self.to_dict() | ({} if machine is None else {"machine": machine})
+        atomic_write_text(path, json_text(data, str(path)))
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
