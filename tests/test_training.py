@@ -13,6 +13,7 @@ from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import evaluate_policy, random_policy
 from mad3pg.training import RunFolderError, TrainConfig, evaluate_run, load_policy, train
 from mad3pg.training.config import config_from_options
+from mad3pg.training.records import compact_run
 
 TINY = dict(
     episodes=40,
@@ -141,6 +142,15 @@ def test_evaluate_run_reproduces_and_protects_eval_json(tmp_path):
         evaluate_run(run, episodes=5)
     result, path = evaluate_run(run, episodes=5, seed=7, out=tmp_path / "other.json")
     assert json.loads(path.read_text())["episodes"] == 5
+    # a snapshot file alone is read with its run's config
+    (snapshot,) = (run / "policies").glob("episode_*.pt")
+    result, _ = evaluate_run(snapshot, out=tmp_path / "snapshot.json")
+    assert result["episode_rewards"] == written["episode_rewards"]
+    # a compact record's actor.pt, evaluated on the machine that trained it, gives eval.json's
+    # numbers to the bit (a record from another CPU differs in the 4th digit: issue 25 §3)
+    compact_run(run)
+    result, _ = evaluate_run(run / "actor.pt", out=tmp_path / "actor.json")
+    assert result["episode_rewards"] == written["episode_rewards"]
 
 
 def test_bad_config_values_name_the_option():

@@ -61,9 +61,12 @@ class TrainedPolicy:
 
     def _load_file(self, path: Path, episode: int | None, topology) -> None:
         state = load_trusted(path, "cpu")
-        if "config" not in state or "episode" not in state:
+        # a snapshot (RUN/policies/*.pt) or a study's record (RUN/actor.pt) has its run's config
+        run_dir = path.parent.parent if path.parent.name == "policies" else path.parent
+        if "episode" not in state or not ("config" in state or (run_dir / "config.json").exists()):
             raise RunFolderError(f"{path} is not a policy file (it has no run config or episode)")
-        self.config = on_graph(TrainConfig.from_dict(state["config"]), topology)
+        config = TrainConfig.from_dict(state["config"]) if "config" in state else None
+        self.config = on_graph(config or load_run_config(run_dir), topology)
         if episode is not None and episode != state["episode"]:
             raise RunFolderError(f"{path} holds the policy after episode {state['episode']}")
         check_device(self.config.device)
