@@ -42,6 +42,7 @@ bench: $(DEV)
 	$(BIN)/python benchmarks/env_throughput.py
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/scaling.py
+	$(BIN)/python benchmarks/env_memory.py
 
 clean:
 	rm -rf $(VENV)

@@ -1,13 +1,16 @@
 """The memory budget reads the tightest of MemAvailable, RLIMIT_AS and the cgroup's limit,
 so a run under ``ulimit -v`` or in a container is refused in one line, not killed."""
 
+import importlib.util
 import resource
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from mad3pg import memory
+from mad3pg.env.tracking import TrackingEnv, step_memory_bytes
 
 
 def _fake(tmp_path, monkeypatch, *, meminfo_kb: int, cgroup: str, files: dict[str, str]):
@@ -74,3 +77,17 @@ def test_a_run_under_ulimit_v_is_refused_in_one_line(tmp_path):
     (line,) = out.stderr.strip().splitlines()
     assert line.startswith("mad3pg train: error:") and "GiB available" in line
     assert not (tmp_path / "run").exists()
+
+
+def test_the_env_memory_estimate_is_within_2x_of_the_measured_peak():
+    """Issue 25 §2.1: small cases here; N = 1000 in benchmarks/results/env_memory.md."""
+    path = Path(__file__).parents[1] / "benchmarks" / "env_memory.py"
+    spec = importlib.util.spec_from_file_location("env_memory", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    for case in bench.QUICK:  # N = 3 and 100, with and without contacts
+        row = bench.measure(*case)
+        assert 0.5 <= row["ratio"] <= 2.0, row
+    # it once charged each agent N slots: this batch was refused as needing 134 GiB
+    env = TrackingEnv("chain-1000", num_envs=3000, contacts=False)
+    assert step_memory_bytes(1000, env.obs_dim, 3000, False) < 2**30

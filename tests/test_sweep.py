@@ -55,10 +55,26 @@ def test_the_smoke_sweep_runs_resumes_and_summarises(tmp_path, capsys):
         ("jobs: 0\n", "jobs must be a positive integer"),
         ("grid: {lr_actor: [0.001, 1.0e-3]}\n", "repeats the run"),  # one run, trained once
         # 4^10 runs: refused at once (checking each config would take most of an hour)
-        ("grid: {" + ", ".join(f"{k}: [1, 2, 3, 4]" for k in ("seed", "num_envs", "hidden",
-         "batch_size", "buffer_size", "episode_length", "eval_every", "snapshot_every",
-         "updates_per_round", "warmup_episodes")) + "}\n",
-         "the grid makes 1,048,576 runs, more than --max-runs 10,000"),
+        (
+            "grid: {"
+            + ", ".join(
+                f"{k}: [1, 2, 3, 4]"
+                for k in (
+                    "seed",
+                    "num_envs",
+                    "hidden",
+                    "batch_size",
+                    "buffer_size",
+                    "episode_length",
+                    "eval_every",
+                    "snapshot_every",
+                    "updates_per_round",
+                    "warmup_episodes",
+                )
+            )
+            + "}\n",
+            "the grid makes 1,048,576 runs, more than --max-runs 10,000",
+        ),
     ],
 )
 def test_bad_sweeps_are_refused_naming_the_key_and_write_nothing(tmp_path, capsys, text, message):

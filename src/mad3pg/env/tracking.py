@@ -355,17 +355,20 @@ def _gathered_readouts(state: torch.Tensor, readouts: Readouts):
     return obs, rewards, distance
 
 
-def step_memory_bytes(num_agents: int, num_envs: int, contacts: bool) -> int:
-    """Bytes of a step's largest tensors: the pair tensors of the contacts (a few
-    ``[P, 2, E]``) and the slot tensors of eq. (8)."""
+def step_memory_bytes(num_agents: int, obs_dim: int, num_envs: int, contacts: bool) -> int:
+    """Bytes a step of ``num_envs`` copies holds at its peak, the caller's last observations
+    included: the contacts' pair tensors (about four ``[P, 2, E]`` at once), the slot tensors
+    of eq. (8) (about four ``[E, N, D]``: the gathered slots, the observations, the squared
+    distances) and the state, actions and forces. Measured peaks are 0.75-1.11× this, from N = 3
+    to N = 1000 (``benchmarks/env_memory.py``)."""
     num_pairs = num_agents * (num_agents - 1) // 2 if contacts else 0
-    return 4 * num_envs * (4 * 2 * num_pairs + 3 * 4 * num_agents * (num_agents + 1))
+    return 4 * num_envs * (8 * num_pairs + 4 * num_agents * obs_dim + 16 * num_agents)
 
 
-def _check_step_memory(num_agents: int, num_pairs: int, num_envs: int) -> None:
+def _check_step_memory(num_agents: int, obs_dim: int, num_pairs: int, num_envs: int) -> None:
     """Refuse, with the numbers, a batch whose step would not fit in memory (instead of an
     allocator traceback mid-step)."""
-    needed = step_memory_bytes(num_agents, num_envs, num_pairs > 0)
+    needed = step_memory_bytes(num_agents, obs_dim, num_envs, num_pairs > 0)
     available = available_memory()
     if available is not None and needed > available:
         raise MemoryError(
@@ -411,7 +414,8 @@ class TrackingEnv:
         self._contacts = self.config.contacts and self.num_agents > 1
         if self._contacts:
             self._pairs = physics.ContactPairs.build(self.num_agents, self.device)
-        _check_step_memory(self.num_agents, len(self._pairs) if self._contacts else 0, num_envs)
+        num_pairs = len(self._pairs) if self._contacts else 0
+        _check_step_memory(self.num_agents, self.obs_dim, num_pairs, num_envs)
         self.episode_length = self.config.episode_length
         self.discrete = self.config.actions == "discrete"
         self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]

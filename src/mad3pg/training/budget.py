@@ -36,7 +36,7 @@ def memory_estimate(config: TrainConfig, learner: Learner | None = None) -> dict
     graph, env, layout = config.graph, config.env, config.task.layout
     n, agents = graph.num_agents, learner or build_learner(config)
     copies = max(config.num_envs, config.eval_episodes, config.final_eval_episodes)
-    parts = {"env": step_memory_bytes(n, copies, env.contacts)}
+    parts = {"env": step_memory_bytes(n, layout.obs_dim, copies, env.contacts)}
     if isinstance(agents, OffPolicyLearner):
         replay = config.learner.replay
         per_transition = ReplayBuffer.transition_bytes(
