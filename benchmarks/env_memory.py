@@ -102,7 +102,9 @@ def main() -> None:
         "The estimate is `step_memory_bytes`, what `TrackingEnv` and a run's memory budget "
         "check. Goal: within 2× either way.\n\n"
         f"{table(rows)}\n\n"
-        f"Peak ÷ estimate from {min(ratios):.2f} to {max(ratios):.2f}. Before this estimate "
+        f"Peak ÷ estimate from {min(ratios):.2f} to {max(ratios):.2f}; a case's peak moves by "
+        "about 10% from one run to the next (how the allocator reuses freed blocks). Before "
+        "this estimate "
         "read the slot count, it charged every agent N slots: chain-1000 with 3,000 copies and "
         "no contacts was refused as needing 134 GiB.\n"
     )

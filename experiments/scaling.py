@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.algorithms.catalogue import get_method
-from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.machine import machine_description
+from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.reproduce.statistics import (
     margin_share,
     probability_of_improvement,

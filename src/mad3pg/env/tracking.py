@@ -359,7 +359,7 @@ def step_memory_bytes(num_agents: int, obs_dim: int, num_envs: int, contacts: bo
     """Bytes a step of ``num_envs`` copies holds at its peak, the caller's last observations
     included: the contacts' pair tensors (about four ``[P, 2, E]`` at once), the slot tensors
     of eq. (8) (about four ``[E, N, D]``: the gathered slots, the observations, the squared
-    distances) and the state, actions and forces. Measured peaks are 0.75-1.11× this, from N = 3
+    distances) and the state, actions and forces. Measured peaks are 0.75-1.21× this, from N = 3
     to N = 1000 (``benchmarks/env_memory.py``)."""
     num_pairs = num_agents * (num_agents - 1) // 2 if contacts else 0
     return 4 * num_envs * (8 * num_pairs + 4 * num_agents * obs_dim + 16 * num_agents)
