@@ -473,8 +473,7 @@ def test_resume_with_an_edited_config_is_refused_by_name(tmp_path, capsys):
 
 
 def test_config_json_records_the_machine_and_a_resume_elsewhere_warns(tmp_path):
-    import mad3pg.training.loop as loop
-    from mad3pg.machine import machine_facts
+    from mad3pg.machine import machine_change, machine_facts
 
     run = stopped_run(tmp_path)
     saved = json.loads((run / "config.json").read_text())
@@ -485,8 +484,7 @@ def test_config_json_records_the_machine_and_a_resume_elsewhere_warns(tmp_path):
     }  # the machine is no part of the config: resume and --config leave it out
     saved["machine"]["cpu_capability"] = "AVX512"
     (run / "config.json").write_text(json.dumps(saved))
-    assert loop.machine_change(run) == [
-        f"cpu_capability: AVX512 -> {torch.backends.cpu.get_cpu_capability()}"
-    ]  # fmt: skip
+    now = torch.backends.cpu.get_cpu_capability()
+    assert f"another machine (cpu_capability: AVX512 -> {now})" in machine_change(run)
     with pytest.warns(RuntimeWarning, match="was started on another machine"):
         train(None, run, resume=True, progress=False, stop_after_episodes=8)

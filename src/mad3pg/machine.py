@@ -5,6 +5,7 @@ run's ``config.json`` records them under ``machine``."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import sys
@@ -63,3 +64,14 @@ def differences(recorded: dict, current: dict) -> list[str]:
     keys = ("cpu_model", "cpu_capability", "torch", "blas")
     return [f"{k}: {recorded.get(k)} -> {current.get(k)}" for k in keys
             if recorded.get(k) != current.get(k)]  # fmt: skip
+
+
+def machine_change(run_dir: Path) -> str | None:
+    """What differs between the machine recorded in ``run_dir/config.json`` and this one, as a
+    warning; None where nothing does (or a run folder from before machines were recorded)."""
+    recorded = json.loads((run_dir / "config.json").read_text()).get("machine")
+    moved = differences(recorded, machine_facts()) if isinstance(recorded, dict) else []
+    if not moved:
+        return None
+    return (f"{run_dir} was started on another machine ({'; '.join(moved)}): the resumed run "
+            "will not match one run there without a stop")  # fmt: skip

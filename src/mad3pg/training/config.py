@@ -20,6 +20,7 @@ from mad3pg.algorithms.registry import ALGORITHMS, PAPER_HPARAMS, Algorithm, get
 from mad3pg.env.task import Task
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.files import atomic_write_text, json_text
+from mad3pg.machine import machine_facts
 from mad3pg.options import require_field_types, require_integers
 from mad3pg.topology import Topology, resolve_topology
 
@@ -168,10 +169,10 @@ class TrainConfig:
         data["learner"] = learner_class(**(getattr(learner_class, "LEGACY_DEFAULTS", {}) | learner))
         return cls(**data)
 
-    def save(self, path: Path, machine: dict | None = None) -> None:
-        """``to_dict`` as JSON, with ``machine`` (``mad3pg.machine.machine_facts``: what the
-        same seed reproduces on) under its own key, which ``from_dict`` leaves out."""
-        data = self.to_dict() | ({} if machine is None else {"machine": machine})
+    def save(self, path: Path) -> None:
+        """``to_dict`` as JSON, and under ``machine`` the machine writing it (what the same
+        seed reproduces on: ``mad3pg.machine.machine_facts``), which ``from_dict`` leaves out."""
+        data = self.to_dict() | {"machine": machine_facts()}
         atomic_write_text(path, json_text(data, str(path)))
 
     @classmethod

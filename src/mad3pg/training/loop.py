@@ -29,7 +29,6 @@ from mad3pg.files import (
     refuse_symlink,
     write_checksummed,
 )
-from mad3pg.machine import differences, machine_facts
 from mad3pg.options import check_device, require_integer
 from mad3pg.threads import ThreadGovernor, contention_warning
 from mad3pg.training.budget import check_runnable
@@ -90,11 +89,6 @@ def train(
     check_runnable(config, learner)
     if warning := contention_warning():
         warnings.warn(warning, RuntimeWarning, stacklevel=2)
-    if resume and (moved := machine_change(run_dir)):
-        warnings.warn(
-            f"{run_dir} was started on another machine ({'; '.join(moved)}): the resumed run "
-            "will not match one run there without a stop", RuntimeWarning, stacklevel=2,
-        )  # fmt: skip
     created = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -108,7 +102,7 @@ def train(
             trainer = _Trainer(config, run_dir, callbacks, eval_gif, learner)  # no writes
             if not resume:
                 clear_run(run_dir)
-                config.save(run_dir / "config.json", machine=machine_facts())
+                config.save(run_dir / "config.json")
             governor = ThreadGovernor() if adapt_threads else None
             return trainer.run(resume, progress, stop_after_episodes, governor)
     finally:
@@ -117,13 +111,6 @@ def train(
             (run_dir / LOCK_NAME).unlink(missing_ok=True)
             with contextlib.suppress(OSError):
                 run_dir.rmdir()
-
-
-def machine_change(run_dir: Path) -> list[str]:
-    """What differs between the machine recorded in ``run_dir/config.json`` and this one (none
-    for a run folder from before machines were recorded)."""
-    recorded = json.loads((run_dir / "config.json").read_text()).get("machine")
-    return differences(recorded, machine_facts()) if isinstance(recorded, dict) else []
 
 
 def run(

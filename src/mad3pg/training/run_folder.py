@@ -26,6 +26,7 @@ import json
 import pickle
 import re
 import shutil
+import warnings
 from pathlib import Path
 
 import torch
@@ -40,6 +41,7 @@ from mad3pg.files import (
     trim_rows,
     verify_checksum,
 )
+from mad3pg.machine import machine_change
 from mad3pg.training.config import TrainConfig
 
 RUN_FILES = (
@@ -154,6 +156,8 @@ def resolve_run(
             raise RunFolderError(f"{run_dir} holds a finished run; there is nothing to resume")
         if not (run_dir / "checkpoint.pt").exists():
             raise RunFolderError(f"{run_dir} has no checkpoint to resume from")
+        if moved := machine_change(run_dir):  # it resumes, but not bit for bit
+            warnings.warn(moved, RuntimeWarning, stacklevel=3)
     else:
         config = config or TrainConfig()
         run_dir = Path(out) if out is not None else default_run_dir(config)
