@@ -217,3 +217,26 @@ def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
     assert not (tmp_path / "x.json").exists()
     assert main(["evaluate", str(shared), "--topology", "chain-20"]) == 2  # eval.json is its own
     assert "needs --out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_residual_actor_starts_at_the_consensus_law_and_learns_away_from_it(tmp_path, tiny):
+    """--residual-law: the untrained actor is the law (on a tree, and with link flags), and
+    a short run moves it; without --share-params the option is refused by name."""
+    from mad3pg.algorithms.consensus import consensus_action
+    from mad3pg.training.policy import build_learner, load_policy
+
+    for graph, links in (("tree-10", {}), ("grid-4x5", {"link_failure": 0.3})):
+        config = config_from_options({**tiny, "residual_law": True, "topology": graph, **links})
+        env = TrackingEnv(graph, num_envs=6, **links)
+        obs = env.reset(seed=3)
+        law = consensus_action(obs, 4.0, 1.0, slot_width=5 if links else 4)
+        assert torch.equal(build_learner(config).act(obs), law), graph
+    config = config_from_options({**tiny, "residual_law": True, "topology": "paper-n3"})
+    run = train(config, tmp_path / "run", progress=False)
+    obs = TrackingEnv("paper-n3", num_envs=6).reset(seed=3)
+    trained = load_policy(run)(obs)
+    assert not torch.equal(trained, consensus_action(obs, 4.0, 1.0))
+    assert (trained - consensus_action(obs, 4.0, 1.0)).abs().max() < 1.0  # a correction
+    with pytest.raises(ValueError, match="option residual_law needs share_params"):
+        config_from_options({**tiny, "share_params": False, "residual_law": True})

@@ -75,6 +75,12 @@ def require_rate(config: object, names: Iterable[str]) -> None:
             raise ValueError(f"option {name} must be in (0, 1], got {getattr(config, name)!r}")
 
 
+def require_shared(config: object, name: str) -> None:
+    """An option of the shared-parameter learners alone is refused without ``share_params``."""
+    if getattr(config, name) and not config.share_params:
+        raise ValueError(f"option {name} needs share_params (--share-params)")
+
+
 def require_positive_or_none(config: object, names: Iterable[str]) -> None:
     for name in names:
         value = getattr(config, name)

@@ -43,6 +43,7 @@ from mad3pg.options import (
     require_positive,
     require_positive_or_none,
     require_rate,
+    require_shared,
     require_unit_interval,
 )
 from mad3pg.topology import Topology
@@ -117,6 +118,9 @@ class DDPGConfig:
     share_params: bool = False
     """One actor and one critic for all agents, with set encoders that read any graph
     (``shared_ddpg.py``); a batch is then ``batch_size`` agent-transitions."""
+    residual_law: bool = False
+    """The shared actor learns a correction to the consensus law, starting at the law
+    (``set_encoders.SharedActor``); needs ``share_params``."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -137,6 +141,7 @@ class DDPGConfig:
         if self.noise_std_final is not None and not self.noise_std_final >= 0:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
+        require_shared(self, "residual_law")
         hops = self.critic_hops
         if isinstance(hops, str) and hops.isdigit():  # the flag's text
             object.__setattr__(self, "critic_hops", hops := int(hops))

@@ -27,6 +27,7 @@ from mad3pg.options import (
     require_integers,
     require_non_negative,
     require_positive,
+    require_shared,
     require_unit_interval,
 )
 from mad3pg.topology import Topology
@@ -68,9 +69,13 @@ class PPOConfig:
     share_params: bool = False
     """One actor, log σ and value function for all agents, on set encoders that read any
     graph (``shared_ppo.py``)."""
+    residual_law: bool = False
+    """The shared actor's mean is a learned correction to the consensus law, starting at the
+    law (``set_encoders.SharedActor``); needs ``share_params``."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
+        require_shared(self, "residual_law")
         require_integers(self, ("epochs", "minibatches", "hidden"))
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))

@@ -10,7 +10,8 @@ the slots,
 d_i the number of neighbour slots, φ a ReLU layer shared by all slots, the sums and mean over
 i's neighbour slots only (masked). The plain sum Σ_j α_ij X̃_j is what the consensus law
 reads (``consensus.py``), so the law lies within the actor's reach on every graph; the mean of
-φ is invariant to the slots' order and count. ``SharedActor``: a_i = tanh(W_2 ReLU(W_1 h_i)).
+φ is invariant to the slots' order and count. ``SharedActor``: a_i = tanh(W_2 ReLU(W_1 h_i)),
+or that as a residual on the consensus law.
 The shared learners (``shared_ddpg.py``, ``shared_ppo.py``) build on them.
 """
 
@@ -24,6 +25,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action
 from mad3pg.env.tracking import observation_slots
 from mad3pg.topology import Topology
 
@@ -95,18 +97,33 @@ class SetEncoder(nn.Module):
 
 
 class SharedActor(nn.Module):
-    """a_i = tanh(W_2 ReLU(W_1 h_i)), h_i = the set encoding of o_i."""
+    """a_i = tanh(W_2 ReLU(W_1 h_i)), h_i = the set encoding of o_i.
 
-    def __init__(self, width: int, hidden: int) -> None:
+    ``law_gains`` (K_p, K_d): a residual on the consensus law (``consensus.py``),
+    a_i = clip(u_i + tanh(W_2 ReLU(W_1 h_i)), −1, 1), u_i the law's clipped action read from
+    the same slots. With W_2 started at zero (``start_at_law``) the untrained actor is the law,
+    so learning starts from the best distributed controller we know instead of from noise."""
+
+    def __init__(self, width: int, hidden: int, law_gains: tuple[float, float] | None = None):
         super().__init__()
         self.encoder = SetEncoder(width, hidden)
         self.hidden = nn.Linear(hidden, hidden)
         self.out = nn.Linear(hidden, ACTION_SIZE)
+        self.law_gains = law_gains
+
+    def start_at_law(self) -> SharedActor:
+        with torch.no_grad():
+            self.out.weight.zero_()
+            self.out.bias.zero_()
+        return self
 
     def forward_with_preactivation(self, obs: torch.Tensor, layout: SlotLayout):
         """obs [..., N, D] -> (actions, the tanh's input), each [..., N, 2]"""
         pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
-        return torch.tanh(pre), pre
+        if self.law_gains is None:
+            return torch.tanh(pre), pre
+        law = consensus_action(obs, *self.law_gains, slot_width=layout.width)
+        return (law + torch.tanh(pre)).clamp(-1.0, 1.0), pre
 
     def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
         return self.forward_with_preactivation(obs, layout)[0]
@@ -129,3 +146,14 @@ def initialised(net: Net, generator: torch.Generator | None, init: str) -> Net:
                 else:
                     layer.bias.uniform_(-(fan_in**-0.5), fan_in**-0.5, generator=generator)
     return net
+
+
+def shared_actor(
+    width: int, hidden: int, residual_law: bool, generator: torch.Generator | None, init="torch"
+) -> SharedActor:
+    """The shared actor drawn from ``generator``; with ``residual_law``, a residual on the
+    consensus law at its default gains, started at the law."""
+    law = ConsensusConfig()
+    gains = (law.gain_p, law.gain_d) if residual_law else None
+    actor = initialised(SharedActor(width, hidden, gains), generator, init)
+    return actor.start_at_law() if residual_law else actor

@@ -34,9 +34,9 @@ from mad3pg.algorithms.learner import LearnerSpec, Metrics, OffPolicyLearner
 from mad3pg.algorithms.set_encoders import (
     ACTION_SIZE,
     SetEncoder,
-    SharedActor,
     SlotLayout,
     initialised,
+    shared_actor,
 )
 from mad3pg.buffers import Transitions
 from mad3pg.topology import Topology
@@ -97,7 +97,7 @@ class SharedDDPG:
             self.link_where = critic_link_slots(index, valid, link_slots).to(self.device)
         hidden, width = config.hidden, slot_width
         # weights drawn on the CPU from the run's generator, then moved
-        self.actor = initialised(SharedActor(width, hidden), generator, config.init)
+        self.actor = shared_actor(width, hidden, config.residual_law, generator, config.init)
         self.critic = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                    generator, config.init)  # fmt: skip
         self.critic2 = None

@@ -22,9 +22,9 @@ from mad3pg.algorithms.ppo import PPOConfig, clipped_surrogate_loss, gae, gaussi
 from mad3pg.algorithms.set_encoders import (
     ACTION_SIZE,
     SetEncoder,
-    SharedActor,
     SlotLayout,
     initialised,
+    shared_actor,
 )
 from mad3pg.buffers import Transitions
 from mad3pg.topology import Topology
@@ -56,7 +56,7 @@ class SharedPPO:
         self.config, self.device = config, torch.device(device)
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
-        self.actor = initialised(SharedActor(slot_width, config.hidden), generator, "torch")
+        self.actor = shared_actor(slot_width, config.hidden, config.residual_law, generator)
         self.critic = initialised(SharedValue(slot_width, config.hidden), generator, "torch")
         self.actor.to(self.device)
         self.critic.to(self.device)
