@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 CORE := $(VENV)/.installed-core
 DEV := $(VENV)/.installed-dev
 
-.PHONY: test snippets run lint bench clean
+.PHONY: test snippets run lint bench mutation clean
 
 $(CORE): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -43,6 +43,14 @@ bench: $(DEV)
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/scaling.py
 	$(BIN)/python benchmarks/env_memory.py
+
+# mutmut over the modules of [tool.mutmut] (pyproject.toml), then its summary in
+# benchmarks/results/mutation.md. Hours on 2 cores; stopped, it resumes where it left off.
+mutation: $(DEV)
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,mutation]'
+	start=$$(date +%s) && $(BIN)/mutmut run --max-children $$(nproc) && \
+	$(BIN)/python benchmarks/mutation.py --wall-seconds $$(( $$(date +%s) - start )) \
+		--notes benchmarks/mutation_notes.md
 
 clean:
 	rm -rf $(VENV)
