@@ -5,7 +5,7 @@ consensus law and the full-information MPC, from N = 3 to N = 100.
                                             [--only NAME ...] [--report-only]
 
 The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one CPU thread,
-``jobs`` at a time, in the order of ``priority``):
+``jobs`` at a time, runs already begun first, then in the order of ``priority``):
 
 - the yardsticks on every graph: a random policy (evaluated, nothing trained), the consensus
   law and the MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200
@@ -14,6 +14,8 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   defaults), seeds 0-2, with ``episodes(graph)``: 25,000 (the paper's) up to N = 20, and
   10,000 from N = 50, where a transition holds 50-100 agents' experience (an update of shared
   MAD3PG still reads 1024 agent-transitions);
+- the same two with ``--residual-law`` (a learned correction to the consensus law, started
+  at the law; settings in ``METHODS``), seeds 0-2;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
   ``results/scaling`` and ``results/reproduction`` (not run again).
 
@@ -77,12 +79,33 @@ METHODS = {
         seeds=(0, 1, 2),
     ),  # fmt: skip
     "shared-ppo": Method("shared-ppo", ("--algo", "ppo", "--share-params"), (0, 1, 2), 1.5),
+    # --residual-law: a learned correction to the consensus law, started at the law. The
+    # settings are from 5,000-episode probes on paper-n3: the tuned preset's random start and
+    # actor lr 1e-3 first drove the law down to -0.0090; TD3's twin critics and delayed,
+    # smoothed actor steps at lr 1e-4 after 2,000 critic-only updates dipped to -0.0053 and
+    # recovered; PPO's σ = 1 start would bury the law in noise, so σ = 0.2.
+    "residual-mad3pg": Method(
+        "residual-mad3pg",
+        tuple(
+            "--algo mad3pg --share-params --residual-law --lr-actor 1e-4 --lr-critic 1e-3 "
+            "--critic-layer-norm --learning-starts 6400 --critic-warmup 2000 --actor-reg 0.01 "
+            "--twin-critics --policy-delay 2 --target-noise 0.2".split()
+        ),
+        seeds=(0, 1, 2),
+    ),
+    "residual-ppo": Method(
+        "residual-ppo",
+        tuple("--algo ppo --share-params --residual-law --log-std-init -1.6".split()),
+        seeds=(0, 1, 2),
+        cost=1.5,
+    ),
 }
 METHODS.update({
     name: Method(name, (*METHODS["shared-mad3pg"].options, "--critic-hops", hops), (0, 1, 2))
     for name, hops in HOPS.items()
 })  # fmt: skip
-LEARNERS = ("shared-mad3pg", "shared-ppo", *HOPS)  # trained for episodes(graph)
+# trained for episodes(graph)
+LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS)
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -220,10 +243,12 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "mad3pg-tuned", "mad3pg",
-        "ppo")  # fmt: skip
+ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "residual-mad3pg",
+        "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
+          "residual-mad3pg": "MAD3PG, shared, residual on the law",
+          "residual-ppo": "PPO, shared, residual on the law",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 
@@ -372,7 +397,9 @@ def main() -> None:
     todo = [] if args.report_only else [r for r in study() if not finished(r.name)]
     if args.only:
         todo = [r for r in todo if r.name in args.only]
-    todo.sort(key=priority)
+    todo.sort(
+        key=lambda run: (not (args.runs / run.name / "checkpoint.pt").exists(), priority(run))
+    )
     args.runs.mkdir(parents=True, exist_ok=True)
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
