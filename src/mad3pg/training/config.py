@@ -150,7 +150,8 @@ class TrainConfig:
     def from_dict(cls, data: dict) -> TrainConfig:
         """The config of a ``to_dict`` layout, checked: every key known, every run key present,
         each value of its type (an empty or foreign JSON must not run on defaults)."""
-        data = {k: v for k, v in data.items() if k != "machine"}  # what ran it, not config
+        if isinstance(data, dict):  # the machine that ran it is no part of the config
+            data = {k: v for k, v in data.items() if k != "machine"}
         _require_keys(data, {f.name for f in dataclasses.fields(cls)}, "the config", all_=True)
         graph = data["topology"]
         if isinstance(graph, dict):
