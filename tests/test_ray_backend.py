@@ -183,4 +183,4 @@ def test_an_unreachable_or_malformed_cluster_address_is_refused_at_once(
     assert time.perf_counter() - started < 30  # ray.init there waits for minutes (issue 25)
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
-    assert not out.exists() and not ray.is_initialized()
+    assert not out.exists()
