@@ -138,3 +138,16 @@ def test_with_every_link_down_the_score_is_still_eq_9_over_the_whole_graph():
     # the per-step rewards that plots and animations show are the same figures
     _, rewards = episode_positions(still, TrackingEnv(topology, config=faulty), seed)
     assert rewards.mean(dim=1).tolist() == pytest.approx(by_hand[:, 0].tolist(), rel=1e-4)
+
+
+def test_the_random_policy_is_uniform_on_the_action_square_and_seeded():
+    from mad3pg.evaluation import random_policy
+
+    obs = torch.zeros(500, 3, 8)
+    actions = random_policy(torch.Generator().manual_seed(4))(obs)
+    assert actions.shape == (500, 3, 2) and actions.dtype == torch.float32
+    assert actions.min() >= -1 and actions.max() <= 1
+    assert actions.min() < -0.99 and actions.max() > 0.99  # the whole square, not [0, 1]
+    assert abs(float(actions.mean())) < 0.05 and abs(float(actions.std()) - 3**-0.5) < 0.02
+    again = random_policy(torch.Generator().manual_seed(4))(obs)
+    assert torch.equal(actions, again)

@@ -369,3 +369,21 @@ def test_the_graph_reward_is_the_objective_over_every_link_up_or_down():
         assert torch.allclose(info["graph_reward"], full["private_reward"], atol=1e-7)
         dropped |= not torch.allclose(info["private_reward"], full["private_reward"])
     assert dropped  # the training reward did lose the terms of down links
+
+
+def test_evaluation_task_keeps_the_trained_task_and_names_an_unknown_option():
+    """Mutation testing found both unchecked: an override must change only what it names."""
+    from mad3pg.env.links import COMM_OPTIONS, evaluation_task
+    from mad3pg.env.tracking import TrackingConfig
+
+    trained = TrackingConfig(reward_k=0.3, reward_m=0.2, link_failure=0.2)
+    task = evaluation_task(trained, {"link_failure": 0.5})
+    assert (task.reward_k, task.reward_m, task.link_failure) == (0.3, 0.2, 0.5)
+    assert task.link_flags is True  # as the policy read its slots in training
+    assert evaluation_task(TrackingConfig(), {"link_failure": 0.5}).link_flags is False
+    assert evaluation_task(trained, {"link_flags": False}).link_flags is False
+    with pytest.raises(ValueError) as error:
+        evaluation_task(trained, {"link_failure": 0.5, "zeta": 1, "range": 2})
+    assert str(error.value) == (
+        f"not a communication option: 'range'; choose from {', '.join(COMM_OPTIONS)}"
+    )

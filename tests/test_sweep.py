@@ -4,6 +4,7 @@ with every option checked before anything is written."""
 import csv
 import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -93,3 +94,69 @@ def test_dry_run_lists_the_runs(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     assert main(["sweep", str(example), "--dry-run", "--max-runs", "17"]) == 2
     assert "the grid makes 18 runs, more than --max-runs 17" in capsys.readouterr().err
+
+
+def test_the_summary_names_each_run_its_swept_values_and_result(tmp_path):
+    from mad3pg.sweep import write_summary
+
+    sweep_file = tmp_path / "s.yaml"
+    sweep_file.write_text("grid: {topology: [paper-n3, ring-4], lr-actor: [0.002]}\n")
+    sweep = load_sweep(sweep_file)
+    runs = sweep.runs(tmp_path / "out")
+    for k, run_dir in enumerate(runs):
+        run_dir.mkdir(parents=True)
+        (run_dir / "eval.json").write_text(f'{{"tracking_reward": -0.{k + 1}, "wall_seconds": 9}}')
+    path = write_summary(tmp_path / "out", sweep, runs)
+    assert path == tmp_path / "out" / "summary.csv"
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    names = [run_dir.name for run_dir in runs]
+    assert rows == [
+        ["run", "topology", "lr_actor", "tracking_reward", "wall_seconds"],
+        [names[0], "paper-n3", "0.002", "-0.1", "9"],
+        [names[1], "ring-4", "0.002", "-0.2", "9"],
+    ]
+
+
+def test_a_grid_at_the_cap_is_checked_and_a_long_check_shows_its_progress(
+    tmp_path, monkeypatch, capsys
+):  # fmt: skip
+    import mad3pg.sweep as sweep_module
+
+    sweep_file = tmp_path / "s.yaml"
+    sweep_file.write_text("grid: {seed: [0, 1, 2]}\n")
+    sweep = load_sweep(sweep_file)
+    assert len(sweep.runs(tmp_path, max_runs=3)) == 3  # at the cap: accepted
+    with pytest.raises(ValueError) as error:
+        sweep.runs(tmp_path, max_runs=2)
+    assert str(error.value) == (
+        "the grid makes 3 runs, more than --max-runs 2; shrink it, or raise --max-runs"
+    )
+    clock = iter(range(0, 100, 3))  # every config check "takes" 3 s
+    monkeypatch.setattr(sweep_module, "time", SimpleNamespace(monotonic=lambda: next(clock)))
+    sweep.runs(tmp_path)
+    assert capsys.readouterr().err.splitlines() == [
+        "checked 1 of 3 runs", "checked 2 of 3 runs", "checked 3 of 3 runs"
+    ]  # fmt: skip
+    clock = iter([0, 1, 1.5, 2])  # never more than 2 s: none
+    sweep.runs(tmp_path)
+    assert capsys.readouterr().err == ""
+    clock = iter([0, 1, 2.5, 3, 5])  # 2.5 s after the start, then 2 s after that line: one
+    sweep.runs(tmp_path)
+    assert capsys.readouterr().err == "checked 2 of 3 runs\n"
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[1, 2]\n", "must hold a mapping with the keys out, jobs, threads, grid, fixed"),
+        ("grdi: {}\nfixd: {}\n", "unknown key(s) fixd, grdi; the keys are out, jobs, threads, "
+         "grid, fixed"),
+    ],
+)  # fmt: skip
+def test_a_malformed_sweep_file_is_named_with_the_keys_it_may_hold(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as error:
+        load_sweep(path)
+    assert str(error.value) == f"{path}{':' if 'unknown' in message else ''} {message}"
