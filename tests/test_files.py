@@ -105,3 +105,31 @@ def test_a_full_disk_leaves_the_old_file_and_no_temporary_and_names_the_file(tmp
         atomic_write_with(path, fills_the_disk)
     assert path.read_bytes() == b"the old checkpoint"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+
+
+def test_json_lines_trim_to_an_episode_and_a_first_episode_of_one_is_read(tmp_path):
+    from mad3pg.files import trim_json_lines
+
+    path = tmp_path / "evaluations.jsonl"
+    path.write_text('{"episode": 1}\n{"episode": 2, "r": [1]}\n{"episode": 3}\n')
+    assert [r["episode"] for r in read_json_lines(path)] == [1, 2, 3]
+    trim_json_lines(path, 2)
+    assert path.read_text() == '{"episode": 1}\n{"episode": 2, "r": [1]}\n'
+
+
+def test_checksum_refusals_name_the_file_and_the_sidecar(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"state")
+    with pytest.raises(RunFileError) as error:
+        verify_checksum(path)
+    assert str(error.value) == (
+        f"{path} has no checksum (checkpoint.pt.sha256); refusing to load it"
+    )  # fmt: skip
+    write_checksummed(path, lambda file: file.write(b"state"))
+    path.write_bytes(b"other")
+    with pytest.raises(RunFileError) as error:
+        verify_checksum(path)
+    assert str(error.value) == (
+        f"{path} does not match its checksum in checkpoint.pt.sha256: the file is corrupt or "
+        "was changed; refusing to resume from it"
+    )

@@ -387,3 +387,22 @@ def test_evaluation_task_keeps_the_trained_task_and_names_an_unknown_option():
     assert str(error.value) == (
         f"not a communication option: 'range'; choose from {', '.join(COMM_OPTIONS)}"
     )
+
+
+def test_combined_faults_each_keep_a_link_down():
+    """Range, failures and graph switches combine by 'and': a link is up only where every
+    fault lets it be (mutation testing: replacing any '&=' by '=' went unnoticed)."""
+    a1, a2 = (mad3pg.resolve_topology(name) for name in ("paper-n5-a1", "paper-n5-a2"))
+    env = TrackingEnv("paper-n5-a1", num_envs=4, switch_graphs="paper-n5-a1,paper-n5-a2",
+                      switch_every=1, comm_range=1e9)  # fmt: skip
+    env.reset(seed=0)
+    up = env.step(torch.zeros(4, 5, 2))[4]["link_up"]  # step 1: graph A2, every link in range
+    index = env.links.slots.index
+    for i in range(5):
+        for s, j in enumerate(index[i].tolist()):
+            present = bool(a2.B[i] > 0) if j == 5 else bool(a2.A[i][j] > 0) if j < 5 else False
+            assert up[:, i, s].tolist() == [present] * 4, (i, j)
+    assert any(a1.A[i][j] > 0 and not a2.A[i][j] > 0 for i in range(5) for j in range(5))
+    env = TrackingEnv("paper-n5-a1", num_envs=4, comm_range=1e-9, link_failure=0.1)
+    env.reset(seed=0)
+    assert not env.step(torch.zeros(4, 5, 2))[4]["link_up"].any()  # out of range, failed or not

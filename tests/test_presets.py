@@ -134,3 +134,15 @@ def test_a_tuned_method_with_no_task_in_common_gets_no_probability(tmp_path):
     text = write_report(tmp_path).read_text()  # no "share no task" error from a partial grid
     panel = text.split(f"### {TUNED_PANEL}")[1].split("##")[0]
     assert "| DDPG (tuned) | 1 | -0.0060 | [-0.0060, -0.0060] | – |" in panel
+
+
+def test_the_preset_is_described_by_its_family_and_values():
+    from mad3pg.algorithms.presets import describe, preset_options
+
+    assert describe("tuned") == (
+        "mad3pg/maddpg/ddpg: lr_actor 0.001, lr_critic 0.001, critic_layer_norm True, "
+        "learning_starts 6400, random_start True, critic_warmup 750"
+    )
+    with pytest.raises(ValueError) as error:
+        preset_options("fast", "mad3pg")
+    assert str(error.value) == "unknown preset 'fast'; choose one of tuned"

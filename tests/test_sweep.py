@@ -160,3 +160,29 @@ def test_a_malformed_sweep_file_is_named_with_the_keys_it_may_hold(tmp_path, tex
     with pytest.raises(ValueError) as error:
         load_sweep(path)
     assert str(error.value) == f"{path}{':' if 'unknown' in message else ''} {message}"
+
+
+def test_the_file_gives_out_jobs_threads_and_fixed_and_the_flags_override_them(
+    tmp_path, capsys
+):  # fmt: skip
+    path = tmp_path / "grid.yaml"
+    path.write_text("out: elsewhere\njobs: 3\nthreads: 2\ngrid: {seed: [0]}\nfixed: {episodes: 8}")
+    sweep = load_sweep(path)
+    assert (sweep.out, sweep.jobs, sweep.threads, sweep.fixed) == (
+        "elsewhere", 3, 2, {"episodes": 8}
+    )  # fmt: skip
+    path.write_text("grid: {seed: [0, 1]}\n")
+    sweep = load_sweep(path)
+    assert (sweep.out, sweep.jobs, sweep.threads, sweep.fixed) == (None, 1, 1, {})
+    assert main(["sweep", str(path), "--dry-run"]) == 0  # no out anywhere: sweeps/<file stem>
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "2 runs into sweeps/grid/runs:" and lines[1].startswith("  paper-n3__")
+    for flag in ("--jobs", "--threads", "--max-runs"):
+        assert main(["sweep", str(path), flag, "0", "--dry-run"]) == 2
+        assert f"{flag} must be a positive integer, got 0" in capsys.readouterr().err
+    path.write_text("grid: [seed]\n")
+    with pytest.raises(ValueError, match="grid and fixed must be mappings of option: value"):
+        load_sweep(path)
+    path.write_text("grid: {seed: [0]}\nfixed: [episodes]\n")
+    with pytest.raises(ValueError, match="grid and fixed must be mappings of option: value"):
+        load_sweep(path)
