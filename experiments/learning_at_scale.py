@@ -269,7 +269,10 @@ def report() -> str:
         "random policy and the MPC), mean ± 95% t-interval over seeds, IQM over the seeds' "
         "episodes pooled; ÷ consensus: the mean over the consensus law's (below 1 is better); "
         "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
-        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50. "
+        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50; "
+        "the residual rows add `--residual-law` (the actor a correction to the consensus law, "
+        "started at the law), with TD3's twin critics and slow actor for MAD3PG and σ = 0.2 "
+        "for PPO (the script's `METHODS`). "
         "The per-agent rows are the committed runs of `results/scaling.md` and the "
         "reproduction (faithful defaults, and `--preset tuned` where it ran).",
         "",
