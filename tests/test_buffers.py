@@ -134,3 +134,36 @@ def test_the_memory_estimate_counts_the_replay_the_trainer_allocates(tmp_path, o
     env = config.task.make_env(config.num_envs)
     schedule = make_schedule(config, env, build_learner(config), torch.Generator())
     assert memory_estimate(config)["replay"] == 1000 * schedule.buffer.bytes_per_transition
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"link_shape": (3, 2), "discounts": True},
+     {"action_shape": (), "action_dtype": torch.long, "link_shape": (3, 1)}],
+)  # fmt: skip
+def test_the_bytes_per_transition_are_the_bytes_the_storage_holds(options):
+    """The memory budget's figure against the tensors themselves (mutation testing changed
+    its link and γ^m terms, and the flags' dtypes, unnoticed)."""
+    buffer = ReplayBuffer(10, 3, (4, 2), **options)
+    held = sum(t.element_size() * t[0].numel() for t in buffer.storage if t is not None)
+    assert buffer.bytes_per_transition == held
+    assert buffer.storage.terminated.dtype == buffer.storage.truncated.dtype == torch.bool
+    if "link_shape" in options:
+        assert buffer.storage.links.dtype == buffer.storage.next_links.dtype == torch.bool
+    assert (buffer.storage.discount is not None) == options.get("discounts", False)
+    assert ReplayBuffer.transition_bytes(3, (4, 2), (2,), torch.float32) == 4 * (16 + 6 + 3) + 2
+
+
+def test_a_replay_larger_than_memory_names_its_sizes(monkeypatch):
+    import mad3pg.buffers as buffers
+
+    monkeypatch.setattr(buffers, "available_memory", lambda: 2**28)
+    with pytest.raises(MemoryError) as error:
+        ReplayBuffer(2**24, 3, (12,))
+    per = ReplayBuffer.transition_bytes(3, (12,), (2,), torch.float32)
+    assert str(error.value) == (
+        f"a replay buffer of 16,777,216 transitions × {per:,} bytes needs "
+        f"{per / 2**6:.1f} GiB, more than the 0.2 GiB available: lower buffer_size"
+    )
+    monkeypatch.setattr(buffers, "available_memory", lambda: 2**24)
+    ReplayBuffer(2**24 // per, 3, (12,))  # all the budget: it fits
