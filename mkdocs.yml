@@ -43,6 +43,10 @@ nav:
       - "Benchmarks: training throughput": ../benchmarks/results/train_throughput.md
       - "Benchmarks: scaling": ../benchmarks/results/scaling.md
       - "Benchmarks: a shared machine": ../benchmarks/results/contention.md
+      - "Benchmarks: the env's memory": ../benchmarks/results/env_memory.md
+      - "Benchmarks: shared learners": ../benchmarks/results/scaling_shared.md
+      - Mutation testing: ../benchmarks/results/mutation.md
+      - Shared learners at scale: ../results/learning_at_scale.md
 plugins:
   - search
   - mkdocstrings:

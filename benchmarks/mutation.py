@@ -83,10 +83,9 @@ def main() -> None:
     wall = "" if args.wall_seconds is None else f" It took {args.wall_seconds / 60:.0f} minutes."
     parts = [
         "# Mutation testing\n",
-        "`make mutation`: mutmut 3 over the modules of `[tool.mutmut]` in `pyproject.toml` "
-        "(the env and its links, the replay buffers, the DDPG family and its critic views, "
-        "evaluation, run files, presets, sweeps and the adapters), each mutant tested by the "
-        "tests that reach its function. A survivor is a change no test notices; 'no tests': no "
+        "`make mutation`: mutmut 3 over the modules of `[tool.mutmut]` in `pyproject.toml`, "
+        "each mutant tested by the fast tests of `pytest_add_cli_args_test_selection` that "
+        "reach its function. A survivor is a change no test notices; 'no tests': no "
         f"test reaches the function.{wall}\n",
         text,
         "\nSurvivors' share counts 'no tests' with the survivors.",
