@@ -3,17 +3,15 @@
     python benchmarks/mutation.py [--mutants mutants] [--out benchmarks/results/mutation.md]
                                   [--wall-seconds S] [--notes FILE]
 
-mutmut (``[tool.mutmut]`` in pyproject.toml) writes one ``*.py.meta`` file per mutated module
-under ``mutants/``, each mapping a mutant's name to the exit code of its tests (mutmut's own
-codes: 1 killed, 0 survived, 33 no test reaches it, 36 timeout, None not yet checked). This
-tabulates them per module and lists every survivor with its diff (``mutmut show``); ``--notes``
-is a Markdown file of what was concluded about the survivors, appended as it is.
+mutmut (``[tool.mutmut]`` in pyproject.toml) keeps each mutant's status under ``mutants/``.
+This reads them as ``mutmut results --all true`` prints them, tabulates them per module and
+lists every survivor with its diff (``mutmut show``); ``--notes`` is a Markdown file of what
+was concluded about the survivors, appended as it is.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 from collections import Counter
@@ -21,20 +19,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
 OUT = ROOT / "benchmarks" / "results" / "mutation.md"
-STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped",
-          36: "timeout", 24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout",
-          -9: "killed", -11: "killed", None: "not checked"}  # fmt: skip
 COLUMNS = ("killed", "timeout", "survived", "no tests", "not checked")
 
 
 def statuses(mutants: Path) -> dict[str, dict[str, str]]:
-    """module (relative to src/) -> {mutant name: status}."""
-    found = {}
-    for meta in sorted((mutants / "src").rglob("*.py.meta")):
-        codes = json.loads(meta.read_text())["exit_code_by_key"]
-        module = str(meta.relative_to(mutants / "src")).removesuffix(".meta")
-        found[module] = {name: STATUS.get(code, "suspicious") for name, code in codes.items()}
-    return found
+    """module (relative to src/) -> {mutant name: status}, as ``mutmut results`` names them."""
+    command = [sys.executable, "-m", "mutmut", "results", "--all", "true"]
+    done = subprocess.run(command, cwd=mutants.parent, capture_output=True, text=True, check=True)
+    found: dict[str, dict[str, str]] = {}
+    for line in done.stdout.splitlines():
+        name, _, status = line.strip().rpartition(": ")
+        module = name.rsplit(".", 1)[0].replace(".", "/") + ".py"
+        found.setdefault(module, {})[name] = status
+    return dict(sorted(found.items()))
 
 
 def table(found: dict[str, dict[str, str]]) -> tuple[str, Counter]:
