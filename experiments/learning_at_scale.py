@@ -51,6 +51,7 @@ KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --cri
 HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
+TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
 CURVE_ROWS = 250
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 
@@ -146,24 +147,25 @@ def study() -> list[Run]:
 
 
 def priority(run: Run) -> tuple:
-    """Every graph's yardsticks and seed 0 first, small graphs first, the K sweep after the
+    """Every graph's yardsticks first, then seed 0, small graphs first, the K sweep after the
     main cells of each seed, so an interrupted study has answered as much as it could."""
-    return (run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
+    learner = run.method in LEARNERS
+    return (learner, run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
 
 
-def transfer(source: str, seed: int, target: str) -> dict | None:
-    """A shared MAD3PG policy trained on ``source`` evaluated zero-shot on ``target`` (its
-    record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
+def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
+    """A shared policy (``method``) trained on ``source`` evaluated zero-shot on ``target``
+    (its record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
     ``RESULTS/transfer``. None while the source run has no record."""
-    record = RECORDS / f"{source}__shared-mad3pg__s{seed}"  # config.json and actor.pt
-    out = RECORDS.parent / "transfer" / f"{source}__s{seed}__on__{target}.json"
+    record = RECORDS / f"{source}__{method}__s{seed}"  # config.json and actor.pt
+    out = RESULTS / "transfer" / f"{source}__{method}__s{seed}__on__{target}.json"
     if not out.exists() and (record / "actor.pt").exists():
         count = "200" if AGENTS[target] >= LARGE else "1000"
         command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(record),
                    "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode:
-            raise RuntimeError(f"transfer {source} -> {target} failed:\n{done.stderr[-2000:]}")
+            raise RuntimeError(f"transfer {record.name} -> {target} failed:\n{done.stderr[-2000:]}")
     return json.loads(out.read_text()) if out.exists() else None
 
 
@@ -308,30 +310,34 @@ def report() -> str:
 
 
 def transfer_section() -> list[str]:
-    """Zero-shot: the shared MAD3PG policies of the transfer sources on every graph, beside
-    the shared MAD3PG trained there (mean over the seeds that have both)."""
+    """Zero-shot: the shared policies of the transfer sources on every graph, beside the same
+    method trained on each graph itself (mean over its seeds)."""
     rows = []
-    for source in TRANSFER_SOURCES:
-        for seed in METHODS["shared-mad3pg"].seeds:
-            cells = [transfer(source, seed, target) for target in GRAPHS]
-            if any(cells):
-                rows.append((source, seed, cells))
+    for method in TRANSFER_METHODS:
+        for source in TRANSFER_SOURCES:
+            for seed in METHODS[method].seeds:
+                cells = [transfer(method, source, seed, target) for target in GRAPHS]
+                if any(cells):
+                    rows.append((method, source, seed, cells))
     if not rows:
         return []
-    native = [mean_reward(g, "shared-mad3pg") for g in GRAPHS]
     lines = [
-        "## Transfer: shared MAD3PG trained on one graph, evaluated on every graph",
+        "## Transfer: shared policies trained on one graph, evaluated on every graph",
         "",
-        "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`); the last row: the "
-        "shared MAD3PG trained on that graph itself (mean over its seeds).",
+        "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`); the rows "
+        "'(each graph itself)': the method trained on that graph (mean over its seeds).",
         "",
-        "| trained on | seed | " + " | ".join(GRAPHS) + " |",
-        "| --- | --- | " + " | ".join("---" for _ in GRAPHS) + " |",
+        "| method | trained on | seed | " + " | ".join(GRAPHS) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in GRAPHS) + " |",
     ]
-    for source, seed, cells in rows:
-        values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
-        lines.append(f"| {source} | {seed} | " + " | ".join(values) + " |")
-    lines.append("| (each graph itself) | – | " + " | ".join(_reward(v) for v in native) + " |")
+    for method in TRANSFER_METHODS:
+        label = LABELS[method]
+        for row_method, source, seed, cells in rows:
+            if row_method == method:
+                values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
+                lines.append(f"| {label} | {source} | {seed} | " + " | ".join(values) + " |")
+        native = [_reward(mean_reward(g, method)) for g in GRAPHS]
+        lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
     return [*lines, ""]
 
 
@@ -394,15 +400,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "learning_at_scale")
-    parser.add_argument("--only", nargs="+", help="run names (GRAPH__METHOD__sSEED) to run")
+    parser.add_argument(
+        "--only", nargs="+", help="run names (GRAPH__METHOD__sSEED) to run, in this order"
+    )
     parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
     args = parser.parse_args()
     todo = [] if args.report_only else [r for r in study() if not finished(r.name)]
     if args.only:
-        todo = [r for r in todo if r.name in args.only]
-    todo.sort(
-        key=lambda run: (not (args.runs / run.name / "checkpoint.pt").exists(), priority(run))
-    )
+        unknown = sorted(set(args.only) - {run.name for run in study()})
+        if unknown:
+            parser.error(f"--only: not runs of the study: {', '.join(unknown)}")
+        todo = sorted(
+            (r for r in todo if r.name in args.only), key=lambda r: args.only.index(r.name)
+        )
+    else:
+        todo.sort(key=priority)
+    # runs already begun first (the sort is stable: the order above within each part)
+    todo.sort(key=lambda run: not (args.runs / run.name / "checkpoint.pt").exists())
     args.runs.mkdir(parents=True, exist_ok=True)
     failed = []
     with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
