@@ -8,8 +8,9 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
 ``jobs`` at a time, runs already begun first, then in the order of ``priority``):
 
 - the yardsticks on every graph: a random policy (evaluated, nothing trained), the consensus
-  law and the MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200
-  evaluation starts, since a plan there costs seconds per step);
+  law (its default gains), the law with gains tuned for the graph (``tuned_gains``) and the
+  MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200 evaluation
+  starts, since a plan there costs seconds per step);
 - shared MAD3PG (``--share-params --preset tuned``) and shared PPO (``--share-params``, its
   defaults), seeds 0-2, with ``episodes(graph)``: 25,000 (the paper's) up to N = 20, and
   10,000 from N = 50, where a transition holds 50-100 agents' experience (an update of shared
@@ -60,6 +61,29 @@ def episodes(graph: str) -> int:
     return 25_000 if AGENTS[graph] < LARGE else 10_000
 
 
+# the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and lower K_d,
+# which the graphs with several neighbours per agent prefer
+TUNING_GAINS_P = (1.0, 2.0, 4.0, 8.0)
+TUNING_GAINS_D = (0.25, 0.5, 1.0, 2.0)
+TUNING_STARTS = 200  # training starts (seed 0), not the evaluation ones
+
+
+def tuned_gains(graph: str) -> dict:
+    """The best (K_p, K_d) of the consensus law on ``graph`` over the tuning grid, on
+    ``TUNING_STARTS`` training starts, with the grid's results."""
+    import torch
+
+    from mad3pg.algorithms.consensus import grid_search
+    from mad3pg.env.tracking import TrackingConfig
+    from mad3pg.topology import resolve_topology
+
+    torch.set_num_threads(1)
+    results = grid_search(resolve_topology(graph), TrackingConfig(), TUNING_GAINS_P,
+                          TUNING_GAINS_D, TUNING_STARTS, seed=0)  # fmt: skip
+    grid = [{k: r[k] for k in ("gain_p", "gain_d", "tracking_reward")} for r in results]
+    return {"gain_p": grid[0]["gain_p"], "gain_d": grid[0]["gain_d"], "grid": grid}
+
+
 @dataclass(frozen=True)
 class Method:
     name: str
@@ -68,11 +92,13 @@ class Method:
     cost: float = 1.0  # relative, for the order of the runs
 
 
+METHODS_CONSENSUS = ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0")
 METHODS = {
     "random": Method("random", (), cost=0.01),
-    "consensus": Method(
-        "consensus", ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0"), cost=0.02
-    ),  # fmt: skip
+    "consensus": Method("consensus", METHODS_CONSENSUS, cost=0.02),
+    # the same law with its two gains chosen for this graph (``tuned_gains``): how much of
+    # the margin to the MPC a retuning alone takes
+    "consensus-tuned": Method("consensus-tuned", METHODS_CONSENSUS, cost=0.05),
     "mpc": Method("mpc", ("--algo", "mpc", "--eval-every", "0"), cost=0.3),
     "shared-mad3pg": Method(
         "shared-mad3pg",
@@ -169,13 +195,15 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
     return json.loads(out.read_text()) if out.exists() else None
 
 
-def train_command(run: Run, folder: Path) -> list[str]:
+def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
     mad3pg = Path(sys.executable).parent / "mad3pg"
     method = METHODS[run.method]
     command = [str(mad3pg), "train", *method.options, "--topology", run.graph, "--seed",
                str(run.seed), "--reward", "private", "--threads", "1", "--no-progress"]  # fmt: skip
     if run.method in LEARNERS:
         command += ["--episodes", str(episodes(run.graph))]
+    if gains:
+        command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
         command += ["--episodes", "50", "--num-envs", "50", "--final-eval-episodes", "200"]
     return [*command, "--out", str(folder)]
@@ -188,14 +216,19 @@ def execute(run: Run, runs: Path) -> None:
         write_random_record(run)
     else:
         if not (folder / "eval.json").exists():
+            gains = None
             if (folder / "checkpoint.pt").exists():
                 command = [str(Path(sys.executable).parent / "mad3pg"), "train", "--resume",
                            "--threads", "1", "--no-progress", "--out", str(folder)]  # fmt: skip
             else:
-                command = train_command(run, folder) + (["--overwrite"] if folder.exists() else [])
+                gains = tuned_gains(run.graph) if run.method == "consensus-tuned" else None
+                command = train_command(run, folder, gains)
+                command += ["--overwrite"] if folder.exists() else []
             done = subprocess.run(command, capture_output=True, text=True)
             if done.returncode:
                 raise RuntimeError(f"{run.name} failed:\n{done.stderr[-2000:]}")
+            if gains:  # the search behind the tuned law's gains, for the record
+                (folder / "gains.json").write_text(json.dumps(gains) + "\n")
         write_record(folder, RECORDS / run.name)
     print(f"{run.name}: done", flush=True)
 
@@ -221,8 +254,9 @@ def write_record(folder: Path, record: Path) -> None:
     from mad3pg.training.records import binned_curve
 
     record.mkdir(parents=True, exist_ok=True)
-    for name in ("config.json", "evaluations.csv"):
-        shutil.copyfile(folder / name, record / name)
+    for name in ("config.json", "evaluations.csv", "gains.json"):
+        if (folder / name).exists():  # gains.json: the tuned law's search only
+            shutil.copyfile(folder / name, record / name)
     policies = sorted((folder / "policies").glob("episode_*.pt"))
     if policies:
         shutil.copyfile(policies[-1], record / "actor.pt")
@@ -245,9 +279,11 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "mpc", "shared-mad3pg", "shared-ppo", "residual-mad3pg",
-        "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
-LABELS = {"random": "random policy", "consensus": "consensus law", "mpc": "MPC (full information)",
+ROWS = ("random", "consensus", "consensus-tuned", "mpc", "shared-mad3pg", "shared-ppo",
+        "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+LABELS = {"random": "random policy", "consensus": "consensus law",
+          "consensus-tuned": "consensus law, gains tuned for the graph",
+          "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
@@ -384,7 +420,7 @@ def figure(path: Path) -> None:
         points = [(positions[g], mean_reward(g, method)) for g in GRAPHS]
         points = [(x, y) for x, y in points if not math.isnan(y)]
         if points and method != "random":
-            style = "--" if method in ("consensus", "mpc") else "o-"
+            style = "--" if method in ("consensus", "consensus-tuned", "mpc") else "o-"
             ax.plot(*zip(*points), style, label=LABELS[method])
     ax.set_xticks(range(len(GRAPHS)), [f"{g}\nN={AGENTS[g]}" for g in GRAPHS], fontsize=7)
     ax.set_yscale("symlog", linthresh=0.01)
