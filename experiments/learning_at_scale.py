@@ -53,6 +53,7 @@ HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
 TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
+HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 CURVE_ROWS = 250
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 
@@ -392,9 +393,18 @@ def kappa_section() -> list[str]:
         "| graph | " + " | ".join(f"K = {k}" for k in names.values()) + " |",
         "| --- | " + " | ".join("---" for _ in names) + " |",
     ]
+    costs = json.loads(HOPS_BENCHMARK.read_text()) if HOPS_BENCHMARK.exists() else []
     for graph in KAPPA_GRAPHS:
         cells = [mean_ci(e["tracking_reward"] for e in results_of(graph, m)) for m in names]
         lines.append(f"| {graph} | " + " | ".join(c.format() for c in cells) + " |")
+        for cost in (c for c in costs if c["graph"] == graph):
+            ms = {row["hops"]: f"{row['update_ms']:.1f} (\\|V\\| = {row['critic_slots']})"
+                  for row in cost["rows"]}  # fmt: skip
+            lines.append(
+                f"| {graph}, ms/update | " + " | ".join(ms[k] for k in names.values()) + " |"
+            )
+    if costs:
+        lines += ["", "ms/update: `benchmarks/results/critic_hops.md` (2 threads, idle machine)."]
     return [*lines, ""]
 
 

@@ -54,3 +54,18 @@ def test_scaling_quick_run_writes_its_table_and_figure(tmp_path):
     table = out.read_text()
     assert "| chain-3 | 3 | 8 |" in table and "| complete-3 | 3 | 16 |" in table
     assert "bytes per transition" in table and (tmp_path / "scaling.png").exists()
+
+
+def test_critic_hops_benchmark_times_the_views_of_each_k():
+    """|V| of each K on the directed chain is K + 1 agents (self and K ancestors), all 20."""
+    spec = importlib.util.spec_from_file_location(
+        "critic_hops", ROOT / "benchmarks" / "critic_hops.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.measure("chain-20", budget=0.01)
+    assert [(r["hops"], r["critic_slots"]) for r in result["rows"]] == [
+        ("0", 1), ("1", 2), ("2", 3), ("4", 5), ("all", 20)
+    ]  # fmt: skip
+    assert all(r["update_ms"] > 0 for r in result["rows"])
+    assert "| chain-20 | 20 | all | 20 |" in module.report([result])
