@@ -62,10 +62,10 @@ def episodes(graph: str) -> int:
     return 25_000 if AGENTS[graph] < LARGE else 10_000
 
 
-# the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and lower K_d,
-# which the graphs with several neighbours per agent prefer
-TUNING_GAINS_P = (1.0, 2.0, 4.0, 8.0)
-TUNING_GAINS_D = (0.25, 0.5, 1.0, 2.0)
+# the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and down to the low
+# gains the grids prefer (several neighbours per agent: the sums are larger)
+TUNING_GAINS_P = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+TUNING_GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
 TUNING_STARTS = 200  # training starts (seed 0), not the evaluation ones
 
 
