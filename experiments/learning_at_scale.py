@@ -185,7 +185,7 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
     (its record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
     ``RESULTS/transfer``. None while the source run has no record."""
     record = RECORDS / f"{source}__{method}__s{seed}"  # config.json and actor.pt
-    out = RESULTS / "transfer" / f"{source}__{method}__s{seed}__on__{target}.json"
+    out = RECORDS.parent / "transfer" / f"{source}__{method}__s{seed}__on__{target}.json"
     if not out.exists() and (record / "actor.pt").exists():
         count = "200" if AGENTS[target] >= LARGE else "1000"
         command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(record),
@@ -336,7 +336,7 @@ def report() -> str:
                 f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
-    lines += transfer_section() + kappa_section()
+    lines += transfer_section() + kappa_section() + budget_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
     lines += [
@@ -406,6 +406,44 @@ def kappa_section() -> list[str]:
     if costs:
         lines += ["", "ms/update: `benchmarks/results/critic_hops.md` (2 threads, idle machine)."]
     return [*lines, ""]
+
+
+def levelling_off(rewards: list[tuple[int, float]], within: float = 0.05) -> tuple[int, int]:
+    """(episode of the best periodic evaluation, first episode within ``within`` of it) from
+    (episode, tracking reward) pairs; rewards are negative, so within 5% is ≥ 1.05 × best."""
+    best_episode, best = max(rewards, key=lambda pair: pair[1])
+    first = next(episode for episode, reward in rewards if reward >= best * (1 + within))
+    return best_episode, first
+
+
+def budget_section() -> list[str]:
+    """Each learner run's periodic evaluations: where its curve levels off, against its
+    budget (the evidence for ``episodes``)."""
+    import csv
+
+    lines = [
+        "## Budgets: where the curves level off",
+        "",
+        "Periodic evaluations (every 1000 episodes, 100 starts): the best one, and the first "
+        "within 5% of it. A first episode well inside the budget says the budget was enough "
+        "for that curve; one near its end, that more episodes might still help.",
+        "",
+        "| run | budget | best periodic (episode) | first within 5% of it | final |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for run in sorted(study(), key=lambda r: (AGENTS[r.graph], r.graph, r.method, r.seed)):
+        path = RECORDS / run.name / "evaluations.csv"
+        if run.method not in LEARNERS or not path.exists() or not finished(run.name):
+            continue
+        with path.open() as file:
+            rows = [(int(r["episode"]), float(r["tracking_reward"])) for r in csv.DictReader(file)]
+        best_episode, first = levelling_off(rows)
+        best = max(reward for _, reward in rows)
+        lines.append(
+            f"| {run.name} | {episodes(run.graph):,} | {best:.4f} ({best_episode:,}) | "
+            f"{first:,} | {finished(run.name)['tracking_reward']:.4f} |"
+        )
+    return [*lines, ""] if len(lines) > 6 else []
 
 
 def mean_reward(graph: str, method: str) -> float:

@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -69,3 +70,30 @@ def test_the_k_sweep_runs_on_its_two_graphs_and_is_tabulated_by_k(study):
         record.mkdir(parents=True)
         (record / "eval.json").write_text(json.dumps({"tracking_reward": reward}))
     assert "| chain-20 | -0.0100 (n=1) | -0.0080 (n=1) | – | – | – |" in study.report()
+
+
+def test_the_tuned_law_takes_the_best_gains_of_its_search(study, monkeypatch, tmp_path):
+    """K_p = 0.25 is far too soft on paper-n3 (results/consensus_gains.md), so the search
+    keeps K_p = 4; the command passes its gains on, and the record keeps the search."""
+    monkeypatch.setattr(study, "TUNING_GAINS_P", (0.25, 4.0))
+    monkeypatch.setattr(study, "TUNING_GAINS_D", (1.0,))
+    monkeypatch.setattr(study, "TUNING_STARTS", 20)
+    gains = study.tuned_gains("paper-n3")
+    assert (gains["gain_p"], gains["gain_d"]) == (4.0, 1.0) and len(gains["grid"]) == 2
+    assert gains["grid"][0]["tracking_reward"] > gains["grid"][1]["tracking_reward"]
+    command = study.train_command(study.Run("paper-n3", "consensus-tuned", 0), tmp_path, gains)
+    assert command[command.index("--gain-p") + 1] == "4.0" and "--algo" in command
+
+
+def test_levelling_off_finds_the_best_evaluation_and_the_first_close_to_it(study):
+    curve = [(1000, -0.010), (2000, -0.0062), (3000, -0.0070), (4000, -0.0060), (5000, -0.0061)]
+    assert study.levelling_off(curve) == (4000, 2000)  # -0.0062 ≥ 1.05 × -0.0060 = -0.0063
+    assert study.levelling_off(curve, within=0.01) == (4000, 4000)
+
+
+def test_only_refuses_names_outside_the_study():
+    command = [sys.executable, str(ROOT / "experiments" / "learning_at_scale.py")]
+    done = subprocess.run(
+        [*command, "--only", "paper-n3__nope__s0"], capture_output=True, text=True
+    )
+    assert done.returncode == 2 and "not runs of the study: paper-n3__nope__s0" in done.stderr
