@@ -1,0 +1,160 @@
+"""How far a better *linear* local law gets past the consensus law: a cross-entropy search.
+
+    python experiments/linear_laws.py [--graphs paper-n3 ...] [--iterations 15] [--out FILE.md]
+
+The consensus law (``consensus.py``) is u_i = K_p Σ α_ij Δp_ij + K_d Σ α_ij Δv_ij (the target
+slot among the sums). This searches the wider family of laws linear in what o_i holds,
+
+    u_i = clip(g_1 S_p + g_2 S_v + g_3 T_p + g_4 T_v + g_5 v_i + (g_6 S_p + g_7 S_v) / d_i, −1, 1),
+
+S_p, S_v the α-weighted sums of the neighbour slots' relative positions and velocities, T_p,
+T_v the target slot's (β-weighted), v_i the agent's own velocity and d_i its number of
+neighbour slots: the target apart from the neighbours, damping or feed-forward on v_i, and a
+degree-normalised term, so one gain vector serves every degree. The law is g = (4, 1, 4, 1, 0,
+0, 0). Every candidate is a distributed policy with the same information as a learned actor.
+
+The search: the cross-entropy method from the law, ``population`` candidates per iteration on
+the same ``starts`` training starts (seed 0), the best ``elites`` refit a diagonal Gaussian;
+the best candidate seen and the last mean are then evaluated on the runs' 1000 evaluation
+starts (seed 1,000,000). The question it answers: is the gap between the law and the MPC
+there for a local law to take, or does it need information a local policy lacks?
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from mad3pg.algorithms.set_encoders import SlotLayout
+from mad3pg.env.tracking import TrackingConfig
+from mad3pg.evaluation import evaluate_policy
+from mad3pg.topology import resolve_topology
+
+ROOT = Path(__file__).parents[1]
+GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5")
+GAINS = ("S_p", "S_v", "T_p", "T_v", "v_i", "S_p/d", "S_v/d")
+LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
+FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
+EVAL_SEED, EVAL_STARTS = 1_000_000, 1000
+
+
+def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The law above for ``gains`` [7] on ``layout``'s slots: obs [E, N, D] -> actions."""
+    neighbour = layout.neighbour.float()[..., None]  # [N, K, 1]
+    target = layout.target.float()[..., None]
+    degree = neighbour.sum(dim=-2).clamp_min(1.0)  # [N, 1]
+    g = gains.tolist()
+
+    def act(obs: torch.Tensor) -> torch.Tensor:
+        slots = obs[..., 4:].unflatten(-1, (-1, layout.width))[..., : layout.weight.shape[1], :4]
+        summed, aimed = (slots * neighbour).sum(dim=-2), (slots * target).sum(dim=-2)
+        u = g[0] * summed[..., :2] + g[1] * summed[..., 2:] + g[2] * aimed[..., :2]
+        u = u + g[3] * aimed[..., 2:] + g[4] * obs[..., 2:4]
+        u = u + (g[5] * summed[..., :2] + g[6] * summed[..., 2:]) / degree
+        return u.clamp(-1.0, 1.0)
+
+    return act
+
+
+def cross_entropy_search(
+    score: Callable[[torch.Tensor], float],
+    start: torch.Tensor,
+    std: torch.Tensor,
+    iterations: int,
+    population: int,
+    elites: int,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, float, torch.Tensor, list]:
+    """Maximise ``score`` from ``start``: -> (best candidate, its score, last mean, history of
+    (iteration, best score so far))."""
+    mean, best, best_score, history = start.clone(), start.clone(), score(start), []
+    for iteration in range(iterations):
+        candidates = mean + std * torch.randn(population, len(start), generator=generator)
+        scores = torch.tensor([score(c) for c in candidates])
+        chosen = candidates[scores.argsort(descending=True)[:elites]]
+        mean, std = chosen.mean(dim=0), chosen.std(dim=0) + 0.02  # a floor keeps it searching
+        if scores.max() > best_score:
+            best_score, best = scores.max().item(), candidates[scores.argmax()].clone()
+        history.append((iteration, best_score))
+    return best, best_score, mean, history
+
+
+def search(graph: str, args: argparse.Namespace) -> dict:
+    topology, task = resolve_topology(graph), TrackingConfig()
+    layout = SlotLayout.build(topology)
+
+    def reward(gains: torch.Tensor, starts: int, seed: int) -> float:
+        result = evaluate_policy(linear_law(gains, layout), topology, task, starts, seed)
+        return result["tracking_reward"]
+
+    law = torch.tensor(LAW)
+    best, best_train, mean, history = cross_entropy_search(
+        lambda gains: reward(gains, args.starts, 0), law, torch.tensor(FIRST_STD),
+        args.iterations, args.population, args.elites, torch.Generator().manual_seed(args.seed),
+    )  # fmt: skip
+    evaluated = {name: reward(gains, EVAL_STARTS, EVAL_SEED)
+                 for name, gains in (("law", law), ("best", best), ("mean", mean))}  # fmt: skip
+    return {"graph": graph, "law_train": reward(law, args.starts, 0), "best_train": best_train,
+            "best_gains": best.tolist(), "mean_gains": mean.tolist(), "history": history,
+            **{f"{name}_eval": value for name, value in evaluated.items()}}  # fmt: skip
+
+
+def report(results: list[dict], args: argparse.Namespace) -> str:
+    lines = [
+        "# Linear local laws against the consensus law (cross-entropy search)",
+        "",
+        f"`python experiments/linear_laws.py --iterations {args.iterations} --population "
+        f"{args.population} --starts {args.starts} --seed {args.seed}` on "
+        f"{platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread. "
+        "The family and the search: the script's docstring. Tracking reward on the 1000 "
+        "evaluation starts (the search saw only training starts); ÷ law below 1 is better.",
+        "",
+        "| graph | consensus law | best linear law | ÷ law | last mean | ÷ law | best gains "
+        f"({', '.join(GAINS)}) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in results:
+        gains = ", ".join(f"{g:.2f}" for g in r["best_gains"])
+        lines.append(
+            f"| {r['graph']} | {r['law_eval']:.5f} | {r['best_eval']:.5f} | "
+            f"{r['best_eval'] / r['law_eval']:.3f} | {r['mean_eval']:.5f} | "
+            f"{r['mean_eval'] / r['law_eval']:.3f} | {gains} |"
+        )
+    return "\n".join([*lines, ""])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--graphs", nargs="+", default=list(GRAPHS))
+    parser.add_argument("--iterations", type=int, default=15)
+    parser.add_argument("--population", type=int, default=24)
+    parser.add_argument("--elites", type=int, default=6)
+    parser.add_argument("--starts", type=int, default=100, help="training starts per score")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "linear_laws.md")
+    args = parser.parse_args()
+    if not 0 < args.elites <= args.population:
+        parser.error(f"--elites must be in 1..--population, got {args.elites}")
+    try:  # every graph before the first search, so a typo fails at once
+        for graph in args.graphs:
+            resolve_topology(graph)
+    except ValueError as error:
+        parser.error(str(error))
+    torch.set_num_threads(1)
+    results = []
+    for graph in args.graphs:
+        results.append(search(graph, args))
+        print(f"{graph}: law {results[-1]['law_eval']:.5f}, best {results[-1]['best_eval']:.5f}",
+              flush=True)  # fmt: skip
+    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    args.out.write_text(report(results, args))
+    print(args.out.read_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""experiments/linear_laws.py: its law family against the consensus law, and its search."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mad3pg.algorithms.consensus import consensus_action
+from mad3pg.algorithms.set_encoders import SlotLayout
+from mad3pg.env.tracking import TrackingEnv
+
+ROOT = Path(__file__).parents[1]
+
+
+@pytest.fixture(scope="module")
+def laws():
+    spec = importlib.util.spec_from_file_location(
+        "linear_laws", ROOT / "experiments" / "linear_laws.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("graph", ["paper-n3", "grid-2x3"])
+def test_the_law_is_the_family_at_its_gains_and_the_other_terms_read_their_slots(laws, graph):
+    env = TrackingEnv(graph, num_envs=4)
+    obs = env.reset(seed=3)
+    for _ in range(5):  # away from the start, so velocities are not zero
+        obs = env.step(
+            torch.rand(4, env.num_agents, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
+        )[0]
+    layout = SlotLayout.build(env.topology)
+    law = laws.linear_law(torch.tensor(laws.LAW), layout)(obs)
+    torch.testing.assert_close(law, consensus_action(obs, 4.0, 1.0))
+    # own velocity alone, small enough not to clip: u_i = 0.1 v_i
+    damping = laws.linear_law(torch.tensor([0, 0, 0, 0, 0.1, 0, 0.0]), layout)(obs)
+    torch.testing.assert_close(damping, 0.1 * obs[..., 2:4])
+    # the degree-normalised position term: the neighbours' sum over their count, by hand
+    normalised = laws.linear_law(torch.tensor([0, 0, 0, 0, 0, 0.01, 0.0]), layout)(obs)
+    for i in range(env.num_agents):
+        slots = [k for k in range(layout.neighbour.shape[1]) if layout.neighbour[i, k]]
+        by_hand = sum(obs[:, i, 4 + 4 * k : 6 + 4 * k] for k in slots) * 0.01 / max(1, len(slots))
+        torch.testing.assert_close(normalised[:, i], torch.as_tensor(by_hand).expand(4, 2))
+
+
+def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start(laws):
+    peak = torch.tensor([1.0, -2.0, 0.5])
+
+    def score(x):
+        return -float((x - peak).square().sum())
+
+    start = torch.zeros(3)
+    best, best_score, mean, history = laws.cross_entropy_search(
+        score, start, torch.ones(3), 20, 32, 8, torch.Generator().manual_seed(0)
+    )
+    assert best_score == score(best) and best_score > -0.05
+    assert torch.allclose(mean, peak, atol=0.2)
+    assert [s for _, s in history] == sorted(s for _, s in history)  # the best so far only climbs
+    assert history[0][1] >= score(start)
