@@ -340,7 +340,10 @@ def report() -> str:
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
     lines += [
-        "Figure: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph.",
+        "Figures: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph; "
+        "[learning_at_scale_curves.png](learning_at_scale_curves.png), each learner's "
+        "periodic evaluations (the first 100 evaluation starts) against the law, the tuned "
+        "law and the MPC on the same starts.",
         "",
     ]
     return "\n".join(lines)
@@ -446,8 +449,12 @@ def budget_section() -> list[str]:
     return [*lines, ""] if len(lines) > 6 else []
 
 
-def mean_reward(graph: str, method: str) -> float:
-    return mean_ci(e["tracking_reward"] for e in results_of(graph, method)).mean
+def mean_reward(graph: str, method: str, first: int | None = None) -> float:
+    """The mean over seeds of the tracking reward, or of its ``first`` evaluation starts."""
+    if first is None:
+        return mean_ci(e["tracking_reward"] for e in results_of(graph, method)).mean
+    rewards = [e["episode_rewards"][:first] for e in results_of(graph, method)]
+    return mean_ci(sum(r) / len(r) for r in rewards).mean
 
 
 def _reward(value: float) -> str:
@@ -477,6 +484,53 @@ def figure(path: Path) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+PERIODIC_STARTS = 100  # a run's periodic evaluations: the first 100 of its 1000 final starts
+
+
+def curves_figure(path: Path) -> None:
+    """One panel per graph with a learner record: each run's periodic evaluations against
+    episodes, the yardsticks on the same starts as horizontal lines."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    graphs = [g for g in GRAPHS if any(results_of(g, m) for m in LEARNERS)]
+    if not graphs:
+        return
+    columns = min(3, len(graphs))
+    rows = math.ceil(len(graphs) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.0 * rows), squeeze=False)
+    colours = dict(zip(LEARNERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for ax, graph in zip(axes.flat, graphs):
+        for run in (r for r in study() if r.graph == graph and r.method in LEARNERS):
+            path_csv = RECORDS / run.name / "evaluations.csv"
+            if not finished(run.name) or not path_csv.exists():
+                continue
+            with path_csv.open() as file:
+                points = [(int(r["episode"]), float(r["tracking_reward"]))
+                          for r in csv.DictReader(file)]  # fmt: skip
+            label = run.method if run.seed == 0 else None
+            ax.plot(*zip(*points), color=colours[run.method], lw=1, label=label)
+        for method, style in (("consensus", "k--"), ("consensus-tuned", "k:"), ("mpc", "g--")):
+            level = mean_reward(graph, method, first=PERIODIC_STARTS)
+            if not math.isnan(level):
+                ax.axhline(level, color=style[0], ls=style[1:], lw=1, label=LABELS[method])
+        ax.set_title(f"{graph} (N = {AGENTS[graph]})", fontsize=9)
+        ax.set_xlabel("episode", fontsize=8)
+        ax.set_ylabel("tracking reward", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(graphs) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -513,6 +567,7 @@ def main() -> None:
             REPORT.write_text(report())  # redrawn as runs finish
     REPORT.write_text(report())
     figure(REPORT.with_suffix(".png"))
+    curves_figure(REPORT.with_name("learning_at_scale_curves.png"))
     print(REPORT.read_text())
     if failed:
         raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")

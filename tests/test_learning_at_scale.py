@@ -97,3 +97,16 @@ def test_only_refuses_names_outside_the_study():
         [*command, "--only", "paper-n3__nope__s0"], capture_output=True, text=True
     )
     assert done.returncode == 2 and "not runs of the study: paper-n3__nope__s0" in done.stderr
+
+
+def test_a_yardstick_level_on_the_periodic_starts_reads_their_episodes(study):
+    """The curves figure draws the law on the starts the periodic evaluations use (the first
+    of the final ones), not on all 1000."""
+    for seed, episodes in ((0, [-1.0, -3.0, -8.0]), (1, [-2.0, -4.0, -9.0])):
+        record = study.RECORDS / f"grid-4x5__shared-mad3pg-k0__s{seed}"
+        record.mkdir(parents=True)
+        (record / "eval.json").write_text(
+            json.dumps({"tracking_reward": sum(episodes) / 3, "episode_rewards": episodes})
+        )
+    assert study.mean_reward("grid-4x5", "shared-mad3pg-k0", first=2) == pytest.approx(-2.5)
+    assert study.mean_reward("grid-4x5", "shared-mad3pg-k0") == pytest.approx(-27 / 6)
