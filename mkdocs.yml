@@ -37,6 +37,7 @@ nav:
       - DDPG-family settings: ../results/ddpg_settings.md
       - Tuned DDPG family: ../results/ddpg_tuned.md
       - Consensus gains: ../results/consensus_gains.md
+      - Linear local laws: ../results/linear_laws.md
       - Learning at scale: ../results/scaling.md
       - Robustness: ../results/robustness/robustness.md
       - "Benchmarks: env throughput": ../benchmarks/results/env_throughput.md
