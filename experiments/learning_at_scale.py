@@ -31,14 +31,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.reproduce.aggregate import mean_ci
+from mad3pg.training.studies import cli, run_all, train_to_end, write_record
 
 ROOT = Path(__file__).parents[1]
 RESULTS = ROOT / "results" / "learning_at_scale"
@@ -188,7 +186,7 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
     out = RECORDS.parent / "transfer" / f"{source}__{method}__s{seed}__on__{target}.json"
     if not out.exists() and (record / "actor.pt").exists():
         count = "200" if AGENTS[target] >= LARGE else "1000"
-        command = [str(Path(sys.executable).parent / "mad3pg"), "evaluate", str(record),
+        command = [cli(), "evaluate", str(record),
                    "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode:
@@ -197,10 +195,9 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
 
 
 def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
-    mad3pg = Path(sys.executable).parent / "mad3pg"
     method = METHODS[run.method]
-    command = [str(mad3pg), "train", *method.options, "--topology", run.graph, "--seed",
-               str(run.seed), "--reward", "private", "--threads", "1", "--no-progress"]  # fmt: skip
+    command = [cli(), "train", *method.options, "--topology", run.graph, "--seed",
+               str(run.seed), "--reward", "private"]  # fmt: skip
     if run.method in LEARNERS:
         command += ["--episodes", str(episodes(run.graph))]
     if gains:
@@ -216,21 +213,17 @@ def execute(run: Run, runs: Path) -> None:
     if run.method == "random":
         write_random_record(run)
     else:
-        if not (folder / "eval.json").exists():
-            gains = None
-            if (folder / "checkpoint.pt").exists():
-                command = [str(Path(sys.executable).parent / "mad3pg"), "train", "--resume",
-                           "--threads", "1", "--no-progress", "--out", str(folder)]  # fmt: skip
-            else:
-                gains = tuned_gains(run.graph) if run.method == "consensus-tuned" else None
-                command = train_command(run, folder, gains)
-                command += ["--overwrite"] if folder.exists() else []
-            done = subprocess.run(command, capture_output=True, text=True)
-            if done.returncode:
-                raise RuntimeError(f"{run.name} failed:\n{done.stderr[-2000:]}")
-            if gains:  # the search behind the tuned law's gains, for the record
-                (folder / "gains.json").write_text(json.dumps(gains) + "\n")
-        write_record(folder, RECORDS / run.name)
+        gains: dict = {}  # the tuned law's search, made only when the run starts
+
+        def fresh_command() -> list[str]:
+            if run.method == "consensus-tuned":
+                gains.update(tuned_gains(run.graph))
+            return train_command(run, folder, gains or None)
+
+        train_to_end(folder, fresh_command)
+        if gains:  # the search behind the tuned law's gains, for the record
+            (folder / "gains.json").write_text(json.dumps(gains) + "\n")
+        write_record(folder, RECORDS / run.name, CURVE_ROWS, extra=("gains.json",))
     print(f"{run.name}: done", flush=True)
 
 
@@ -249,20 +242,6 @@ def write_random_record(run: Run) -> None:
     record = RECORDS / run.name
     record.mkdir(parents=True, exist_ok=True)
     (record / "eval.json").write_text(json.dumps({**result, "wall_seconds": 0.0}) + "\n")
-
-
-def write_record(folder: Path, record: Path) -> None:
-    from mad3pg.training.records import binned_curve
-
-    record.mkdir(parents=True, exist_ok=True)
-    for name in ("config.json", "evaluations.csv", "gains.json"):
-        if (folder / name).exists():  # gains.json: the tuned law's search only
-            shutil.copyfile(folder / name, record / name)
-    policies = sorted((folder / "policies").glob("episode_*.pt"))
-    if policies:
-        shutil.copyfile(policies[-1], record / "actor.pt")
-    (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", CURVE_ROWS))
-    shutil.copyfile(folder / "eval.json", record / "eval.json")  # last: the record is complete
 
 
 def finished(name: str) -> dict | None:
@@ -556,15 +535,11 @@ def main() -> None:
     # runs already begun first (the sort is stable: the order above within each part)
     todo.sort(key=lambda run: not (args.runs / run.name / "checkpoint.pt").exists())
     args.runs.mkdir(parents=True, exist_ok=True)
-    failed = []
-    with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
-        for future in [pool.submit(execute, run, args.runs) for run in todo]:
-            try:
-                future.result()
-            except RuntimeError as error:  # the others go on; this one is left to a rerun
-                failed.append(str(error))
-                print(error, flush=True)
-            REPORT.write_text(report())  # redrawn as runs finish
+
+    def redraw() -> None:  # as each run finishes
+        REPORT.write_text(report())
+
+    failed = run_all(todo, lambda run: execute(run, args.runs), args.jobs, after_each=redraw)
     REPORT.write_text(report())
     figure(REPORT.with_suffix(".png"))
     curves_figure(REPORT.with_name("learning_at_scale_curves.png"))

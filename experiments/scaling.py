@@ -22,10 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +34,7 @@ from mad3pg.reproduce.statistics import (
     ratio_text,
     ratio_to_consensus,
 )
-from mad3pg.training.records import binned_curve
+from mad3pg.training.studies import cli, run_all, train_to_end, write_record
 
 ROOT = Path(__file__).parents[1]
 RECORDS = ROOT / "results" / "scaling" / "runs"
@@ -89,42 +85,18 @@ def priority(run: Run) -> tuple:
 
 
 def train_command(run: Run, runs: Path) -> list[str]:
-    mad3pg = Path(sys.executable).parent / "mad3pg"  # the CLI installed beside this Python
-    command = [str(mad3pg), "train", "--algo", run.algo, "--topology", run.graph]
+    command = [cli(), "train", "--algo", run.algo, "--topology", run.graph]
     method = get_method(run.algo)  # a yardstick plays its own short budget: it does not learn
     episodes = EPISODES if method.learns else min(EPISODES, method.episodes)
     command += ["--seed", str(run.seed), "--episodes", str(episodes), "--reward", "private"]
-    command += ["--threads", "1", "--no-progress", "--out", str(runs / run.name)]
-    return command
+    return [*command, "--out", str(runs / run.name)]
 
 
 def execute(run: Run, runs: Path) -> None:
     """Train (or resume) the run, then write its compact record."""
-    folder = runs / run.name
-    if not (folder / "eval.json").exists():
-        if (folder / "checkpoint.pt").exists():  # resume takes every option from the folder
-            command = [*train_command(run, runs)[:2], "--resume", "--out", str(folder)]
-            command += ["--threads", "1", "--no-progress"]
-        else:
-            command = train_command(run, runs)
-            if folder.exists():
-                command += ["--overwrite"]  # a start that died before its first checkpoint
-        done = subprocess.run(command, capture_output=True, text=True)
-        if done.returncode:
-            raise RuntimeError(f"{run.name} failed:\n{done.stderr[-2000:]}")
-    write_record(folder, RECORDS / run.name)
+    train_to_end(runs / run.name, lambda: train_command(run, runs))
+    write_record(runs / run.name, RECORDS / run.name, CURVE_ROWS)
     print(f"{run.name}: done", flush=True)
-
-
-def write_record(folder: Path, record: Path) -> None:
-    record.mkdir(parents=True, exist_ok=True)
-    for name in ("config.json", "evaluations.csv"):
-        shutil.copyfile(folder / name, record / name)
-    policies = sorted((folder / "policies").glob("episode_*.pt"))
-    shutil.copyfile(policies[-1], record / "actor.pt")
-    (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", CURVE_ROWS))
-    # written last: its presence marks the record complete
-    shutil.copyfile(folder / "eval.json", record / "eval.json")
 
 
 def finished(run: Run) -> dict | None:
@@ -261,14 +233,7 @@ def main() -> None:
         todo = [r for r in todo if r.name in args.only]
     todo.sort(key=priority)
     args.runs.mkdir(parents=True, exist_ok=True)
-    failed = []
-    with ThreadPoolExecutor(args.jobs) as pool:  # each job is a process of its own
-        for future in [pool.submit(execute, run, args.runs) for run in todo]:
-            try:
-                future.result()
-            except RuntimeError as error:  # the others go on; this one is left to a rerun
-                failed.append(str(error))
-                print(error, flush=True)
+    failed = run_all(todo, lambda run: execute(run, args.runs), args.jobs)
     REPORT.write_text(report())
     figure(REPORT.with_suffix(".png"))
     print(REPORT.read_text())

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from mad3pg.training.records import binned_curve
+
 ROOT = Path(__file__).parents[1]
 
 
@@ -27,7 +29,7 @@ def test_binned_curve_averages_consecutive_episodes_by_hand(study, tmp_path):
     rows = ["episode,transitions,updates,reward_mean,reward_agent_0,distance_mean,wall_seconds"]
     rows += [f"{e},{100 * e},0,{-e},{-e},{2 * e},{0.5 * e}" for e in range(1, 8)]
     metrics.write_text("\n".join(rows) + "\n")
-    curve = study.binned_curve(metrics, 3).splitlines()  # 7 episodes -> bins of 3, 3, 1
+    curve = binned_curve(metrics, 3).splitlines()  # 7 episodes -> bins of 3, 3, 1
     assert curve == [
         "episode,reward_mean,distance_mean,wall_seconds",
         "3,-2,4,1.5",
@@ -48,7 +50,7 @@ def test_a_record_counts_as_done_and_the_report_reads_records_alone(study, tmp_p
     (folder / "eval.json").write_text(json.dumps({"tracking_reward": -0.25, "wall_seconds": 9.0}))
     run = study.Run("tree-10", "ddpg", 0)
     assert study.finished(run) is None
-    study.write_record(folder, study.RECORDS / run.name)
+    study.write_record(folder, study.RECORDS / run.name, study.CURVE_ROWS)
     assert study.finished(run)["tracking_reward"] == -0.25
     assert (study.RECORDS / run.name / "actor.pt").read_bytes() == b"weights"
     report = study.report()
@@ -57,7 +59,9 @@ def test_a_record_counts_as_done_and_the_report_reads_records_alone(study, tmp_p
         (folder / "eval.json").write_text(
             json.dumps({"tracking_reward": reward, "wall_seconds": 1})
         )
-        study.write_record(folder, study.RECORDS / study.Run("tree-10", algo, 0).name)
+        study.write_record(
+            folder, study.RECORDS / study.Run("tree-10", algo, 0).name, study.CURVE_ROWS
+        )
     # −0.25 against the law's −0.2 and the MPC's −0.1: 1.25 times, half a margin below
     assert "| ddpg | self | 1/1 | -0.2500 (n=1) | 1.25 | -0.50 | 0: -0.2500 | 9 |" in study.report()
     assert "tree-10__mad3pg__s0" in report  # still to do

@@ -1,0 +1,80 @@
+"""What the long studies of ``experiments/`` share: a run trained (or resumed) to its end in
+its folder, its compact record, and a study's runs a few at a time.
+
+A study is a list of ordinary ``mad3pg train`` runs. Each finished run leaves a record of a
+few kilobytes (``write_record``) that the repository keeps, so a study resumes from a fresh
+clone: a run with a record is done, a run with a checkpoint resumes, any other starts.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import TypeVar
+
+from mad3pg.training.records import binned_curve
+
+Run = TypeVar("Run")
+RECORD_FILES = ("config.json", "evaluations.csv")
+
+
+def cli() -> str:
+    """The ``mad3pg`` command installed beside this Python."""
+    return str(Path(sys.executable).parent / "mad3pg")
+
+
+def train_to_end(folder: Path, fresh_command: Callable[[], list[str]]) -> None:
+    """Nothing if the run in ``folder`` has its ``eval.json``; ``--resume`` from its
+    checkpoint (every option comes from the folder); else ``fresh_command()``, over a start
+    that died before its first checkpoint with ``--overwrite``. One thread, no progress bar
+    (the study reports per run). RuntimeError with the end of train's stderr if it fails."""
+    if (folder / "eval.json").exists():
+        return
+    if (folder / "checkpoint.pt").exists():
+        command = [cli(), "train", "--resume", "--out", str(folder)]
+    else:
+        command = fresh_command() + (["--overwrite"] if folder.exists() else [])
+    command += ["--threads", "1", "--no-progress"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode:
+        raise RuntimeError(f"{folder.name} failed:\n{done.stderr[-2000:]}")
+
+
+def write_record(folder: Path, record: Path, curve_rows: int, extra: Iterable[str] = ()) -> None:
+    """The compact record of the finished run in ``folder``: its config and evaluations, the
+    ``extra`` files it has, its last policy snapshot as ``actor.pt``, its training curve in
+    ``curve_rows`` bins, and last its ``eval.json``, whose presence marks the record whole."""
+    record.mkdir(parents=True, exist_ok=True)
+    for name in (*RECORD_FILES, *extra):
+        if name in RECORD_FILES or (folder / name).exists():
+            shutil.copyfile(folder / name, record / name)
+    policies = sorted((folder / "policies").glob("episode_*.pt"))
+    if policies:  # a fixed controller saves none
+        shutil.copyfile(policies[-1], record / "actor.pt")
+    (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", curve_rows))
+    shutil.copyfile(folder / "eval.json", record / "eval.json")
+
+
+def run_all(
+    runs: list[Run],
+    execute: Callable[[Run], None],
+    jobs: int,
+    after_each: Callable[[], None] = lambda: None,
+) -> list[str]:
+    """``execute`` each run, ``jobs`` at a time (threads, each waiting on a process of its
+    own), ``after_each`` as each finishes in order; a run that raises RuntimeError is left to
+    a rerun while the others go on. -> the failures' messages."""
+    failed = []
+    with ThreadPoolExecutor(jobs) as pool:
+        for future in [pool.submit(execute, run) for run in runs]:
+            try:
+                future.result()
+            except RuntimeError as error:
+                failed.append(str(error))
+                print(error, flush=True)
+            after_each()
+    return failed
