@@ -46,6 +46,7 @@ nav:
       - "Benchmarks: a shared machine": ../benchmarks/results/contention.md
       - "Benchmarks: the env's memory": ../benchmarks/results/env_memory.md
       - "Benchmarks: shared learners": ../benchmarks/results/scaling_shared.md
+      - "Benchmarks: K-hop critics": ../benchmarks/results/critic_hops.md
       - Mutation testing: ../benchmarks/results/mutation.md
       - Shared learners at scale: ../results/learning_at_scale.md
 plugins:

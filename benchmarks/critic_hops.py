@@ -2,9 +2,9 @@
 
 The κ sweep of ``experiments/learning_at_scale.py`` trains shared MAD3PG (``--share-params
 --preset tuned``) with K ∈ {0, 1, 2, 4, all} on chain-20 and grid-4x5; this times one update
-of that learner for each K, each graph in a fresh process, on a replay of real env states
-(E = 250, random actions; sampling and the rebuilding of eq. (8) included), with |V|, the
-most agents one critic reads.
+of that learner for each K on a replay of real env states (E = 250, random actions; sampling
+and the rebuilding of eq. (8) included), each graph in ``--repeats`` fresh processes (the
+median), with |V|, the most agents one critic reads.
 
     python benchmarks/critic_hops.py            # benchmarks/results/critic_hops.{md,json}
     python benchmarks/critic_hops.py --quick    # smoke run, in this process
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -60,12 +61,24 @@ def update_seconds(learner: SharedDDPG, buffer: ReplayBuffer, batch: int, budget
     )
 
 
+def median_of(measurements: list[dict]) -> dict:
+    """One graph's measurements from several processes -> each K's median ms/update (single
+    processes on this machine differ by up to a third)."""
+    first = measurements[0]
+    rows = [
+        {**row, "update_ms": statistics.median(m["rows"][k]["update_ms"] for m in measurements)}
+        for k, row in enumerate(first["rows"])
+    ]
+    return {**first, "rows": rows, "processes": len(measurements)}
+
+
 def report(results: list[dict]) -> str:
     lines = [
         "# K-hop critics: the cost of an update against K",
         "",
-        f"Machine: {machine()}. Produced by `python benchmarks/critic_hops.py`; each graph in a "
-        "fresh process, nothing else running. Shared MAD3PG as the κ sweep of "
+        f"Machine: {machine()}. Produced by `python benchmarks/critic_hops.py`; each graph in "
+        f"{results[0].get('processes', 1)} fresh processes, the median of theirs; nothing else "
+        "running. Shared MAD3PG as the κ sweep of "
         "`experiments/learning_at_scale.py` trains it (`--share-params --preset tuned "
         "--critic-hops K`): one update on 1024 agent-transitions, sampling and eq. (8) "
         "included. |V|: the most agents one critic reads.",
@@ -88,6 +101,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--budget", type=float, default=2.0, help="seconds per timing")
     parser.add_argument("--quick", action="store_true", help="short timings, in this process")
+    parser.add_argument("--repeats", type=int, default=3, help="processes per graph")
     parser.add_argument("--out", type=Path, default=RESULTS / "critic_hops.md")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # a child: one graph
     args = parser.parse_args()
@@ -100,11 +114,12 @@ def main() -> None:
     else:
         command = [sys.executable, __file__, "--threads", str(args.threads),
                    "--budget", str(args.budget), "--one"]  # fmt: skip
-        results = [
-            json.loads(subprocess.run([*command, graph], check=True, capture_output=True,
-                                      text=True).stdout.strip().splitlines()[-1])
-            for graph in GRAPHS
-        ]  # fmt: skip
+
+        def once(graph: str) -> dict:
+            done = subprocess.run([*command, graph], check=True, capture_output=True, text=True)
+            return json.loads(done.stdout.strip().splitlines()[-1])
+
+        results = [median_of([once(graph) for _ in range(args.repeats)]) for graph in GRAPHS]
     text = report(results)
     if not args.quick:  # a smoke run's timings are not results
         args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
