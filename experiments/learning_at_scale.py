@@ -173,9 +173,12 @@ def study() -> list[Run]:
 
 def priority(run: Run) -> tuple:
     """Every graph's yardsticks first, then seed 0, small graphs first, the K sweep after the
-    main cells of each seed, so an interrupted study has answered as much as it could."""
-    learner = run.method in LEARNERS
-    return (learner, run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
+    main cells of each seed, so an interrupted study has answered as much as it could. The
+    residual learners' seeds 1-2 come last: they are beyond the issue's cells, and on
+    paper-n3 and A1 their seed 0 kept the law to within 0.1%."""
+    learner, extra = run.method in LEARNERS, run.method.startswith("residual") and run.seed > 0
+    return (learner, extra, run.seed, run.method in HOPS, AGENTS[run.graph],
+            METHODS[run.method].cost)  # fmt: skip
 
 
 def transfer(method: str, source: str, seed: int, target: str) -> dict | None:

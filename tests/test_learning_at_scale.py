@@ -35,6 +35,10 @@ def test_each_cell_gets_its_budget(study, tmp_path):
     assert names[0] == "paper-n3__random__s0" and names.index("grid-10x10__mpc__s0") < names.index(
         "paper-n3__shared-mad3pg__s1"
     )  # every seed 0 before any seed 1
+    assert names[-1].startswith("geometric-100__residual-") and names[-1].endswith("__s2")
+    assert names.index("grid-4x5__shared-mad3pg-kall__s2") < names.index(
+        "paper-n3__residual-ppo__s1"
+    )
 
 
 def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(study):
