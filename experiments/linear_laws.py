@@ -17,7 +17,12 @@ The search: the cross-entropy method from the law, ``population`` candidates per
 the same ``starts`` training starts (seed 0), the best ``elites`` refit a diagonal Gaussian;
 the best candidate seen and the last mean are then evaluated on the runs' 1000 evaluation
 starts (seed 1,000,000). The question it answers: is the gap between the law and the MPC
-there for a local law to take, or does it need information a local policy lacks?
+there for a local law to take, or does it need information a local policy lacks? The best
+gains of ``TRANSFER_SOURCES`` are then run on every graph: one gain vector serves any N and
+degree, so a law found on 10 or 50 agents runs on 100.
+
+Each finished search goes to ``FILE.json`` at once; a rerun with the same settings goes on
+from it (``learning_at_scale.py`` reads it for its table).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,7 +42,9 @@ from mad3pg.evaluation import evaluate_policy
 from mad3pg.topology import resolve_topology
 
 ROOT = Path(__file__).parents[1]
-GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5")
+GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x10",
+          "geometric-50", "grid-10x10", "geometric-100")  # learning_at_scale's graphs  # fmt: skip
+TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # as in learning_at_scale
 GAINS = ("S_p", "S_v", "T_p", "T_v", "v_i", "S_p/d", "S_v/d")
 LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
 FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
@@ -84,47 +92,78 @@ def cross_entropy_search(
     return best, best_score, mean, history
 
 
+def reward(gains: torch.Tensor, graph: str, starts: int, seed: int) -> float:
+    """Tracking reward of the linear law ``gains`` on ``graph`` over ``starts`` starts."""
+    topology = resolve_topology(graph)
+    policy = linear_law(gains, SlotLayout.build(topology))
+    return evaluate_policy(policy, topology, TrackingConfig(), starts, seed)["tracking_reward"]
+
+
 def search(graph: str, args: argparse.Namespace) -> dict:
-    topology, task = resolve_topology(graph), TrackingConfig()
-    layout = SlotLayout.build(topology)
-
-    def reward(gains: torch.Tensor, starts: int, seed: int) -> float:
-        result = evaluate_policy(linear_law(gains, layout), topology, task, starts, seed)
-        return result["tracking_reward"]
-
+    """The search on ``graph``'s training starts, then its law, best and last mean on the
+    evaluation starts."""
+    started = time.perf_counter()
     law = torch.tensor(LAW)
     best, best_train, mean, history = cross_entropy_search(
-        lambda gains: reward(gains, args.starts, 0), law, torch.tensor(FIRST_STD),
+        lambda gains: reward(gains, graph, args.starts, 0), law, torch.tensor(FIRST_STD),
         args.iterations, args.population, args.elites, torch.Generator().manual_seed(args.seed),
     )  # fmt: skip
-    evaluated = {name: reward(gains, EVAL_STARTS, EVAL_SEED)
+    evaluated = {name: reward(gains, graph, EVAL_STARTS, EVAL_SEED)
                  for name, gains in (("law", law), ("best", best), ("mean", mean))}  # fmt: skip
-    return {"graph": graph, "law_train": reward(law, args.starts, 0), "best_train": best_train,
-            "best_gains": best.tolist(), "mean_gains": mean.tolist(), "history": history,
-            **{f"{name}_eval": value for name, value in evaluated.items()}}  # fmt: skip
+    return {"graph": graph, "law_train": reward(law, graph, args.starts, 0),
+            "best_train": best_train, "best_gains": best.tolist(), "mean_gains": mean.tolist(),
+            "history": history, **{f"{name}_eval": value for name, value in evaluated.items()},
+            "wall_seconds": time.perf_counter() - started}  # fmt: skip
 
 
-def report(results: list[dict], args: argparse.Namespace) -> str:
+def report(saved: dict) -> str:
+    settings = saved["settings"]
     lines = [
         "# Linear local laws against the consensus law (cross-entropy search)",
         "",
-        f"`python experiments/linear_laws.py --iterations {args.iterations} --population "
-        f"{args.population} --starts {args.starts} --seed {args.seed}` on "
+        f"`python experiments/linear_laws.py --iterations {settings['iterations']} "
+        f"--population {settings['population']} --elites {settings['elites']} --starts "
+        f"{settings['starts']} --seed {settings['seed']}` on "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread. "
         "The family and the search: the script's docstring. Tracking reward on the 1000 "
         "evaluation starts (the search saw only training starts); ÷ law below 1 is better.",
         "",
         "| graph | consensus law | best linear law | ÷ law | last mean | ÷ law | best gains "
-        f"({', '.join(GAINS)}) |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"({', '.join(GAINS)}) | search s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for r in results:
+    for r in saved["searches"].values():
         gains = ", ".join(f"{g:.2f}" for g in r["best_gains"])
         lines.append(
             f"| {r['graph']} | {r['law_eval']:.5f} | {r['best_eval']:.5f} | "
             f"{r['best_eval'] / r['law_eval']:.3f} | {r['mean_eval']:.5f} | "
-            f"{r['mean_eval'] / r['law_eval']:.3f} | {gains} |"
+            f"{r['mean_eval'] / r['law_eval']:.3f} | {gains} | {r['wall_seconds']:,.0f} |"
         )
+    targets = list(saved["searches"])
+    sources = [
+        s for s in TRANSFER_SOURCES if any(k.startswith(f"{s}->") for k in saved["transfer"])
+    ]
+    if sources:
+        lines += [
+            "",
+            "## Transfer: the best gains of one graph on every graph",
+            "",
+            "Tracking reward on each graph's evaluation starts, ÷ that graph's consensus law in "
+            "brackets; the last row: each graph's own search.",
+            "",
+            "| found on | " + " | ".join(targets) + " |",
+            "| --- | " + " | ".join("---" for _ in targets) + " |",
+        ]
+        for source in sources:
+            cells = []
+            for target in targets:
+                value = saved["transfer"].get(f"{source}->{target}")
+                law = saved["searches"][target]["law_eval"]
+                cells.append("–" if value is None else f"{value:.4f} ({value / law:.2f})")
+            lines.append(f"| {source} | " + " | ".join(cells) + " |")
+        own = [f"{r['best_eval']:.4f} ({r['best_eval'] / r['law_eval']:.2f})"
+               for r in saved["searches"].values()]  # fmt: skip
+        lines.append("| (each graph itself) | " + " | ".join(own) + " |")
     return "\n".join([*lines, ""])
 
 
@@ -145,14 +184,31 @@ def main() -> None:
             resolve_topology(graph)
     except ValueError as error:
         parser.error(str(error))
+    settings = {
+        k: getattr(args, k) for k in ("iterations", "population", "elites", "starts", "seed")
+    }
+    path = args.out.with_suffix(".json")  # the searches so far: a rerun goes on from them
+    saved = json.loads(path.read_text()) if path.exists() else {"settings": settings}
+    if saved["settings"] != settings:
+        parser.error(f"{path} holds searches with other settings ({saved['settings']}); "
+                     "give another --out or the same settings")  # fmt: skip
+    saved.setdefault("searches", {})
+    saved.setdefault("transfer", {})
     torch.set_num_threads(1)
-    results = []
     for graph in args.graphs:
-        results.append(search(graph, args))
-        print(f"{graph}: law {results[-1]['law_eval']:.5f}, best {results[-1]['best_eval']:.5f}",
-              flush=True)  # fmt: skip
-    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
-    args.out.write_text(report(results, args))
+        if graph not in saved["searches"]:
+            saved["searches"][graph] = result = search(graph, args)
+            path.write_text(json.dumps(saved, indent=1) + "\n")
+            print(f"{graph}: law {result['law_eval']:.5f}, best {result['best_eval']:.5f} "
+                  f"({result['wall_seconds']:.0f} s)", flush=True)  # fmt: skip
+    for source in (s for s in TRANSFER_SOURCES if s in saved["searches"]):
+        gains = torch.tensor(saved["searches"][source]["best_gains"])
+        for target in args.graphs:
+            if f"{source}->{target}" not in saved["transfer"]:
+                value = reward(gains, target, EVAL_STARTS, EVAL_SEED)
+                saved["transfer"][f"{source}->{target}"] = value
+                path.write_text(json.dumps(saved, indent=1) + "\n")
+    args.out.write_text(report(saved))
     print(args.out.read_text())
 
 

@@ -1,6 +1,8 @@
 """experiments/linear_laws.py: its law family against the consensus law, and its search."""
 
 import importlib.util
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -61,3 +63,19 @@ def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start(l
     assert torch.allclose(mean, peak, atol=0.2)
     assert [s for _, s in history] == sorted(s for _, s in history)  # the best so far only climbs
     assert history[0][1] >= score(start)
+
+
+@pytest.mark.slow
+def test_a_rerun_goes_on_from_its_searches_and_refuses_other_settings(tmp_path):
+    out = tmp_path / "laws.md"
+    command = [sys.executable, str(ROOT / "experiments" / "linear_laws.py"), "--graphs",
+               "paper-n3", "--iterations", "1", "--population", "2", "--elites", "1",
+               "--out", str(out)]  # fmt: skip
+    subprocess.run([*command, "--starts", "2"], check=True, capture_output=True)
+    first = json.loads(out.with_suffix(".json").read_text())["searches"]["paper-n3"]
+    again = subprocess.run([*command, "--starts", "2"], check=True, capture_output=True, text=True)
+    assert "paper-n3: law" not in again.stdout  # not searched again
+    assert json.loads(out.with_suffix(".json").read_text())["searches"]["paper-n3"] == first
+    other = subprocess.run([*command, "--starts", "3"], capture_output=True, text=True)
+    assert other.returncode == 2 and "holds searches with other settings" in other.stderr
+    assert "| paper-n3 | " in out.read_text()
