@@ -51,6 +51,7 @@ HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
 TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
+LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 CURVE_ROWS = 250
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
@@ -257,15 +258,23 @@ def results_of(graph: str, method: str) -> list[dict]:
     if method in METHODS:
         runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
         return [e for r in runs if (e := finished(r.name))]
+    if method == "linear-law":  # experiments/linear_laws.py's search on this graph
+        searches = json.loads(LINEAR_LAWS.read_text())["searches"] if LINEAR_LAWS.exists() else {}
+        if graph not in searches:
+            return []
+        found = searches[graph]
+        return [{"tracking_reward": found["best_eval"], "wall_seconds": found["wall_seconds"]}]
     paths = [ROOT / p / "eval.json" for p in PER_AGENT.get((graph, method), [])]
     return [json.loads(p.read_text()) for p in paths if p.exists()]
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "consensus-tuned", "mpc", "shared-mad3pg", "shared-ppo",
-        "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
+        "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg",
+        "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
+          "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
           "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
@@ -295,7 +304,12 @@ def report() -> str:
         "started at the law), with TD3's twin critics and slow actor for MAD3PG and σ = 0.2 "
         "for PPO (the script's `METHODS`). "
         "The per-agent rows are the committed runs of `results/scaling.md` and the "
-        "reproduction (faithful defaults, and `--preset tuned` where it ran).",
+        "reproduction (faithful defaults, and `--preset tuned` where it ran). The tuned law: "
+        "the law's two gains chosen on 200 training starts for the graph (its wall time leaves "
+        "the search out; the gains are in its record's `gains.json`); the linear local law: "
+        "seven gains found by a cross-entropy search on training starts "
+        "([linear_laws.md](linear_laws.md); its wall time is the search's). Wall times are of "
+        "runs that shared the 2 cores with one or two others.",
         "",
         "| graph | N | method | seeds | tracking reward | IQM | ÷ consensus | share of margin "
         "| wall s per run |",
@@ -309,12 +323,12 @@ def report() -> str:
             if not results:
                 continue
             reward = mean_ci(e["tracking_reward"] for e in results)
-            pooled = [x for e in results for x in e.get("episode_rewards", [e["tracking_reward"]])]
+            pooled = [x for e in results for x in e.get("episode_rewards", [math.nan])]
             seconds = mean_ci(e.get("wall_seconds", math.nan) for e in results).mean
             share = margin_share(reward.mean, level["consensus"], level["mpc"])
             lines.append(
                 f"| {graph} | {AGENTS[graph]} | {LABELS[method]} | {len(results)} | "
-                f"{reward.format()} | {interquartile_mean(pooled):.4f} | "
+                f"{reward.format()} | {_reward(interquartile_mean(pooled))} | "
                 f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
