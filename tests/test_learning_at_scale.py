@@ -20,6 +20,8 @@ def study(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclass looks itself up there
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "RECORDS", tmp_path / "records")
+    monkeypatch.setattr(module, "LINEAR_LAWS", tmp_path / "linear_laws.json")
+    monkeypatch.setattr(module, "HOPS_BENCHMARK", tmp_path / "critic_hops.json")
     return module
 
 
@@ -58,10 +60,16 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
     assert f"| paper-n3 | 3 | random policy | 1 | {result['tracking_reward']:.4f} (n=1) |" in report
     assert f"| {ratio:.2f} | {share:.2f} | 0 |" in report
     assert (
-        "| paper-n3 | 3 | MPC (full information) | 1 | -0.0040 (n=1) | -0.0040 | 0.80 | 1.00 | 2 |"
+        "| paper-n3 | 3 | MPC (full information) | 1 | -0.0040 (n=1) | – | 0.80 | 1.00 | 2 |"
         in report
     )
     assert "paper-n3__shared-mad3pg__s0" in report  # still to do
+    assert "| linear local law" not in report  # no search on record
+    study.LINEAR_LAWS.write_text(
+        json.dumps({"searches": {"paper-n3": {"best_eval": -0.0045, "wall_seconds": 60}}})
+    )
+    row = "| linear local law, CEM-trained (`linear_laws.py`) | 1 | -0.0045 (n=1) | – |"
+    assert f"{row} 0.90 | 0.50 | 60 |" in study.report()  # −0.0045 ÷ −0.005; half the margin
 
 
 def test_the_k_sweep_runs_on_its_two_graphs_and_is_tabulated_by_k(study):
