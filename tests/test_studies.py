@@ -1,6 +1,8 @@
 """training/studies.py: what the experiment scripts' long studies share."""
 
 import subprocess
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -13,8 +15,8 @@ def finished_run(folder: Path) -> Path:
     (folder / "policies").mkdir(parents=True)
     (folder / "config.json").write_text('{"algo": "mad3pg"}\n')
     (folder / "evaluations.csv").write_text("episode,tracking_reward\n2,-0.5\n")
-    (folder / "policies" / "episode_000002.pt").write_bytes(b"early")
-    (folder / "policies" / "episode_000004.pt").write_bytes(b"final")
+    for episode, weights in ((1, b"first"), (2, b"early"), (4, b"final")):
+        (folder / "policies" / f"episode_{episode:06d}.pt").write_bytes(weights)
     rows = [f"{e},{-e / 10},{e},{e * 1.5}" for e in range(1, 5)]
     (folder / "metrics.csv").write_text(
         "episode,reward_mean,distance_mean,wall_seconds\n" + "\n".join(rows) + "\n"
@@ -26,8 +28,9 @@ def finished_run(folder: Path) -> Path:
 def test_a_record_keeps_the_last_snapshot_the_binned_curve_and_its_extras(tmp_path):
     folder = finished_run(tmp_path / "run")
     (folder / "gains.json").write_text("{}\n")
-    record = tmp_path / "record"
+    record = tmp_path / "records" / "study" / "run"  # its folders made as needed
     studies.write_record(folder, record, curve_rows=2, extra=("gains.json", "absent.json"))
+    studies.write_record(folder, record, curve_rows=2, extra=("gains.json",))  # written again
     assert sorted(p.name for p in record.iterdir()) == [
         "actor.pt", "config.json", "curve.csv", "eval.json", "evaluations.csv", "gains.json"
     ]  # fmt: skip
@@ -55,6 +58,7 @@ def commands(monkeypatch):
     outcome = {"returncode": 0, "stderr": ""}
 
     def run(command, **kwargs):
+        assert kwargs == {"capture_output": True, "text": True}  # stderr comes back as text
         seen.append(command)
         return subprocess.CompletedProcess(command, outcome["returncode"], "", outcome["stderr"])
 
@@ -88,12 +92,37 @@ def test_train_to_end_starts_resumes_overwrites_or_leaves_a_run(tmp_path, comman
 def test_a_failed_train_names_its_run_and_the_end_of_its_stderr(tmp_path, commands):
     _, outcome = commands
     outcome.update(returncode=1, stderr="x" * 5000 + "the real error")
-    with pytest.raises(RuntimeError, match="^seed7 failed:\nx+the real error$") as error:
+    with pytest.raises(RuntimeError) as error:
         studies.train_to_end(tmp_path / "seed7", lambda: ["mad3pg", "train"])
-    assert len(str(error.value)) < 2100  # the end of stderr, not all of it
+    assert str(error.value) == "seed7 failed:\n" + "x" * 1986 + "the real error"  # its last 2000
 
 
-def test_run_all_goes_on_past_a_failure_and_redraws_after_each_run():
+def test_the_cli_is_the_one_installed_beside_this_python():
+    assert Path(studies.cli()).is_file() and Path(studies.cli()).name == "mad3pg"
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_run_all_runs_jobs_at_a_time(jobs):
+    """Each run waits until it has company or a short time has passed: with one job no run
+    ever has company, with two every run does."""
+    lock, running, company = threading.Lock(), [0], []
+
+    def execute(run: int) -> None:
+        with lock:
+            running[0] += 1
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and running[0] < 2:
+            time.sleep(0.01)
+        company.append(running[0] >= 2)
+        time.sleep(0.5)  # so the other run sees this one before it ends
+        with lock:
+            running[0] -= 1
+
+    assert studies.run_all([1, 2], execute, jobs=jobs) == []
+    assert company == [jobs == 2] * 2
+
+
+def test_run_all_goes_on_past_a_failure_and_redraws_after_each_run(capsys):
     done, redraws = [], []
 
     def execute(run: int) -> None:
@@ -106,3 +135,4 @@ def test_run_all_goes_on_past_a_failure_and_redraws_after_each_run():
     )
     assert failed == ["run 2 failed"] and done == [1, 3]
     assert len(redraws) == 3 and redraws[-1] == 2  # once per run, the last after them all
+    assert "run 2 failed" in capsys.readouterr().out  # said as it happens, not only at the end
