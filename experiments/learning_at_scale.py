@@ -54,6 +54,7 @@ TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
 LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 CURVE_ROWS = 250
+NEXT_SHOWN = 12  # of the runs still to do, the report names the next ones
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 
 
@@ -334,7 +335,12 @@ def report() -> str:
             )
     lines += transfer_section() + kappa_section() + budget_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
-    lines += ["", f"Runs still to do: {', '.join(missing) if missing else 'none'}.", ""]
+    shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
+    lines += [
+        "",
+        f"Runs still to do: {len(missing)}" + (f"; next: {shown}." if missing else "."),
+        "",
+    ]
     lines += [
         "Figures: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph; "
         "[learning_at_scale_curves.png](learning_at_scale_curves.png), each learner's "

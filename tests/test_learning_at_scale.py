@@ -63,7 +63,9 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
         "| paper-n3 | 3 | MPC (full information) | 1 | -0.0040 (n=1) | – | 0.80 | 1.00 | 2 |"
         in report
     )
-    assert "paper-n3__shared-mad3pg__s0" in report  # still to do
+    to_do = len(study.study()) - 3  # all but the three records above
+    next_up = "paper-n3__consensus-tuned__s0, paper-n5-a1__random__s0, "  # yardsticks first
+    assert f"Runs still to do: {to_do}; next: {next_up}" in report
     assert "| linear local law" not in report  # no search on record
     study.LINEAR_LAWS.write_text(
         json.dumps({"searches": {"paper-n3": {"best_eval": -0.0045, "wall_seconds": 60}}})
