@@ -530,8 +530,12 @@ def curves_figure(path: Path) -> None:
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(graphs) :]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=6)
-    fig.tight_layout()
+    labelled = {}  # one legend for every panel's lines
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labelled.setdefault(label, handle)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.legend(labelled.values(), labelled.keys(), loc="lower center", ncol=4, fontsize=7)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
