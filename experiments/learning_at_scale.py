@@ -35,6 +35,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from mad3pg.files import read_table
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training.studies import cli, run_all, train_to_end, write_record
 
@@ -413,6 +414,17 @@ def kappa_section() -> list[str]:
     return [*lines, ""]
 
 
+def periodic_evaluations(run: Run) -> list[tuple[int, float]]:
+    """(episode, tracking reward) of a finished learner run's periodic evaluations, from its
+    record's evaluations.csv; empty for a yardstick or a run without a record."""
+    path = RECORDS / run.name / "evaluations.csv"
+    if run.method not in LEARNERS or not finished(run.name) or not path.exists():
+        return []
+    header, rows = read_table(path)
+    episode, reward = header.index("episode"), header.index("tracking_reward")
+    return [(int(row[episode]), float(row[reward])) for row in rows]
+
+
 def levelling_off(rewards: list[tuple[int, float]], within: float = 0.05) -> tuple[int, int]:
     """(episode of the best periodic evaluation, first episode within ``within`` of it) from
     (episode, tracking reward) pairs; rewards are negative, so within 5% is ≥ 1.05 × best."""
@@ -424,8 +436,6 @@ def levelling_off(rewards: list[tuple[int, float]], within: float = 0.05) -> tup
 def budget_section() -> list[str]:
     """Each learner run's periodic evaluations: where its curve levels off, against its
     budget (the evidence for ``episodes``)."""
-    import csv
-
     lines = [
         "## Budgets: where the curves level off",
         "",
@@ -437,11 +447,9 @@ def budget_section() -> list[str]:
         "| --- | --- | --- | --- | --- |",
     ]
     for run in sorted(study(), key=lambda r: (AGENTS[r.graph], r.graph, r.method, r.seed)):
-        path = RECORDS / run.name / "evaluations.csv"
-        if run.method not in LEARNERS or not path.exists() or not finished(run.name):
+        rows = periodic_evaluations(run)
+        if not rows:
             continue
-        with path.open() as file:
-            rows = [(int(r["episode"]), float(r["tracking_reward"])) for r in csv.DictReader(file)]
         best_episode, first = levelling_off(rows)
         best = max(reward for _, reward in rows)
         lines.append(
@@ -495,8 +503,6 @@ PERIODIC_STARTS = 100  # a run's periodic evaluations: the first 100 of its 1000
 def curves_figure(path: Path) -> None:
     """One panel per graph with a learner record: each run's periodic evaluations against
     episodes, the yardsticks on the same starts as horizontal lines."""
-    import csv
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -510,13 +516,10 @@ def curves_figure(path: Path) -> None:
     fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.0 * rows), squeeze=False)
     colours = dict(zip(LEARNERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for ax, graph in zip(axes.flat, graphs):
-        for run in (r for r in study() if r.graph == graph and r.method in LEARNERS):
-            path_csv = RECORDS / run.name / "evaluations.csv"
-            if not finished(run.name) or not path_csv.exists():
+        for run in (r for r in study() if r.graph == graph):
+            points = periodic_evaluations(run)
+            if not points:
                 continue
-            with path_csv.open() as file:
-                points = [(int(r["episode"]), float(r["tracking_reward"]))
-                          for r in csv.DictReader(file)]  # fmt: skip
             label = run.method if run.seed == 0 else None
             ax.plot(*zip(*points), color=colours[run.method], lw=1, label=label)
         for method, style in (("consensus", "k--"), ("consensus-tuned", "k:"), ("mpc", "g--")):
