@@ -31,13 +31,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 from mad3pg.files import read_table
 from mad3pg.reproduce.aggregate import mean_ci
-from mad3pg.training.studies import cli, run_all, train_to_end, write_record
+from mad3pg.training.studies import cli, run_all, run_cli, train_to_end, write_record
 
 ROOT = Path(__file__).parents[1]
 RESULTS = ROOT / "results" / "learning_at_scale"
@@ -194,9 +193,7 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
         count = "200" if AGENTS[target] >= LARGE else "1000"
         command = [cli(), "evaluate", str(record),
                    "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
-        done = subprocess.run(command, capture_output=True, text=True)
-        if done.returncode:
-            raise RuntimeError(f"transfer {record.name} -> {target} failed:\n{done.stderr[-2000:]}")
+        run_cli(command, f"transfer {record.name} -> {target}")
     return json.loads(out.read_text()) if out.exists() else None
 
 

@@ -38,10 +38,15 @@ def train_to_end(folder: Path, fresh_command: Callable[[], list[str]]) -> None:
         command = [cli(), "train", "--resume", "--out", str(folder)]
     else:
         command = fresh_command() + (["--overwrite"] if folder.exists() else [])
-    command += ["--threads", "1", "--no-progress"]
+    run_cli([*command, "--threads", "1", "--no-progress"], folder.name)
+
+
+def run_cli(command: list[str], name: str) -> None:
+    """Run a ``mad3pg`` command to its end; RuntimeError naming ``name`` with the last 2000
+    characters of its stderr if it fails."""
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode:
-        raise RuntimeError(f"{folder.name} failed:\n{done.stderr[-2000:]}")
+        raise RuntimeError(f"{name} failed:\n{done.stderr[-2000:]}")
 
 
 def write_record(folder: Path, record: Path, curve_rows: int, extra: Iterable[str] = ()) -> None:
