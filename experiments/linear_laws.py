@@ -28,6 +28,7 @@ from it (``learning_at_scale.py`` reads it for its table).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import time
@@ -39,7 +40,7 @@ import torch
 from mad3pg.algorithms.set_encoders import SlotLayout
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
-from mad3pg.topology import resolve_topology
+from mad3pg.topology import Topology, resolve_topology
 
 ROOT = Path(__file__).parents[1]
 GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x10",
@@ -92,10 +93,17 @@ def cross_entropy_search(
     return best, best_score, mean, history
 
 
+@functools.cache
+def graph_and_slots(graph: str) -> tuple[Topology, SlotLayout]:
+    """Built once per graph: a search scores hundreds of candidates on it."""
+    topology = resolve_topology(graph)
+    return topology, SlotLayout.build(topology)
+
+
 def reward(gains: torch.Tensor, graph: str, starts: int, seed: int) -> float:
     """Tracking reward of the linear law ``gains`` on ``graph`` over ``starts`` starts."""
-    topology = resolve_topology(graph)
-    policy = linear_law(gains, SlotLayout.build(topology))
+    topology, layout = graph_and_slots(graph)
+    policy = linear_law(gains, layout)
     return evaluate_policy(policy, topology, TrackingConfig(), starts, seed)["tracking_reward"]
 
 
