@@ -53,7 +53,6 @@ TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-sh
 TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
 LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
-CURVE_ROWS = 250
 NEXT_SHOWN = 12  # of the runs still to do, the report names the next ones
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 
@@ -226,7 +225,7 @@ def execute(run: Run, runs: Path) -> None:
         train_to_end(folder, fresh_command)
         if gains:  # the search behind the tuned law's gains, for the record
             (folder / "gains.json").write_text(json.dumps(gains) + "\n")
-        write_record(folder, RECORDS / run.name, CURVE_ROWS, extra=("gains.json",))
+        write_record(folder, RECORDS / run.name, extra=("gains.json",))
     print(f"{run.name}: done", flush=True)
 
 

@@ -44,7 +44,6 @@ SEEDS = {"mad3pg": (0, 1, 2), "maddpg": (0, 1, 2), "ddpg": (0,), "ppo": (0,), "c
          "mpc": (0,)}  # fmt: skip
 SEEDS_AT = {"paper-n3": {**SEEDS, "mad3pg": (0, 1, 2, 3, 4), "maddpg": (0,)}}
 EPISODES = 25_000
-CURVE_ROWS = 250
 # rough cost of a run relative to MAD3PG's
 COST = {"maddpg": 2.0, "mad3pg": 1.0, "ddpg": 0.9, "ppo": 0.8, "consensus": 0.05, "mpc": 0.1}
 
@@ -95,7 +94,7 @@ def train_command(run: Run, runs: Path) -> list[str]:
 def execute(run: Run, runs: Path) -> None:
     """Train (or resume) the run, then write its compact record."""
     train_to_end(runs / run.name, lambda: train_command(run, runs))
-    write_record(runs / run.name, RECORDS / run.name, CURVE_ROWS)
+    write_record(runs / run.name, RECORDS / run.name)
     print(f"{run.name}: done", flush=True)
 
 

@@ -50,7 +50,7 @@ def test_a_record_counts_as_done_and_the_report_reads_records_alone(study, tmp_p
     (folder / "eval.json").write_text(json.dumps({"tracking_reward": -0.25, "wall_seconds": 9.0}))
     run = study.Run("tree-10", "ddpg", 0)
     assert study.finished(run) is None
-    study.write_record(folder, study.RECORDS / run.name, study.CURVE_ROWS)
+    study.write_record(folder, study.RECORDS / run.name)
     assert study.finished(run)["tracking_reward"] == -0.25
     assert (study.RECORDS / run.name / "actor.pt").read_bytes() == b"weights"
     report = study.report()
@@ -59,9 +59,7 @@ def test_a_record_counts_as_done_and_the_report_reads_records_alone(study, tmp_p
         (folder / "eval.json").write_text(
             json.dumps({"tracking_reward": reward, "wall_seconds": 1})
         )
-        study.write_record(
-            folder, study.RECORDS / study.Run("tree-10", algo, 0).name, study.CURVE_ROWS
-        )
+        study.write_record(folder, study.RECORDS / study.Run("tree-10", algo, 0).name)
     # −0.25 against the law's −0.2 and the MPC's −0.1: 1.25 times, half a margin below
     assert "| ddpg | self | 1/1 | -0.2500 (n=1) | 1.25 | -0.50 | 0: -0.2500 | 9 |" in study.report()
     assert "tree-10__mad3pg__s0" in report  # still to do

@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TypeVar
 
-from mad3pg.training.records import binned_curve
+from mad3pg.training.records import CURVE_ROWS, binned_curve
 
 Run = TypeVar("Run")
 RECORD_FILES = ("config.json", "evaluations.csv")
@@ -49,7 +49,9 @@ def run_cli(command: list[str], name: str) -> None:
         raise RuntimeError(f"{name} failed:\n{done.stderr[-2000:]}")
 
 
-def write_record(folder: Path, record: Path, curve_rows: int, extra: Iterable[str] = ()) -> None:
+def write_record(
+    folder: Path, record: Path, curve_rows: int = CURVE_ROWS, extra: Iterable[str] = ()
+) -> None:
     """The compact record of the finished run in ``folder``: its config and evaluations, the
     ``extra`` files it has, its last policy snapshot as ``actor.pt``, its training curve in
     ``curve_rows`` bins, and last its ``eval.json``, whose presence marks the record whole."""
