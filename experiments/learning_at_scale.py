@@ -13,8 +13,10 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   starts, since a plan there costs seconds per step);
 - shared MAD3PG (``--share-params --preset tuned``) and shared PPO (``--share-params``, its
   defaults), seeds 0-2, with ``episodes(graph)``: 25,000 (the paper's) up to N = 20, and
-  10,000 from N = 50, where a transition holds 50-100 agents' experience (an update of shared
-  MAD3PG still reads 1024 agent-transitions);
+  10,000 from N = 50, where a transition holds 50-100 agents' experience; there the DDPG
+  family updates once per ``LARGE_UPDATE_EVERY`` = 40 transitions instead of 100, so that
+  it makes as many updates (of 1024 agent-transitions) as at N ≤ 20 (``update_options``;
+  its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
   at the law; settings in ``METHODS``), seeds 0-2;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
@@ -50,11 +52,15 @@ KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --cri
 HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
-TRANSFER_METHODS = ("shared-mad3pg", "shared-ppo")
+TRANSFER_METHODS = ("shared-mad3pg", "shared-mad3pg-u100", "shared-ppo")
 LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 NEXT_SHOWN = 12  # of the runs still to do, the report names the next ones
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
+# from N = LARGE, the DDPG family's transitions per update: 10,000 episodes then make about
+# 24,000 updates, as 25,000 episodes make at the default 100. At 100 (9,000 updates), shared
+# MAD3PG's critic loss was still falling at the end on grid-10x10 (0.029, chain-20's 0.0027)
+LARGE_UPDATE_EVERY = 40
 
 
 def episodes(graph: str) -> int:
@@ -90,6 +96,7 @@ class Method:
     options: tuple[str, ...]  # train's options beyond the graph, seed and output
     seeds: tuple[int, ...] = (0,)
     cost: float = 1.0  # relative, for the order of the runs
+    graphs: tuple[str, ...] = GRAPHS
 
 
 METHODS_CONSENSUS = ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0")
@@ -128,11 +135,18 @@ METHODS = {
     ),
 }
 METHODS.update({
-    name: Method(name, (*METHODS["shared-mad3pg"].options, "--critic-hops", hops), (0, 1, 2))
+    name: Method(name, (*METHODS["shared-mad3pg"].options, "--critic-hops", hops), (0, 1, 2),
+                 graphs=KAPPA_GRAPHS)
     for name, hops in HOPS.items()
 })  # fmt: skip
+# shared MAD3PG's first large-N runs, at the default update rate: evidence for the rule
+METHODS["shared-mad3pg-u100"] = Method(
+    "shared-mad3pg-u100", (*METHODS["shared-mad3pg"].options, "--update-every", "100"),
+    graphs=("grid-5x10", "grid-10x10"),
+)  # fmt: skip
 # trained for episodes(graph)
-LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS)
+LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
+            "shared-mad3pg-u100")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -169,7 +183,7 @@ class Run:
 
 def study() -> list[Run]:
     return [Run(g, m, s) for g in GRAPHS for m, method in METHODS.items() for s in method.seeds
-            if m not in HOPS or g in KAPPA_GRAPHS]  # fmt: skip
+            if g in method.graphs]  # fmt: skip
 
 
 def priority(run: Run) -> tuple:
@@ -196,12 +210,22 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
     return json.loads(out.read_text()) if out.exists() else None
 
 
+def update_options(run: Run) -> list[str]:
+    """``--update-every LARGE_UPDATE_EVERY`` for a DDPG-family learner from N = LARGE, unless
+    its method sets the rate itself."""
+    options = METHODS[run.method].options
+    ddpg = options[options.index("--algo") + 1] == "mad3pg" if "--algo" in options else False
+    if ddpg and AGENTS[run.graph] >= LARGE and "--update-every" not in options:
+        return ["--update-every", str(LARGE_UPDATE_EVERY)]
+    return []
+
+
 def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
     method = METHODS[run.method]
     command = [cli(), "train", *method.options, "--topology", run.graph, "--seed",
                str(run.seed), "--reward", "private"]  # fmt: skip
     if run.method in LEARNERS:
-        command += ["--episodes", str(episodes(run.graph))]
+        command += ["--episodes", str(episodes(run.graph)), *update_options(run)]
     if gains:
         command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
@@ -268,13 +292,15 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
-        "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg",
-        "ppo")  # fmt: skip
+        "shared-mad3pg-u100", "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned",
+        "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
           "mpc": "MPC (full information)",
-          "shared-mad3pg": "MAD3PG, shared (tuned)", "shared-ppo": "PPO, shared",
+          "shared-mad3pg": "MAD3PG, shared (tuned)",
+          "shared-mad3pg-u100": "MAD3PG, shared (tuned), 1 update per 100 transitions",
+          "shared-ppo": "PPO, shared",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
@@ -297,7 +323,10 @@ def report() -> str:
         "random policy and the MPC), mean ± 95% t-interval over seeds, IQM over the seeds' "
         "episodes pooled; ÷ consensus: the mean over the consensus law's (below 1 is better); "
         "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
-        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50; "
+        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50, "
+        f"where the MAD3PG rows update once per {LARGE_UPDATE_EVERY} transitions instead of "
+        "100 (as many updates as 25,000 episodes make; the row '1 update per 100 "
+        "transitions' is the first runs, at 100); "
         "the residual rows add `--residual-law` (the actor a correction to the consensus law, "
         "started at the law), with TD3's twin critics and slow actor for MAD3PG and σ = 0.2 "
         "for PPO (the script's `METHODS`). "

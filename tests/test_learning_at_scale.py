@@ -43,6 +43,19 @@ def test_each_cell_gets_its_budget(study, tmp_path):
     )
 
 
+def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
+    def rate(graph, method):
+        command = study.train_command(study.Run(graph, method, 0), tmp_path / "x")
+        return command[command.index("--update-every") + 1] if "--update-every" in command else None
+
+    assert rate("grid-5x10", "shared-mad3pg") == "40" == rate("geometric-100", "residual-mad3pg")
+    assert rate("grid-4x5", "shared-mad3pg") is None and rate("grid-10x10", "shared-ppo") is None
+    assert rate("grid-10x10", "shared-mad3pg-u100") == "100"  # its first runs, as they ran
+    names = {run.name for run in study.study()}
+    assert "grid-5x10__shared-mad3pg-u100__s0" in names
+    assert "tree-10__shared-mad3pg-u100__s0" not in names
+
+
 def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(study):
     run = study.Run("paper-n3", "random", 0)
     study.execute(run, Path("unused"))
