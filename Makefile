@@ -43,6 +43,7 @@ bench: $(DEV)
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/scaling.py
 	$(BIN)/python benchmarks/critic_hops.py
+	$(BIN)/python benchmarks/freed_memory.py
 	$(BIN)/python benchmarks/env_memory.py
 
 # mutmut over the modules of [tool.mutmut] (pyproject.toml), then its summary in

@@ -47,6 +47,7 @@ nav:
       - "Benchmarks: the env's memory": ../benchmarks/results/env_memory.md
       - "Benchmarks: shared learners": ../benchmarks/results/scaling_shared.md
       - "Benchmarks: K-hop critics": ../benchmarks/results/critic_hops.md
+      - "Benchmarks: freed memory reused": ../benchmarks/results/freed_memory.md
       - Mutation testing: ../benchmarks/results/mutation.md
       - Shared learners at scale: ../results/learning_at_scale.md
 plugins:

@@ -69,3 +69,23 @@ def test_critic_hops_benchmark_times_the_views_of_each_k():
     ]  # fmt: skip
     assert all(r["update_ms"] > 0 for r in result["rows"])
     assert "| chain-20 | 20 | all | 20 |" in module.report([result])
+
+
+def test_freed_memory_benchmark_measures_each_call_and_reports_the_ratio(monkeypatch):
+    monkeypatch.setenv("MAD3PG_KEEP_FREED_MEMORY", "1")  # restored after the child's setting
+    spec = importlib.util.spec_from_file_location(
+        "freed_memory", ROOT / "benchmarks" / "freed_memory.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    row = module.measure("paper-n3", "default")
+    assert set(row) == {f"{q}_{u}" for q in ("env_step", "act", "update") for u in ("ms", "faults")}
+    assert all(row[f"{q}_ms"] > 0 for q in ("env_step", "act", "update"))
+    graphs, modes = (("paper-n3", 3), ("grid-10x10", 100)), ("default", "kept")
+    rows = [{"graph": g, "agents": n, "mode": m, **{k: 2.0 if m == "kept" else 4.0 for k in row}}
+            for g, n in graphs for m in modes]  # fmt: skip
+    runs = [{"mode": m, "wall_s": w, "faults": 9, "peak_mb": 1, "tracking_reward": -0.1}
+            for m, w in (("default", 10.0), ("kept", 8.0))]  # fmt: skip
+    text = module.report(rows, runs, "a machine")
+    assert "| grid-10x10 | 100 | act | 4.0 | 2.0 | 0.50× | 4 | 2 |" in text
+    assert "10.0 s default, 8.0 s kept (0.80×)" in text

@@ -2,6 +2,7 @@
 so a run under ``ulimit -v`` or in a container is refused in one line, not killed."""
 
 import importlib.util
+import os
 import resource
 import subprocess
 import sys
@@ -91,3 +92,31 @@ def test_the_env_memory_estimate_is_within_2x_of_the_measured_peak():
     # it once charged each agent N slots: this batch was refused as needing 134 GiB
     env = TrackingEnv("chain-1000", num_envs=3000, contacts=False)
     assert step_memory_bytes(1000, env.obs_dim, 3000, False) < 2**30
+
+
+FAULTS = """
+import resource, torch
+import mad3pg  # keeps freed memory unless MAD3PG_KEEP_FREED_MEMORY=0
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+torch.ones(16 << 20)  # 64 MiB, made and freed once first
+before = faults()
+for _ in range(10):
+    torch.ones(16 << 20)
+print(faults() - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_freed_memory_is_reused_not_faulted_in_again():
+    def faults(setting: str | None) -> int:
+        env = {k: v for k, v in os.environ.items() if k != "MAD3PG_KEEP_FREED_MEMORY"}
+        env.update({"MAD3PG_KEEP_FREED_MEMORY": setting} if setting else {})
+        out = subprocess.run([sys.executable, "-c", FAULTS], capture_output=True, text=True,
+                             check=True, env=env)  # fmt: skip
+        return int(out.stdout)
+
+    assert memory.keep_freed_memory()
+    pages = 10 * (64 << 20) // resource.getpagesize()
+    assert faults("0") > pages / 2  # the default: each 64 MiB tensor, fresh pages
+    assert faults(None) < pages / 4  # mostly the memory freed before, reused

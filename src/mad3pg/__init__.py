@@ -1,8 +1,13 @@
 """mad3pg: multi-agent RL for distributed, partially observable target tracking."""
 
+import os
+
+from mad3pg.memory import keep_freed_memory
 from mad3pg.threads import bound_spin_wait
 
 bound_spin_wait()  # before torch loads its OpenMP runtime, which reads it once (threads.py)
+if os.environ.get("MAD3PG_KEEP_FREED_MEMORY") != "0":
+    keep_freed_memory()  # large temporaries reuse freed memory, not fresh pages (memory.py)
 
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv  # noqa: E402
 from mad3pg.topology import Topology, TopologyError, resolve_topology  # noqa: E402

@@ -5,10 +5,14 @@ Three limits can bind, and the tightest one counts: the machine's free memory (L
 MemAvailable), the process's address-space limit (``ulimit -v``, RLIMIT_AS) less what it has
 mapped already, and its cgroup's memory limit (a container's or a cluster job's: cgroup v2
 ``memory.max``, v1 ``memory.limit_in_bytes``) less the cgroup's usage.
+
+``keep_freed_memory``: ``import mad3pg`` has glibc's malloc recycle freed memory (unless
+``MAD3PG_KEEP_FREED_MEMORY=0``).
 """
 
 from __future__ import annotations
 
+import ctypes
 import resource
 from pathlib import Path
 
@@ -81,3 +85,24 @@ def _limit_left(root: Path, path: str, limit_file: str, usage_file: str) -> int 
             return None
         return int(limit) - usage
     return None
+
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+KEEP_FREED_BYTES = 1 << 30
+
+
+def keep_freed_memory(limit: int = KEEP_FREED_BYTES) -> bool:
+    """Have glibc's malloc keep freed blocks of up to ``limit`` bytes for reuse instead of
+    handing them back to the kernel. By default a block above its mmap threshold (at least
+    128 KiB) is unmapped when freed, so the next op's output of that size is fresh pages
+    the kernel must fault in and zero, one fault per 4 KiB, on every step. At N = 100 the
+    set encoder's [E, N, K, 64] temporaries are 51 MB each and the env's all-pairs contacts
+    are as large: most of an act went in faults (``benchmarks/freed_memory.py``). The numbers
+    a run computes do not change; its resident memory stays near its peak. Returns whether
+    both settings took; off glibc (macOS, musl) nothing is done and it returns False."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    return mallopt(_M_MMAP_THRESHOLD, limit) == 1 and mallopt(_M_TRIM_THRESHOLD, limit) == 1
