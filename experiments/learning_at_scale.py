@@ -12,11 +12,11 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200 evaluation
   starts, since a plan there costs seconds per step);
 - shared MAD3PG (``--share-params --preset tuned``) and shared PPO (``--share-params``, its
-  defaults), seeds 0-2, with ``episodes(graph)``: 25,000 (the paper's) up to N = 20, and
-  10,000 from N = 50, where a transition holds 50-100 agents' experience; there the DDPG
-  family updates once per ``LARGE_UPDATE_EVERY`` = 40 transitions instead of 100, so that
-  it makes as many updates (of 1024 agent-transitions) as at N ≤ 20 (``update_options``;
-  its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
+  defaults), seeds 0-2, with ``episodes(run)``: 25,000 (the paper's) up to N = 20, and
+  10,000 from N = 50 (PPO: 5,000), where a transition holds 50-100 agents' experience;
+  there the DDPG family updates once per ``LARGE_UPDATE_EVERY`` = 40 transitions instead of
+  100, so that it makes as many updates (of 1024 agent-transitions) as at N ≤ 20
+  (``update_options``; its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
   at the law; settings in ``METHODS``), seeds 0-2;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
@@ -63,8 +63,10 @@ LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 LARGE_UPDATE_EVERY = 40
 
 
-def episodes(graph: str) -> int:
-    return 25_000 if AGENTS[graph] < LARGE else 10_000
+# PPO's episodes from N = LARGE: every PPO curve up to N = 20 came within 5% of its best by
+# episode 3,000 (the report's budget table), and at N = 50 a 250-episode round of shared
+# PPO took about 5 minutes on this study's CPU
+LARGE_PPO_EPISODES = 5_000
 
 
 # the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and down to the low
@@ -144,7 +146,7 @@ METHODS["shared-mad3pg-u100"] = Method(
     "shared-mad3pg-u100", (*METHODS["shared-mad3pg"].options, "--update-every", "100"),
     graphs=("grid-5x10", "grid-10x10"),
 )  # fmt: skip
-# trained for episodes(graph)
+# trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
@@ -210,12 +212,22 @@ def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
     return json.loads(out.read_text()) if out.exists() else None
 
 
+def algo(run: Run) -> str | None:
+    options = METHODS[run.method].options
+    return options[options.index("--algo") + 1] if "--algo" in options else None
+
+
+def episodes(run: Run) -> int:
+    if AGENTS[run.graph] < LARGE:
+        return 25_000
+    return LARGE_PPO_EPISODES if algo(run) == "ppo" else 10_000
+
+
 def update_options(run: Run) -> list[str]:
     """``--update-every LARGE_UPDATE_EVERY`` for a DDPG-family learner from N = LARGE, unless
     its method sets the rate itself."""
     options = METHODS[run.method].options
-    ddpg = options[options.index("--algo") + 1] == "mad3pg" if "--algo" in options else False
-    if ddpg and AGENTS[run.graph] >= LARGE and "--update-every" not in options:
+    if algo(run) == "mad3pg" and AGENTS[run.graph] >= LARGE and "--update-every" not in options:
         return ["--update-every", str(LARGE_UPDATE_EVERY)]
     return []
 
@@ -225,7 +237,7 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
     command = [cli(), "train", *method.options, "--topology", run.graph, "--seed",
                str(run.seed), "--reward", "private"]  # fmt: skip
     if run.method in LEARNERS:
-        command += ["--episodes", str(episodes(run.graph)), *update_options(run)]
+        command += ["--episodes", str(episodes(run)), *update_options(run)]
     if gains:
         command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
@@ -323,7 +335,8 @@ def report() -> str:
         "random policy and the MPC), mean ± 95% t-interval over seeds, IQM over the seeds' "
         "episodes pooled; ÷ consensus: the mean over the consensus law's (below 1 is better); "
         "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
-        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50, "
+        "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50 "
+        f"({LARGE_PPO_EPISODES:,} for PPO, whose curves level off by 3,000 episodes), "
         f"where the MAD3PG rows update once per {LARGE_UPDATE_EVERY} transitions instead of "
         "100 (as many updates as 25,000 episodes make; the row '1 update per 100 "
         "transitions' is the first runs, at 100); "
@@ -478,7 +491,7 @@ def budget_section() -> list[str]:
         best_episode, first = levelling_off(rows)
         best = max(reward for _, reward in rows)
         lines.append(
-            f"| {run.name} | {episodes(run.graph):,} | {best:.4f} ({best_episode:,}) | "
+            f"| {run.name} | {episodes(run):,} | {best:.4f} ({best_episode:,}) | "
             f"{first:,} | {finished(run.name)['tracking_reward']:.4f} |"
         )
     return [*lines, ""] if len(lines) > 6 else []

@@ -51,6 +51,8 @@ def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
     assert rate("grid-5x10", "shared-mad3pg") == "40" == rate("geometric-100", "residual-mad3pg")
     assert rate("grid-4x5", "shared-mad3pg") is None and rate("grid-10x10", "shared-ppo") is None
     assert rate("grid-10x10", "shared-mad3pg-u100") == "100"  # its first runs, as they ran
+    ppo = study.train_command(study.Run("geometric-50", "residual-ppo", 2), tmp_path / "x")
+    assert ppo[ppo.index("--episodes") + 1] == "5000"
     names = {run.name for run in study.study()}
     assert "grid-5x10__shared-mad3pg-u100__s0" in names
     assert "tree-10__shared-mad3pg-u100__s0" not in names

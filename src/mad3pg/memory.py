@@ -98,7 +98,8 @@ def keep_freed_memory(limit: int = KEEP_FREED_BYTES) -> bool:
     the kernel must fault in and zero, one fault per 4 KiB, on every step. At N = 100 the
     set encoder's [E, N, K, 64] temporaries are 51 MB each and the env's all-pairs contacts
     are as large: most of an act went in faults (``benchmarks/freed_memory.py``). The numbers
-    a run computes do not change; its resident memory stays near its peak. Returns whether
+    a run computes do not change; its peak memory can grow (the freed blocks stay with the
+    process). Returns whether
     both settings took; off glibc (macOS, musl) nothing is done and it returns False."""
     try:
         mallopt = ctypes.CDLL(None).mallopt
