@@ -46,6 +46,7 @@ def test_each_cell_gets_its_budget(study, tmp_path):
 def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
     def rate(graph, method):
         command = study.train_command(study.Run(graph, method, 0), tmp_path / "x")
+        assert command.count("--update-every") <= 1
         return command[command.index("--update-every") + 1] if "--update-every" in command else None
 
     assert rate("grid-5x10", "shared-mad3pg") == "40" == rate("geometric-100", "residual-mad3pg")
