@@ -63,9 +63,8 @@ LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
 LARGE_UPDATE_EVERY = 40
 
 
-# PPO's episodes from N = LARGE: every PPO curve up to N = 20 came within 5% of its best by
-# episode 3,000 (the report's budget table), and at N = 50 a 250-episode round of shared
-# PPO took about 5 minutes on this study's CPU
+# PPO's episodes from N = LARGE: every shared PPO curve up to N = 20 came within 5% of its
+# best by episode 3,000 (the report's budget table); 10,000 at N = 50 were hours of CPU
 LARGE_PPO_EPISODES = 5_000
 
 
