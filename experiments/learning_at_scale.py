@@ -402,6 +402,7 @@ def transfer_section() -> list[str]:
     if not rows:
         return []
     lines = [
+        "",
         "## Transfer: shared policies trained on one graph, evaluated on every graph",
         "",
         "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`); the rows "
