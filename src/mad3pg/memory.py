@@ -99,11 +99,10 @@ def keep_freed_memory(limit: int = KEEP_FREED_BYTES) -> bool:
     set encoder's [E, N, K, 64] temporaries are 51 MB each and the env's all-pairs contacts
     are as large: most of an act went in faults (``benchmarks/freed_memory.py``). The numbers
     a run computes do not change; its peak memory can grow (the freed blocks stay with the
-    process). Returns whether
-    both settings took; off glibc (macOS, musl) nothing is done and it returns False."""
+    process). Returns whether both settings took: False, with nothing done, off glibc."""
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):  # no mallopt (macOS), or no CDLL(None)
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     return mallopt(_M_MMAP_THRESHOLD, limit) == 1 and mallopt(_M_TRIM_THRESHOLD, limit) == 1
