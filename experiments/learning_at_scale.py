@@ -145,9 +145,17 @@ METHODS["shared-mad3pg-u100"] = Method(
     "shared-mad3pg-u100", (*METHODS["shared-mad3pg"].options, "--update-every", "100"),
     graphs=("grid-5x10", "grid-10x10"),
 )  # fmt: skip
+# a probe of the grids' instability (their periodic evaluations swing between 0.8 and 3.6×
+# the law): the tuned preset plus TD3's twin critics, delayed actor and smoothed targets
+METHODS["shared-mad3pg-td3"] = Method(
+    "shared-mad3pg-td3",
+    (*METHODS["shared-mad3pg"].options, "--twin-critics", "--policy-delay", "2",
+     "--target-noise", "0.2"),
+    graphs=("grid-4x5", "grid-5x10"),
+)  # fmt: skip
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
-            "shared-mad3pg-u100")  # fmt: skip
+            "shared-mad3pg-u100", "shared-mad3pg-td3")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -303,7 +311,7 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
-        "shared-mad3pg-u100", "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned",
+        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned",
         "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
@@ -311,6 +319,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)",
           "shared-mad3pg-u100": "MAD3PG, shared (tuned), 1 update per 100 transitions",
+          "shared-mad3pg-td3": "MAD3PG, shared (tuned), with TD3's twin critics and delay",
           "shared-ppo": "PPO, shared",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
