@@ -269,7 +269,26 @@ def execute(run: Run, runs: Path) -> None:
         if gains:  # the search behind the tuned law's gains, for the record
             (folder / "gains.json").write_text(json.dumps(gains) + "\n")
         write_record(folder, RECORDS / run.name, extra=("gains.json",))
+        if run.method in LEARNERS:
+            best_snapshot(run, runs)
     print(f"{run.name}: done", flush=True)
+
+
+def best_snapshot(run: Run, runs: Path) -> None:
+    """Into the record's ``best_snapshot.json``: the run's snapshot that scores best on
+    ``TUNING_STARTS`` held-out starts, evaluated on its evaluation starts (``mad3pg evaluate
+    --best-snapshot``), early stopping that uses no evaluation start. Nothing if the record
+    has it, or the run's snapshots (in ``runs``) are not on this machine."""
+    out, folder = RECORDS / run.name / "best_snapshot.json", runs / run.name
+    if not out.exists() and finished(run.name) and (folder / "policies").is_dir():
+        command = [cli(), "evaluate", str(folder), "--best-snapshot", str(TUNING_STARTS),
+                   "--out", str(out)]  # fmt: skip
+        run_cli(command, f"best snapshot of {run.name}")
+
+
+def chosen_snapshot(run: Run) -> dict | None:
+    path = RECORDS / run.name / "best_snapshot.json"
+    return json.loads(path.read_text()) if path.exists() else None
 
 
 def write_random_record(run: Run) -> None:
@@ -311,8 +330,8 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
-        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-ppo", "residual-mad3pg", "residual-ppo", "mad3pg-tuned",
-        "mad3pg", "ppo")  # fmt: skip
+        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-ppo", "residual-mad3pg",
+        "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -380,7 +399,7 @@ def report() -> str:
                 f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
-    lines += transfer_section() + kappa_section() + budget_section()
+    lines += early_stopping_section() + transfer_section() + kappa_section() + budget_section()
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
     lines += [
@@ -396,6 +415,40 @@ def report() -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def early_stopping_section() -> list[str]:
+    """Each learner's final policy beside its best snapshot on held-out starts (the runs with
+    a ``best_snapshot.json``), both ÷ the consensus law."""
+    lines = [
+        "",
+        "## Early stopping: the best snapshot on held-out starts",
+        "",
+        f"Every learner run saves its policy every 1000 episodes. `mad3pg evaluate RUN "
+        f"--best-snapshot {TUNING_STARTS}` scores each on {TUNING_STARTS} held-out starts "
+        "(seed 0, the starts the law's gains are tuned on, none of the evaluation ones) and "
+        "evaluates the best on the evaluation starts. Means over the runs with a choice; the "
+        "final policy over the same runs.",
+        "",
+        "| graph | method | seeds | final | ÷ consensus | best snapshot | ÷ consensus "
+        "| chosen after episode |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for graph in GRAPHS:
+        law = mean_reward(graph, "consensus")
+        for method in (m for m in METHODS if m in LEARNERS):
+            runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
+            chosen = [(finished(r.name), best) for r in runs if (best := chosen_snapshot(r))]
+            if not chosen:
+                continue
+            final = mean_ci(f["tracking_reward"] for f, _ in chosen).mean
+            best = mean_ci(b["tracking_reward"] for _, b in chosen).mean
+            episodes_chosen = ", ".join(f"{b['policy_episode']:,}" for _, b in chosen)
+            lines.append(
+                f"| {graph} | {LABELS[method]} | {len(chosen)} | {final:.4f} | "
+                f"{final / law:.2f} | {best:.4f} | {best / law:.2f} | {episodes_chosen} |"
+            )
+    return [*lines, ""] if len(lines) > 9 else []
 
 
 def transfer_section() -> list[str]:
@@ -598,7 +651,15 @@ def main() -> None:
         "--only", nargs="+", help="run names (GRAPH__METHOD__sSEED) to run, in this order"
     )
     parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
+    parser.add_argument(
+        "--best-snapshots", action="store_true",
+        help="first choose the best snapshot of every finished learner run whose folder is in "
+        "RUNS and whose record has no choice yet",
+    )  # fmt: skip
     args = parser.parse_args()
+    if args.best_snapshots:
+        for run in (r for r in study() if r.method in LEARNERS):
+            best_snapshot(run, args.runs)
     todo = [] if args.report_only else [r for r in study() if not finished(r.name)]
     if args.only:
         unknown = sorted(set(args.only) - {run.name for run in study()})

@@ -445,3 +445,30 @@ def test_resume_gives_the_same_losses(tmp_path):
         file.write("8,5,0.1,0.2")  # a row of the lost stretch, cut by the kill
     train(None, part, resume=True, progress=False)
     assert rows(part / "losses.csv", drop=()) == rows(whole / "losses.csv", drop=())
+
+
+def test_best_snapshot_is_chosen_on_held_out_starts_and_evaluated_apart(tmp_path, capsys):
+    run = train(tiny(episodes=60), tmp_path / "run", progress=False)  # snapshots 20, 40, 60
+    held_out = {  # each snapshot's score on 6 starts of seed 0, one policy file at a time
+        int(p.stem.split("_")[1]): evaluate_run(p, episodes=6, seed=0, out=tmp_path / p.name)[0]
+        for p in (run / "policies").glob("episode_*.pt")
+    }
+    best = max(held_out, key=lambda e: held_out[e]["tracking_reward"])
+    assert best != max(held_out)  # an earlier snapshot, not the final policy again
+    out = tmp_path / "best.json"
+    assert main(["evaluate", str(run), "--best-snapshot", "6", "--out", str(out)]) == 0
+    assert f"after episode {best}" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result["policy_episode"] == best and result["selection"]["seed"] == 0
+    scores = {s["episode"]: s["tracking_reward"] for s in result["selection"]["snapshots"]}
+    assert scores == {e: r["tracking_reward"] for e, r in held_out.items()}
+    # then evaluated on the run's own evaluation starts, as its final policy is
+    alone, _ = evaluate_run(run / "policies" / f"episode_{best:06d}.pt", out=tmp_path / "x.json")
+    assert result["episode_rewards"] == alone["episode_rewards"]
+    with pytest.raises(RunFolderError, match="needs --out"):
+        evaluate_run(run, selection_episodes=6)
+    with pytest.raises(RunFolderError, match="choose another --out"):
+        evaluate_run(run, selection_episodes=6, out=run / "eval.json")
+    compact_run(run)  # a compact record keeps only its final actor
+    with pytest.raises(RunFolderError, match="no snapshots"):
+        evaluate_run(run, selection_episodes=6, out=out, overwrite=True)

@@ -3,7 +3,7 @@
 evaluating it (``evaluate``), and the executor of many runs (``executor``, ``ray_backend``)."""
 
 from mad3pg.training.config import ALGORITHMS, TrainConfig
-from mad3pg.training.evaluate import evaluate_run
+from mad3pg.training.evaluate import evaluate_run, select_snapshot
 from mad3pg.training.executor import RunsFailedError, execute_runs
 from mad3pg.training.loop import Callback, run, train
 from mad3pg.training.policy import TrainedPolicy, build_learner, load_policy, pretrained_policy
@@ -24,5 +24,6 @@ __all__ = [
     "pretrained_policy",
     "run",
     "run_name",
+    "select_snapshot",
     "train",
 ]

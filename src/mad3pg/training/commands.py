@@ -14,6 +14,7 @@ from mad3pg.env.links import COMM_OPTIONS
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import ACTION_MODES, TrackingConfig, TrackingEnv
 from mad3pg.flags import add_dataclass_flags, add_shared_flags
+from mad3pg.training.evaluate import SELECTION_SEED
 
 TOPOLOGY_HELP = (
     "preset (paper-n3, paper-n5-a1..a4), family with size (chain-5, ring-6, grid-10x10, "
@@ -194,6 +195,10 @@ def evaluate_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"evaluate on another graph, {TOPOLOGY_HELP}, with the run's other options "
         "(needs --out; a shared-parameter policy runs on any graph, per-agent actors only on "
         "their own layout)")  # fmt: skip
+    add("--best-snapshot", type=int, default=None, metavar="STARTS",
+        help="evaluate instead the saved policy (RUN/policies) that scores best on STARTS "
+        f"held-out episode starts (seed {SELECTION_SEED}, none of the evaluation ones); needs "
+        "--out")  # fmt: skip
     group = parser.add_argument_group(
         "communication to evaluate under (default: the run's own; needs --out)"
     )
@@ -206,7 +211,11 @@ def evaluate_command(args: argparse.Namespace) -> int:
     communication = {name: getattr(args, name) for name in COMM_OPTIONS if hasattr(args, name)}
     result, path = evaluate_run(args.run_dir, args.episodes, args.seed, out=args.out,
                                 overwrite=args.overwrite, communication=communication,
-                                topology=args.topology)  # fmt: skip
+                                topology=args.topology,
+                                selection_episodes=args.best_snapshot)  # fmt: skip
+    if "selection" in result:
+        print(f"chose the snapshot after episode {result['policy_episode']} "
+              f"({args.best_snapshot} held-out starts, seed {SELECTION_SEED})")  # fmt: skip
     print(
         f"wrote {path}: tracking reward {result['tracking_reward']:.4f}, "
         f"E(r) {result['episode_reward_mean']:.4g}, D(r) {result['episode_reward_var']:.3g}, "
