@@ -278,9 +278,12 @@ def best_snapshot(run: Run, runs: Path) -> None:
     """Into the record's ``best_snapshot.json``: the run's snapshot that scores best on
     ``TUNING_STARTS`` held-out starts, evaluated on its evaluation starts (``mad3pg evaluate
     --best-snapshot``), early stopping that uses no evaluation start. Nothing if the record
-    has it, or the run's snapshots (in ``runs``) are not on this machine."""
+    has it, or the run's snapshots (in ``runs``, from the run whose final evaluation the
+    record holds) are not on this machine."""
     out, folder = RECORDS / run.name / "best_snapshot.json", runs / run.name
-    if not out.exists() and finished(run.name) and (folder / "policies").is_dir():
+    record, local = finished(run.name), folder / "eval.json"
+    same = record is not None and local.exists() and json.loads(local.read_text()) == record
+    if not out.exists() and same and (folder / "policies").is_dir():
         command = [cli(), "evaluate", str(folder), "--best-snapshot", str(TUNING_STARTS),
                    "--out", str(out)]  # fmt: skip
         run_cli(command, f"best snapshot of {run.name}")
