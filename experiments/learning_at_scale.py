@@ -437,6 +437,7 @@ def early_stopping_section() -> list[str]:
         "| chosen after episode |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    header = len(lines)
     for graph in GRAPHS:
         law = mean_reward(graph, "consensus")
         for method in (m for m in METHODS if m in LEARNERS):
@@ -451,7 +452,7 @@ def early_stopping_section() -> list[str]:
                 f"| {graph} | {LABELS[method]} | {len(chosen)} | {final:.4f} | "
                 f"{final / law:.2f} | {best:.4f} | {best / law:.2f} | {episodes_chosen} |"
             )
-    return [*lines, ""] if len(lines) > 9 else []
+    return [*lines, ""] if len(lines) > header else []
 
 
 def transfer_section() -> list[str]:

@@ -140,3 +140,27 @@ def test_a_yardstick_level_on_the_periodic_starts_reads_their_episodes(study):
         )
     assert study.mean_reward("grid-4x5", "shared-mad3pg-k0", first=2) == pytest.approx(-2.5)
     assert study.mean_reward("grid-4x5", "shared-mad3pg-k0") == pytest.approx(-27 / 6)
+
+
+def test_the_best_snapshot_is_tabulated_beside_the_final_policy(study, tmp_path, monkeypatch):
+    def record(name, result, best=None):
+        folder = study.RECORDS / name
+        folder.mkdir(parents=True)
+        (folder / "eval.json").write_text(json.dumps(result))
+        if best is not None:
+            (folder / "best_snapshot.json").write_text(json.dumps(best))
+
+    record("grid-4x5__consensus__s0", {"tracking_reward": -0.02})
+    final = {"tracking_reward": -0.025, "wall_seconds": 9}
+    record("grid-4x5__shared-mad3pg__s0", final,
+           {"tracking_reward": -0.018, "policy_episode": 16000})  # fmt: skip
+    row = "| grid-4x5 | MAD3PG, shared (tuned) | 1 | -0.0250 | 1.25 | -0.0180 | 0.90 | 16,000 |"
+    assert row in study.report()
+    # a local folder of another run than the record's (its final evaluation differs) is left
+    run = study.Run("grid-4x5", "shared-mad3pg", 0)
+    (tmp_path / "runs" / run.name / "policies").mkdir(parents=True)
+    (tmp_path / "runs" / run.name / "eval.json").write_text(json.dumps({"tracking_reward": -1}))
+    (study.RECORDS / run.name / "best_snapshot.json").unlink()
+    monkeypatch.setattr(study, "run_cli", lambda *a: pytest.fail("chose from another run"))
+    study.best_snapshot(run, tmp_path / "runs")
+    assert study.chosen_snapshot(run) is None
