@@ -347,6 +347,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "residual-ppo": "PPO, shared, residual on the law",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
+LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})
 
 
 def report() -> str:
