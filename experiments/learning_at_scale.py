@@ -159,9 +159,18 @@ METHODS["shared-mad3pg-slow-actor"] = Method(
     "shared-mad3pg-slow-actor", (*METHODS["shared-mad3pg"].options, "--lr-actor", "1e-4"),
     graphs=("grid-5x10",),
 )  # fmt: skip
+# the third: each agent's action ascends every critic that reads it, not its own alone
+# (``neighbourhood_actor``): on grid-5x10 the learners' followers trail the target (final
+# distances 1.6-4.9 against the law's 1.1), and a follower's private reward does not pay for
+# keeping up with the agents that follow it
+METHODS["shared-mad3pg-neighbourhood"] = Method(
+    "shared-mad3pg-neighbourhood", (*METHODS["shared-mad3pg"].options, "--neighbourhood-actor"),
+    graphs=("grid-4x5", "grid-5x10"),
+)  # fmt: skip
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
-            "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor")  # fmt: skip
+            "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
+            "shared-mad3pg-neighbourhood")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -339,8 +348,9 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
-        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor", "shared-ppo",
-        "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
+        "shared-mad3pg-neighbourhood", "shared-ppo", "residual-mad3pg", "residual-ppo",
+        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -349,6 +359,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "shared-mad3pg-u100": "MAD3PG, shared (tuned), 1 update per 100 transitions",
           "shared-mad3pg-td3": "MAD3PG, shared (tuned), with TD3's twin critics and delay",
           "shared-mad3pg-slow-actor": "MAD3PG, shared (tuned), actor lr 1e-4",
+          "shared-mad3pg-neighbourhood": "MAD3PG, shared (tuned), neighbourhood actor",
           "shared-ppo": "PPO, shared",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",

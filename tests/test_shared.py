@@ -3,6 +3,7 @@ set encoder's invariances, the views on a hand-drawn graph, critics blind outsid
 one update against Algorithm 1 written out, a killed run resumed, and a policy on other graphs.
 """
 
+import copy
 import json
 import os
 import signal
@@ -149,6 +150,41 @@ def test_one_update_is_algorithm_1_written_out():
     # the critic target moved half-way (τ = 0.5) towards the updated critic
     for name, value in learner.targets["critic"].items():
         torch.testing.assert_close(value, (critic[name] + learner.critic.state_dict()[name]) / 2)
+
+
+@pytest.mark.parametrize("neighbourhood", [False, True])
+def test_the_actor_step_follows_its_own_critic_or_every_critic_that_reads_it(neighbourhood):
+    """The actor's first step descends −mean_{b,j} Q_j(o, a_view, μ(o_j)) + 1e-3·mean(pre²) on
+    the critic just updated, a_view the viewed agents' actions: the buffer's, or with
+    ``neighbourhood_actor`` the policy's, so a_i is pushed by Q_i and by the critics of the
+    agents that observe i."""
+    config = DDPGConfig(batch_size=24, share_params=True, neighbourhood_actor=neighbourhood)
+    env = TrackingEnv(SIX, num_envs=4)
+    spec = LearnerSpec(SIX, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
+    batch = _batch(env, 1, torch.Generator().manual_seed(2))
+    start = copy.deepcopy(learner.actor)
+    learner.update(batch)
+    params = list(start.parameters())
+    actions, pre = start.forward_with_preactivation(batch.obs, learner.layout)
+    viewed = actions if neighbourhood else batch.actions
+    q = learner._q(learner.critic, batch.obs, viewed, actions, None)
+    loss = -q.mean() + config.actor_reg * pre.square().mean()
+    grads = torch.autograd.grad(loss, params, retain_graph=True)
+    expected = _adam_step(params, grads, config.lr_actor, config.grad_clip)
+    for (name, value), want in zip(learner.actor.state_dict().items(), expected):
+        torch.testing.assert_close(value, want, msg=name)
+    # and the two objectives differ: critics 1 and 5 read agent 0's action, 2 reads 1's and 5's
+    other = learner._q(learner.critic, batch.obs, batch.actions if neighbourhood else actions,
+                       actions, None)  # fmt: skip
+    other_grads = torch.autograd.grad(-other.mean() + config.actor_reg * pre.square().mean(),
+                                      params)  # fmt: skip
+    assert any(not torch.allclose(a, b) for a, b in zip(grads, other_grads))
+
+
+def test_the_neighbourhood_actor_needs_shared_parameters():
+    with pytest.raises(ValueError, match="neighbourhood_actor needs share_params"):
+        DDPGConfig(neighbourhood_actor=True)
 
 
 def _adam_step(params, grads, lr: float, clip: float) -> list[torch.Tensor]:

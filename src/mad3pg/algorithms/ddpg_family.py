@@ -121,6 +121,12 @@ class DDPGConfig:
     residual_law: bool = False
     """The shared actor learns a correction to the consensus law, starting at the law
     (``set_encoders.SharedActor``); needs ``share_params``."""
+    neighbourhood_actor: bool = False
+    """The actor step ascends mean_j Q_j with every viewed agent's action from the current
+    policy, so a_i follows its own critic and every critic that reads it (under MAD3PG's view,
+    those of the agents that observe i, whose rewards depend on p_i): the actor of networked
+    MARL (Qu, Wierman and Li), instead of Q_i alone. The rewards stay private. Needs
+    ``share_params``."""
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
@@ -142,6 +148,7 @@ class DDPGConfig:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
         require_shared(self, "residual_law")
+        require_shared(self, "neighbourhood_actor")
         hops = self.critic_hops
         if isinstance(hops, str) and hops.isdigit():  # the flag's text
             object.__setattr__(self, "critic_hops", hops := int(hops))

@@ -10,7 +10,8 @@ batch and gathered into every view, so a critic costs what its view holds.
 Updates: B agent-transitions, the B/N joint transitions of the sample with all their agents,
 so the update's cost does not grow with N (at a fixed view size). The losses are the per-agent
 learner's (``ddpg_family.py``, Algorithm 1) averaged over agents; one network, one clip of its
-whole gradient norm.
+whole gradient norm. With ``neighbourhood_actor`` the actor's loss is −mean_j Q_j(o, μ(o)),
+every viewed action from the policy, so ∂/∂a_i sums Q_i and each critic whose view holds i.
 """
 
 from __future__ import annotations
@@ -212,7 +213,8 @@ class SharedDDPG:
                 self._move_targets(("critic", "critic2"))
             return {**critic_step, **self._last_actor}
         actions, pre = self.actor.forward_with_preactivation(batch.obs, self.layout)
-        q_policy = self._q(self.critic, batch.obs, batch.actions, actions, batch.links)
+        viewed = actions if cfg.neighbourhood_actor else batch.actions  # others' a_j
+        q_policy = self._q(self.critic, batch.obs, viewed, actions, batch.links)
         actor_loss = -q_policy.mean(dim=0) + cfg.actor_reg * pre.square().mean(dim=(0, 2))
         actor_norm = self._descend("actor", actor_loss.mean())
         self._move_targets(("actor", "critic", "critic2"))
