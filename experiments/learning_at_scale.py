@@ -309,6 +309,11 @@ def chosen_snapshot(run: Run) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def chosen_snapshots(graph: str, method: str) -> list[dict]:
+    runs = (r for r in study() if (r.graph, r.method) == (graph, method))
+    return [best for r in runs if (best := chosen_snapshot(r))]
+
+
 def write_random_record(run: Run) -> None:
     import torch
 
@@ -517,7 +522,8 @@ def kappa_section() -> list[str]:
         "## K-hop critics: shared MAD3PG with `--critic-hops K`",
         "",
         "Tracking reward, mean ± 95% t-interval over seeds (K = 1 is MAD3PG's view, `all` "
-        "MADDPG's).",
+        "MADDPG's); the rows 'best snapshot': the mean of each run's best snapshot (early "
+        "stopping, above).",
         "",
         "| graph | " + " | ".join(f"K = {k}" for k in names.values()) + " |",
         "| --- | " + " | ".join("---" for _ in names) + " |",
@@ -526,6 +532,9 @@ def kappa_section() -> list[str]:
     for graph in KAPPA_GRAPHS:
         cells = [mean_ci(e["tracking_reward"] for e in results_of(graph, m)) for m in names]
         lines.append(f"| {graph} | " + " | ".join(c.format() for c in cells) + " |")
+        best = [_reward(mean_ci(b["tracking_reward"] for b in chosen_snapshots(graph, m)).mean)
+                for m in names]  # fmt: skip
+        lines.append(f"| {graph}, best snapshot | " + " | ".join(best) + " |")
         for cost in (c for c in costs if c["graph"] == graph):
             ms = {row["hops"]: f"{row['update_ms']:.1f} (\\|V\\| = {row['critic_slots']})"
                   for row in cost["rows"]}  # fmt: skip

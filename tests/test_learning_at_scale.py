@@ -100,6 +100,11 @@ def test_the_k_sweep_runs_on_its_two_graphs_and_is_tabulated_by_k(study):
         record.mkdir(parents=True)
         (record / "eval.json").write_text(json.dumps({"tracking_reward": reward}))
     assert "| chain-20 | -0.0100 (n=1) | -0.0080 (n=1) | – | – | – |" in study.report()
+    best = {"tracking_reward": -0.009, "policy_episode": 3000}
+    (study.RECORDS / "chain-20__shared-mad3pg-k0__s0" / "best_snapshot.json").write_text(
+        json.dumps(best)
+    )
+    assert "| chain-20, best snapshot | -0.0090 | – | – | – | – |" in study.report()
 
 
 def test_the_tuned_law_takes_the_best_gains_of_its_search(study, monkeypatch, tmp_path):
