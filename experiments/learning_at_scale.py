@@ -167,10 +167,15 @@ METHODS["shared-mad3pg-neighbourhood"] = Method(
     "shared-mad3pg-neighbourhood", (*METHODS["shared-mad3pg"].options, "--neighbourhood-actor"),
     graphs=("grid-4x5", "grid-5x10"),
 )  # fmt: skip
+# and its PPO counterpart: each agent trained on its own and its observers' rewards
+METHODS["shared-ppo-neighbourhood"] = Method(
+    "shared-ppo-neighbourhood", (*METHODS["shared-ppo"].options, "--reward", "neighbourhood"),
+    graphs=("grid-5x10",), cost=1.5,
+)  # fmt: skip
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
-            "shared-mad3pg-neighbourhood")  # fmt: skip
+            "shared-mad3pg-neighbourhood", "shared-ppo-neighbourhood")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -256,8 +261,9 @@ def update_options(run: Run) -> list[str]:
 
 def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
     method = METHODS[run.method]
+    reward = [] if "--reward" in method.options else ["--reward", "private"]  # POSG
     command = [cli(), "train", *method.options, "--topology", run.graph, "--seed",
-               str(run.seed), "--reward", "private"]  # fmt: skip
+               str(run.seed), *reward]  # fmt: skip
     if run.method in LEARNERS:
         command += ["--episodes", str(episodes(run)), *update_options(run)]
     if gains:
@@ -354,8 +360,8 @@ def results_of(graph: str, method: str) -> list[dict]:
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
         "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
-        "shared-mad3pg-neighbourhood", "shared-ppo", "residual-mad3pg", "residual-ppo",
-        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "shared-mad3pg-neighbourhood", "shared-ppo", "shared-ppo-neighbourhood",
+        "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -366,6 +372,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "shared-mad3pg-slow-actor": "MAD3PG, shared (tuned), actor lr 1e-4",
           "shared-mad3pg-neighbourhood": "MAD3PG, shared (tuned), neighbourhood actor",
           "shared-ppo": "PPO, shared",
+          "shared-ppo-neighbourhood": "PPO, shared, trained on the neighbourhood reward",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",

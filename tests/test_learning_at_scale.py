@@ -54,6 +54,9 @@ def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
     assert rate("grid-10x10", "shared-mad3pg-u100") == "100"  # its first runs, as they ran
     ppo = study.train_command(study.Run("geometric-50", "residual-ppo", 2), tmp_path / "x")
     assert ppo[ppo.index("--episodes") + 1] == "5000"
+    local = study.train_command(study.Run("grid-5x10", "shared-ppo-neighbourhood", 0), Path("x"))
+    assert local.count("--reward") == 1 and local[local.index("--reward") + 1] == "neighbourhood"
+    assert ppo[ppo.index("--reward") + 1] == "private"  # the study's POSG otherwise
     names = {run.name for run in study.study()}
     assert "grid-5x10__shared-mad3pg-u100__s0" in names
     assert "tree-10__shared-mad3pg-u100__s0" not in names

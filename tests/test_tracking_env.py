@@ -451,3 +451,18 @@ def test_eq8_eq9_by_value_on_a_weighted_n5_graph(readout, monkeypatch):
     ]
     for i in range(5):
         assert obs[0, i].tolist() == pytest.approx(after[i], abs=1e-6), i
+
+
+def test_the_neighbourhood_reward_averages_r_i_with_the_rewards_of_is_observers():
+    """paper-n3 (1 ← T, 2 ← 1, 3 ← 2): agent 1's position enters r_2, agent 2's enters r_3,
+    agent 3's no one else's; so they are trained on (r_1 + r_2)/2, (r_2 + r_3)/2 and r_3."""
+    env = TrackingEnv("paper-n3", num_envs=3, reward="neighbourhood")
+    env.reset(seed=0)
+    actions = torch.rand(3, 3, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    _, rewards, _, _, info = env.step(actions)
+    r = info["private_reward"]
+    expected = torch.stack([(r[:, 0] + r[:, 1]) / 2, (r[:, 1] + r[:, 2]) / 2, r[:, 2]], dim=1)
+    torch.testing.assert_close(rewards, expected)
+    assert not torch.allclose(rewards, r)
+    with pytest.raises(ValueError, match="reward"):
+        TrackingEnv("paper-n3", reward="neighbours")

@@ -38,7 +38,7 @@ from mad3pg.options import (
 )
 from mad3pg.topology import Topology, resolve_topology
 
-REWARD_SCHEMES = ("private", "shared")
+REWARD_SCHEMES = ("private", "shared", "neighbourhood")
 ACTION_MODES = ("continuous", "discrete")
 # Discrete action k moves along DISCRETE_MOVES[k]: stay, +x, −x, +y, −y (MPE's order).
 DISCRETE_MOVES = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
@@ -49,7 +49,9 @@ class TrackingConfig:
     """Every option of the tracking task. Defaults are the paper's and MPE's."""
 
     reward: str = "private"
-    """``private``: agent i is trained on r_i (POSG); ``shared``: on mean_i r_i (Dec-POMDP)."""
+    """``private``: agent i is trained on r_i (POSG); ``shared``: on mean_i r_i (Dec-POMDP);
+    ``neighbourhood`` (ours): on the mean of r_i and the r_j of the agents that observe i
+    (α_ji > 0, on the run's graph), the rewards its position enters."""
     actions: str = "continuous"
     """``continuous``: u ∈ [-1, 1]² per agent; ``discrete``: one of 5 moves (stay, ±x, ±y)."""
     target: str = "maneuvering"
@@ -305,6 +307,14 @@ def _flat(state: torch.Tensor) -> torch.Tensor:
     return state.view(-1, state.shape[-1]).T
 
 
+def observers_mean(topology: Topology) -> torch.Tensor:
+    """[N, N]: ``private @ it`` gives agent i the mean of r_i and of r_j for every j that
+    observes i (α_ji > 0): the ``neighbourhood`` reward."""
+    observes = torch.as_tensor(topology.A, dtype=torch.float32) > 0  # [j, i]: j listens to i
+    members = observes | torch.eye(topology.num_agents, dtype=torch.bool)
+    return members.float() / members.sum(dim=0, keepdim=True)
+
+
 def observations_rewards_distances(state: torch.Tensor, readouts: Readouts):
     """Eq. (8) observations, eq. (9) private rewards
     r_i = −k Σ_j α_ij ‖p_i − p_j‖² − m β_i ‖p_i − p_T‖², and the distances ‖p_i − p_T‖.
@@ -418,6 +428,8 @@ class TrackingEnv:
         _check_step_memory(self.num_agents, self.obs_dim, num_pairs, num_envs)
         self.episode_length = self.config.episode_length
         self.discrete = self.config.actions == "discrete"
+        if self.config.reward == "neighbourhood":
+            self._observers_mean = observers_mean(self.topology).to(self.device)
         self._moves = torch.tensor(DISCRETE_MOVES, device=self.device)  # [5, 2]
         self._target = TARGET_MOTIONS[self.config.target](self.config.target_params, self.config.dt)
         self.state = torch.zeros(self.num_agents + 1, 4, num_envs, device=self.device)
@@ -525,6 +537,8 @@ class TrackingEnv:
             obs, private = self.links.readouts(self.state)  # through the links that are up
         if cfg.reward == "shared":
             rewards = private.mean(dim=1, keepdim=True).expand(-1, n)
+        elif cfg.reward == "neighbourhood":
+            rewards = private @ self._observers_mean
         else:
             rewards = private
         truncated = self.t >= self.episode_length
