@@ -151,7 +151,7 @@ METHODS["shared-mad3pg-td3"] = Method(
     "shared-mad3pg-td3",
     (*METHODS["shared-mad3pg"].options, "--twin-critics", "--policy-delay", "2",
      "--target-noise", "0.2"),
-    graphs=("grid-4x5", "grid-5x10"),
+    graphs=("grid-4x5", "grid-5x10", "geometric-50", "grid-10x10"),
 )  # fmt: skip
 # the other probe: the tuned preset with a 10× slower actor (its best snapshots at N = 50 were
 # from episode 3,000 of 10,000: the actor drifts away from its best policy)
