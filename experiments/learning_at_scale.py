@@ -165,7 +165,11 @@ METHODS["shared-mad3pg-slow-actor"] = Method(
 # keeping up with the agents that follow it
 METHODS["shared-mad3pg-neighbourhood"] = Method(
     "shared-mad3pg-neighbourhood", (*METHODS["shared-mad3pg"].options, "--neighbourhood-actor"),
-    graphs=("grid-4x5", "grid-5x10"),
+    graphs=("grid-4x5", "grid-5x10", "geometric-50", "grid-10x10"),
+)  # fmt: skip
+METHODS["shared-mad3pg-neighbourhood-td3"] = Method(
+    "shared-mad3pg-neighbourhood-td3",
+    (*METHODS["shared-mad3pg-td3"].options, "--neighbourhood-actor"), graphs=("grid-5x10",),
 )  # fmt: skip
 # and its PPO counterpart: each agent trained on its own and its observers' rewards
 METHODS["shared-ppo-neighbourhood"] = Method(
@@ -175,7 +179,8 @@ METHODS["shared-ppo-neighbourhood"] = Method(
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
-            "shared-mad3pg-neighbourhood", "shared-ppo-neighbourhood")  # fmt: skip
+            "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
+            "shared-ppo-neighbourhood")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -360,8 +365,9 @@ def results_of(graph: str, method: str) -> list[dict]:
 # -- the report -------------------------------------------------------------------------------
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
         "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
-        "shared-mad3pg-neighbourhood", "shared-ppo", "shared-ppo-neighbourhood",
-        "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
+        "shared-ppo-neighbourhood", "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg",
+        "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -371,6 +377,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "shared-mad3pg-td3": "MAD3PG, shared (tuned), with TD3's twin critics and delay",
           "shared-mad3pg-slow-actor": "MAD3PG, shared (tuned), actor lr 1e-4",
           "shared-mad3pg-neighbourhood": "MAD3PG, shared (tuned), neighbourhood actor",
+          "shared-mad3pg-neighbourhood-td3": "MAD3PG, shared (tuned), neighbourhood actor, TD3",
           "shared-ppo": "PPO, shared",
           "shared-ppo-neighbourhood": "PPO, shared, trained on the neighbourhood reward",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
