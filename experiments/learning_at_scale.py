@@ -3,6 +3,7 @@ consensus law and the full-information MPC, from N = 3 to N = 100.
 
     python experiments/learning_at_scale.py [--jobs 2] [--runs runs/learning_at_scale]
                                             [--only NAME ...] [--report-only]
+                                            [--best-snapshots]
 
 The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one CPU thread,
 ``jobs`` at a time, runs already begun first, then in the order of ``priority``):
@@ -20,7 +21,14 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
   at the law; settings in ``METHODS``), seeds 0-2;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
-  ``results/scaling`` and ``results/reproduction`` (not run again).
+  ``results/scaling`` and ``results/reproduction`` (not run again);
+- probes of shared MAD3PG's trouble on the undirected graphs, seed 0 on a few graphs each:
+  TD3's twin critics and delay, a slower actor, the neighbourhood actor
+  (``--neighbourhood-actor``), and shared PPO on the neighbourhood reward.
+
+Each learner run's best snapshot on 200 held-out starts (``mad3pg evaluate --best-snapshot``)
+is kept beside its final policy (``best_snapshot.json``; ``--best-snapshots`` fills it in for
+finished runs whose folders are on this machine).
 
 As each run finishes, a compact record goes to ``results/learning_at_scale/runs/NAME/``
 (``eval.json``, ``config.json``, ``evaluations.csv``, the binned curve, the final actor):
