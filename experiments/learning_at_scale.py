@@ -668,7 +668,7 @@ def curves_figure(path: Path) -> None:
     columns = min(3, len(graphs))
     rows = math.ceil(len(graphs) / columns)
     fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.0 * rows), squeeze=False)
-    colours = dict(zip(LEARNERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    colours = {method: plt.get_cmap("tab20")(k % 20) for k, method in enumerate(LEARNERS)}
     for ax, graph in zip(axes.flat, graphs):
         for run in (r for r in study() if r.graph == graph):
             points = periodic_evaluations(run)
