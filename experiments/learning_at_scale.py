@@ -60,7 +60,12 @@ KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --cri
 HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
-TRANSFER_METHODS = ("shared-mad3pg", "shared-mad3pg-u100", "shared-ppo")
+TRANSFER_METHODS = (
+    "shared-mad3pg",
+    "shared-mad3pg-u100",
+    "shared-mad3pg-neighbourhood",
+    "shared-ppo",
+)
 LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 NEXT_SHOWN = 12  # of the runs still to do, the report names the next ones
@@ -170,10 +175,12 @@ METHODS["shared-mad3pg-slow-actor"] = Method(
 # the third: each agent's action ascends every critic that reads it, not its own alone
 # (``neighbourhood_actor``): on grid-5x10 the learners' followers trail the target (final
 # distances 1.6-4.9 against the law's 1.1), and a follower's private reward does not pay for
-# keeping up with the agents that follow it
+# what its lag costs the agents that observe it. Seed 0 on grid-5x10, geometric-50 and
+# grid-10x10 it ended at 1.14, 1.28 and 1.16 × the law against 1.52, 2.15 and 1.65 for
+# the tuned preset alone (and TD3's 1.17 and 1.59), so it is run on every graph, 3 seeds
 METHODS["shared-mad3pg-neighbourhood"] = Method(
     "shared-mad3pg-neighbourhood", (*METHODS["shared-mad3pg"].options, "--neighbourhood-actor"),
-    graphs=("grid-4x5", "grid-5x10", "geometric-50", "grid-10x10"),
+    seeds=(0, 1, 2),
 )  # fmt: skip
 METHODS["shared-mad3pg-neighbourhood-td3"] = Method(
     "shared-mad3pg-neighbourhood-td3",
