@@ -335,9 +335,10 @@ def chosen_snapshot(run: Run) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def chosen_snapshots(graph: str, method: str) -> list[dict]:
+def chosen_snapshots(graph: str, method: str) -> list[tuple[dict, dict]]:
+    """(final evaluation, best snapshot's) of each run of a method on a graph with a choice."""
     runs = (r for r in study() if (r.graph, r.method) == (graph, method))
-    return [best for r in runs if (best := chosen_snapshot(r))]
+    return [(finished(r.name), best) for r in runs if (best := chosen_snapshot(r))]
 
 
 def write_random_record(run: Run) -> None:
@@ -494,8 +495,7 @@ def early_stopping_section() -> list[str]:
     for graph in GRAPHS:
         law = mean_reward(graph, "consensus")
         for method in (m for m in METHODS if m in LEARNERS):
-            runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
-            chosen = [(finished(r.name), best) for r in runs if (best := chosen_snapshot(r))]
+            chosen = chosen_snapshots(graph, method)
             if not chosen:
                 continue
             final = mean_ci(f["tracking_reward"] for f, _ in chosen).mean
@@ -561,7 +561,7 @@ def kappa_section() -> list[str]:
     for graph in KAPPA_GRAPHS:
         cells = [mean_ci(e["tracking_reward"] for e in results_of(graph, m)) for m in names]
         lines.append(f"| {graph} | " + " | ".join(c.format() for c in cells) + " |")
-        best = [_reward(mean_ci(b["tracking_reward"] for b in chosen_snapshots(graph, m)).mean)
+        best = [_reward(mean_ci(b["tracking_reward"] for _, b in chosen_snapshots(graph, m)).mean)
                 for m in names]  # fmt: skip
         lines.append(f"| {graph}, best snapshot | " + " | ".join(best) + " |")
         for cost in (c for c in costs if c["graph"] == graph):

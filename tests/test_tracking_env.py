@@ -453,7 +453,7 @@ def test_eq8_eq9_by_value_on_a_weighted_n5_graph(readout, monkeypatch):
         assert obs[0, i].tolist() == pytest.approx(after[i], abs=1e-6), i
 
 
-def test_the_neighbourhood_reward_averages_r_i_with_the_rewards_of_is_observers():
+def test_the_neighbourhood_reward_averages_r_i_with_the_rewards_of_its_observers():
     """paper-n3 (1 ← T, 2 ← 1, 3 ← 2): agent 1's position enters r_2, agent 2's enters r_3,
     agent 3's no one else's; so they are trained on (r_1 + r_2)/2, (r_2 + r_3)/2 and r_3."""
     env = TrackingEnv("paper-n3", num_envs=3, reward="neighbourhood")
