@@ -27,8 +27,8 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   (``--neighbourhood-actor``), and shared PPO on the neighbourhood reward.
 
 Each learner run's best snapshot on 200 held-out starts (``mad3pg evaluate --best-snapshot``)
-is kept beside its final policy (``best_snapshot.json``; ``--best-snapshots`` fills it in for
-finished runs whose folders are on this machine).
+is kept beside its final policy (``best_snapshot.json``, and the policy, ``best_actor.pt``;
+``--best-snapshots`` fills them in for finished runs whose folders are on this machine).
 
 As each run finishes, a compact record goes to ``results/learning_at_scale/runs/NAME/``
 (``eval.json``, ``config.json``, ``evaluations.csv``, the binned curve, the final actor):
@@ -46,6 +46,7 @@ from pathlib import Path
 
 from mad3pg.files import read_table
 from mad3pg.reproduce.aggregate import mean_ci
+from mad3pg.training.records import write_policy_file
 from mad3pg.training.studies import cli, run_all, run_cli, train_to_end, write_record
 
 ROOT = Path(__file__).parents[1]
@@ -60,6 +61,7 @@ KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --cri
 HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
+BEST_TRANSFER_TARGETS = ("grid-10x10", "geometric-100")  # the best snapshots' transfers
 TRANSFER_METHODS = (
     "shared-mad3pg",
     "shared-mad3pg-u100",
@@ -245,17 +247,20 @@ def priority(run: Run) -> tuple:
             METHODS[run.method].cost)  # fmt: skip
 
 
-def transfer(method: str, source: str, seed: int, target: str) -> dict | None:
+def transfer(method: str, source: str, seed: int, target: str, best: bool = False) -> dict | None:
     """A shared policy (``method``) trained on ``source`` evaluated zero-shot on ``target``
-    (its record's actor, the run's other options; 1000 starts, 200 at N ≥ 50); cached in
-    ``RESULTS/transfer``. None while the source run has no record."""
+    (its record's final actor, or with ``best`` its best snapshot; the run's other options;
+    1000 starts, 200 at N ≥ 50); cached in ``RESULTS/transfer``. None while the source run's
+    record has no such policy."""
     record = RECORDS / f"{source}__{method}__s{seed}"  # config.json and actor.pt
-    out = RECORDS.parent / "transfer" / f"{source}__{method}__s{seed}__on__{target}.json"
-    if not out.exists() and (record / "actor.pt").exists():
+    policy = record / ("best_actor.pt" if best else "actor.pt")
+    name = f"{record.name}{'__best' if best else ''}__on__{target}.json"
+    out = RECORDS.parent / "transfer" / name
+    if not out.exists() and policy.exists():
         count = "200" if AGENTS[target] >= LARGE else "1000"
-        command = [cli(), "evaluate", str(record),
+        command = [cli(), "evaluate", str(policy if best else record),
                    "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
-        run_cli(command, f"transfer {record.name} -> {target}")
+        run_cli(command, f"transfer {name.removesuffix('.json')}")
     return json.loads(out.read_text()) if out.exists() else None
 
 
@@ -316,18 +321,24 @@ def execute(run: Run, runs: Path) -> None:
 
 
 def best_snapshot(run: Run, runs: Path) -> None:
-    """Into the record's ``best_snapshot.json``: the run's snapshot that scores best on
+    """Into the record: ``best_snapshot.json``, the run's snapshot that scores best on
     ``TUNING_STARTS`` held-out starts, evaluated on its evaluation starts (``mad3pg evaluate
-    --best-snapshot``), early stopping that uses no evaluation start. Nothing if the record
-    has it, or the run's snapshots (in ``runs``, from the run whose final evaluation the
-    record holds) are not on this machine."""
+    --best-snapshot``), early stopping that uses no evaluation start; and that policy,
+    ``best_actor.pt``, for transfers. Each only if the record lacks it and the run's snapshots
+    (in ``runs``, from the run whose final evaluation the record holds) are on this machine."""
     out, folder = RECORDS / run.name / "best_snapshot.json", runs / run.name
     record, local = finished(run.name), folder / "eval.json"
     same = record is not None and local.exists() and json.loads(local.read_text()) == record
-    if not out.exists() and same and (folder / "policies").is_dir():
+    if not (same and (folder / "policies").is_dir()):
+        return
+    if not out.exists():
         command = [cli(), "evaluate", str(folder), "--best-snapshot", str(TUNING_STARTS),
                    "--out", str(out)]  # fmt: skip
         run_cli(command, f"best snapshot of {run.name}")
+    actor = out.with_name("best_actor.pt")
+    if out.exists() and not actor.exists():
+        episode = json.loads(out.read_text())["selection"]["best_episode"]
+        write_policy_file(folder / "policies" / f"episode_{episode:06d}.pt", actor)
 
 
 def chosen_snapshot(run: Run) -> dict | None:
@@ -456,7 +467,9 @@ def report() -> str:
                 f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
-    lines += early_stopping_section() + transfer_section() + kappa_section() + budget_section()
+    sections = (early_stopping_section, transfer_section, best_transfer_section, kappa_section,
+                budget_section)  # fmt: skip
+    lines += [line for section in sections for line in section()]
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
     lines += [
@@ -537,6 +550,41 @@ def transfer_section() -> list[str]:
                 values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
                 lines.append(f"| {label} | {source} | {seed} | " + " | ".join(values) + " |")
         native = [_reward(mean_reward(g, method)) for g in GRAPHS]
+        lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
+    return [*lines, ""]
+
+
+def best_transfer_section() -> list[str]:
+    """Zero-shot at N = 100, early-stopped: each transfer source's best snapshot on
+    ``BEST_TRANSFER_TARGETS``, beside the best snapshots of the runs trained there, on the same
+    starts (the first 200 evaluation starts)."""
+    rows = [(method, source, seed, [transfer(method, source, seed, t, best=True)
+                                    for t in BEST_TRANSFER_TARGETS])
+            for method in TRANSFER_METHODS for source in TRANSFER_SOURCES
+            for seed in METHODS[method].seeds]  # fmt: skip
+    rows = [row for row in rows if any(row[3])]
+    if not rows:
+        return []
+    lines = [
+        "## Transfer of the best snapshots to N = 100",
+        "",
+        "Each source run's best snapshot (early stopping, above) evaluated zero-shot on the "
+        "first 200 evaluation starts, beside the best snapshots of the method's runs trained "
+        "on that graph, on the same starts (mean over those runs).",
+        "",
+        "| method | trained on | seed | " + " | ".join(BEST_TRANSFER_TARGETS) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in BEST_TRANSFER_TARGETS) + " |",
+    ]
+    for method in TRANSFER_METHODS:
+        label = LABELS[method]
+        for row_method, source, seed, cells in rows:
+            if row_method == method:
+                values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
+                lines.append(f"| {label} | {source} | {seed} | " + " | ".join(values) + " |")
+        native = []
+        for target in BEST_TRANSFER_TARGETS:
+            chosen = [b["episode_rewards"][:200] for _, b in chosen_snapshots(target, method)]
+            native.append(_reward(mean_ci(sum(r) / len(r) for r in chosen).mean))
         lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
     return [*lines, ""]
 
@@ -715,7 +763,7 @@ def main() -> None:
     parser.add_argument(
         "--best-snapshots", action="store_true",
         help="first choose the best snapshot of every finished learner run whose folder is in "
-        "RUNS and whose record has no choice yet",
+        "RUNS and whose record has no choice yet, and keep the chosen policy",
     )  # fmt: skip
     args = parser.parse_args()
     if args.best_snapshots:

@@ -172,3 +172,55 @@ def test_the_best_snapshot_is_tabulated_beside_the_final_policy(study, tmp_path,
     monkeypatch.setattr(study, "run_cli", lambda *a: pytest.fail("chose from another run"))
     study.best_snapshot(run, tmp_path / "runs")
     assert study.chosen_snapshot(run) is None
+
+
+def test_the_chosen_snapshot_is_kept_as_a_policy_file_with_its_config(study, tmp_path):
+    import torch
+
+    run = study.Run("grid-4x5", "shared-mad3pg", 0)
+    final = {"tracking_reward": -0.025}
+    (study.RECORDS / run.name).mkdir(parents=True)
+    (study.RECORDS / run.name / "eval.json").write_text(json.dumps(final))
+    best = {"tracking_reward": -0.018, "policy_episode": 2000,
+            "selection": {"best_episode": 2000}}  # fmt: skip
+    (study.RECORDS / run.name / "best_snapshot.json").write_text(json.dumps(best))
+    folder = tmp_path / "runs" / run.name
+    (folder / "policies").mkdir(parents=True)
+    (folder / "eval.json").write_text(json.dumps(final))
+    (folder / "config.json").write_text(json.dumps({"seed": 0}))
+    for episode in (1000, 2000, 3000):
+        state = {"episode": episode, "actor.w": torch.full((2,), float(episode))}
+        torch.save(state, folder / "policies" / f"episode_{episode:06d}.pt")
+    study.best_snapshot(run, tmp_path / "runs")
+    kept = torch.load(study.RECORDS / run.name / "best_actor.pt", weights_only=True)
+    assert kept["episode"] == 2000 and kept["actor.w"].tolist() == [2000.0, 2000.0]
+    assert kept["config"] == {"seed": 0}  # self-contained, as the record's actor.pt
+
+
+def test_best_snapshots_transfer_beside_those_trained_there_on_the_same_starts(study, monkeypatch):
+    commands = []
+    monkeypatch.setattr(study, "run_cli", lambda command, name: commands.append(command))
+    source = study.RECORDS / "grid-5x10__shared-mad3pg__s0"
+    source.mkdir(parents=True)
+    assert study.best_transfer_section() == []  # no best snapshot kept: nothing is run
+    assert commands == []
+    (source / "best_actor.pt").write_bytes(b"")
+    study.transfer("shared-mad3pg", "grid-5x10", 0, "grid-10x10", best=True)
+    policy, target = commands[0][2], commands[0][commands[0].index("--topology") + 1]
+    assert policy.endswith("grid-5x10__shared-mad3pg__s0/best_actor.pt") and target == "grid-10x10"
+    assert commands[0][commands[0].index("--episodes") + 1] == "200"
+    cached = (
+        study.RECORDS.parent
+        / "transfer"
+        / "grid-5x10__shared-mad3pg__s0__best__on__grid-10x10.json"
+    )
+    cached.parent.mkdir()
+    cached.write_text(json.dumps({"tracking_reward": -0.031}))
+    native = study.RECORDS / "grid-10x10__shared-mad3pg__s0"
+    native.mkdir()
+    (native / "eval.json").write_text(json.dumps({"tracking_reward": -0.05}))
+    rewards = [-0.02] * 200 + [-1.0] * 800  # the transfer's 200 starts are the first 200
+    (native / "best_snapshot.json").write_text(json.dumps({"episode_rewards": rewards}))
+    lines = study.best_transfer_section()
+    assert "| MAD3PG, shared (tuned) | grid-5x10 | 0 | -0.0310 | – |" in lines
+    assert "| MAD3PG, shared (tuned) | (each graph itself) | – | -0.0200 | – |" in lines

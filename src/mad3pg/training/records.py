@@ -46,12 +46,18 @@ def compact_run(run_dir: Path) -> None:
     with FolderLock(run_dir):
         atomic_write_text(run_dir / "curve.csv", binned_curve(run_dir / "metrics.csv", CURVE_ROWS))
         final = sorted((run_dir / "policies").glob("episode_*.pt"))[-1]
-        policy = load_trusted(final, "cpu")
-        policy["config"] = json.loads((run_dir / "config.json").read_text())  # self-contained
-        atomic_write_with(run_dir / "actor.pt", lambda file: torch.save(policy, file))
+        write_policy_file(final, run_dir / "actor.pt")
         for name in ("checkpoint.pt", "checkpoint.pt.sha256", "metrics.csv"):
             (run_dir / name).unlink(missing_ok=True)
         shutil.rmtree(run_dir / "policies")
+
+
+def write_policy_file(snapshot: Path, out: Path) -> None:
+    """A run's saved policy (``RUN/policies/episode_*.pt``) as a file that carries its run's
+    config, so that ``load_policy`` and ``evaluate`` read it without the run folder."""
+    policy = load_trusted(snapshot, "cpu")
+    policy["config"] = json.loads((snapshot.parent.parent / "config.json").read_text())
+    atomic_write_with(out, lambda file: torch.save(policy, file))
 
 
 def binned_curve(metrics: Path, rows: int) -> str:
