@@ -276,3 +276,23 @@ def test_a_residual_actor_starts_at_the_consensus_law_and_learns_away_from_it(tm
     assert (trained - consensus_action(obs, 4.0, 1.0)).abs().max() < 1.0  # a correction
     with pytest.raises(ValueError, match="option residual_law needs share_params"):
         config_from_options({**tiny, "share_params": False, "residual_law": True})
+
+
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_residual_actor_starts_at_the_law_with_the_gains_it_is_given(tiny):
+    """--law-gain-p/-d: the untrained residual actor is the law at those gains (a graph's
+    tuned ones), not at the defaults; the gains are refused without --residual-law."""
+    from mad3pg.algorithms.consensus import consensus_action
+    from mad3pg.training.policy import build_learner
+
+    gains = {"residual_law": True, "law_gain_p": 2.5, "law_gain_d": 0.6, "topology": "grid-4x5"}
+    obs = TrackingEnv("grid-4x5", num_envs=6).reset(seed=3)
+    action = build_learner(config_from_options({**tiny, **gains})).act(obs)
+    assert torch.equal(action, consensus_action(obs, 2.5, 0.6))
+    assert not torch.equal(action, consensus_action(obs, 4.0, 1.0))
+    only_p = build_learner(config_from_options({**tiny, **gains, "law_gain_d": None})).act(obs)
+    assert torch.equal(only_p, consensus_action(obs, 2.5, 1.0))  # the law's own K_d
+    with pytest.raises(ValueError, match="option law_gain_p needs residual_law"):
+        config_from_options({**tiny, "law_gain_p": 2.5})
+    with pytest.raises(ValueError, match="option law_gain_d must be non-negative"):
+        config_from_options({**tiny, **gains, "law_gain_d": -1.0})

@@ -81,6 +81,16 @@ def require_shared(config: object, name: str) -> None:
         raise ValueError(f"option {name} needs share_params (--share-params)")
 
 
+def require_residual_gains(config: object) -> None:
+    """The residual actor's law gains: non-negative, and only with ``residual_law``."""
+    for name in ("law_gain_p", "law_gain_d"):
+        value = getattr(config, name)
+        if value is not None and not config.residual_law:
+            raise ValueError(f"option {name} needs residual_law (--residual-law)")
+        if value is not None and not value >= 0:
+            raise ValueError(f"option {name} must be non-negative or None, got {value!r}")
+
+
 def require_positive_or_none(config: object, names: Iterable[str]) -> None:
     for name in names:
         value = getattr(config, name)

@@ -43,6 +43,7 @@ from mad3pg.options import (
     require_positive,
     require_positive_or_none,
     require_rate,
+    require_residual_gains,
     require_shared,
     require_unit_interval,
 )
@@ -121,6 +122,11 @@ class DDPGConfig:
     residual_law: bool = False
     """The shared actor learns a correction to the consensus law, starting at the law
     (``set_encoders.SharedActor``); needs ``share_params``."""
+    law_gain_p: float | None = None
+    """K_p of the law the residual actor starts at (``residual_law``); None: the law's own
+    (``ConsensusConfig``). A graph's tuned gains start it from the retuned law."""
+    law_gain_d: float | None = None
+    """K_d of the law the residual actor starts at, as ``law_gain_p``."""
     neighbourhood_actor: bool = False
     """The actor step ascends mean_j Q_j with every viewed agent's action from the current
     policy, so a_i follows its own critic and every critic that reads it (under MAD3PG's view,
@@ -148,6 +154,7 @@ class DDPGConfig:
             raise ValueError("option noise_std_final must be non-negative or None")
         require_positive_or_none(self, ("learning_starts",))
         require_shared(self, "residual_law")
+        require_residual_gains(self)
         require_shared(self, "neighbourhood_actor")
         hops = self.critic_hops
         if isinstance(hops, str) and hops.isdigit():  # the flag's text

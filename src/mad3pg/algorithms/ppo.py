@@ -27,6 +27,7 @@ from mad3pg.options import (
     require_integers,
     require_non_negative,
     require_positive,
+    require_residual_gains,
     require_shared,
     require_unit_interval,
 )
@@ -72,10 +73,16 @@ class PPOConfig:
     residual_law: bool = False
     """The shared actor's mean is a learned correction to the consensus law, starting at the
     law (``set_encoders.SharedActor``); needs ``share_params``."""
+    law_gain_p: float | None = None
+    """K_p of the law the residual actor starts at (``residual_law``); None: the law's own
+    (``ConsensusConfig``). A graph's tuned gains start it from the retuned law."""
+    law_gain_d: float | None = None
+    """K_d of the law the residual actor starts at, as ``law_gain_p``."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
         require_shared(self, "residual_law")
+        require_residual_gains(self)
         require_integers(self, ("epochs", "minibatches", "hidden"))
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))

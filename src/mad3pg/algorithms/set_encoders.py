@@ -148,12 +148,24 @@ def initialised(net: Net, generator: torch.Generator | None, init: str) -> Net:
     return net
 
 
-def shared_actor(
-    width: int, hidden: int, residual_law: bool, generator: torch.Generator | None, init="torch"
-) -> SharedActor:
-    """The shared actor drawn from ``generator``; with ``residual_law``, a residual on the
-    consensus law at its default gains, started at the law."""
+def residual_gains(config) -> tuple[float, float] | None:
+    """The (K_p, K_d) a residual actor starts at (a learner config's ``residual_law`` with
+    ``law_gain_p``/``law_gain_d``, the law's own where None), or None for a plain actor."""
+    if not config.residual_law:
+        return None
     law = ConsensusConfig()
-    gains = (law.gain_p, law.gain_d) if residual_law else None
-    actor = initialised(SharedActor(width, hidden, gains), generator, init)
-    return actor.start_at_law() if residual_law else actor
+    gain_p = law.gain_p if config.law_gain_p is None else config.law_gain_p
+    return gain_p, law.gain_d if config.law_gain_d is None else config.law_gain_d
+
+
+def shared_actor(
+    width: int,
+    hidden: int,
+    law_gains: tuple[float, float] | None,
+    generator: torch.Generator | None,
+    init="torch",
+) -> SharedActor:
+    """The shared actor drawn from ``generator``; with ``law_gains``, a residual on the
+    consensus law at those gains, started at the law."""
+    actor = initialised(SharedActor(width, hidden, law_gains), generator, init)
+    return actor.start_at_law() if law_gains is not None else actor

@@ -37,6 +37,7 @@ from mad3pg.algorithms.set_encoders import (
     SetEncoder,
     SlotLayout,
     initialised,
+    residual_gains,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
@@ -98,7 +99,7 @@ class SharedDDPG:
             self.link_where = critic_link_slots(index, valid, link_slots).to(self.device)
         hidden, width = config.hidden, slot_width
         # weights drawn on the CPU from the run's generator, then moved
-        self.actor = shared_actor(width, hidden, config.residual_law, generator, config.init)
+        self.actor = shared_actor(width, hidden, residual_gains(config), generator, config.init)
         self.critic = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                    generator, config.init)  # fmt: skip
         self.critic2 = None

@@ -24,6 +24,7 @@ from mad3pg.algorithms.set_encoders import (
     SetEncoder,
     SlotLayout,
     initialised,
+    residual_gains,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
@@ -56,7 +57,7 @@ class SharedPPO:
         self.config, self.device = config, torch.device(device)
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
-        self.actor = shared_actor(slot_width, config.hidden, config.residual_law, generator)
+        self.actor = shared_actor(slot_width, config.hidden, residual_gains(config), generator)
         self.critic = initialised(SharedValue(slot_width, config.hidden), generator, "torch")
         self.actor.to(self.device)
         self.critic.to(self.device)
