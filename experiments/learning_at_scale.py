@@ -19,7 +19,8 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   100, so that it makes as many updates (of 1024 agent-transitions) as at N ≤ 20
   (``update_options``; its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
-  at the law; settings in ``METHODS``), seeds 0-2;
+  at the law; settings in ``METHODS``), seeds 0-2, and residual PPO started at the law
+  retuned for the graph (``--law-gain-p/-d``), seed 0 on grid-5x10;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
   ``results/scaling`` and ``results/reproduction`` (not run again);
 - probes of shared MAD3PG's trouble on the undirected graphs, seed 0 on a few graphs each:
@@ -81,6 +82,7 @@ LARGE_UPDATE_EVERY = 40
 # PPO's episodes from N = LARGE: every shared PPO curve up to N = 20 came within 5% of its
 # best by episode 3,000 (the report's budget table); 10,000 at N = 50 were hours of CPU
 LARGE_PPO_EPISODES = 5_000
+PPO_CHECKPOINT_EVERY = 1_000  # episodes; the DDPG family's keep the default 5,000 (replay)
 
 
 # the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and down to the low
@@ -193,11 +195,18 @@ METHODS["shared-ppo-neighbourhood"] = Method(
     "shared-ppo-neighbourhood", (*METHODS["shared-ppo"].options, "--reward", "neighbourhood"),
     graphs=("grid-5x10",), cost=1.5,
 )  # fmt: skip
+# residual PPO started at the law retuned for the graph (``--law-gain-p/-d`` from its
+# consensus-tuned record): from the default law it ended 12% and 6% past the law on grid-4x5
+# and grid-5x10 (seed 0), short of the retuned law's 20% and 16%. Does learning add to it?
+METHODS["residual-ppo-tuned-law"] = Method(
+    "residual-ppo-tuned-law", METHODS["residual-ppo"].options, graphs=("grid-5x10",), cost=1.5
+)  # fmt: skip
+TUNED_LAW_STARTS = ("residual-ppo-tuned-law",)
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
             "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
-            "shared-ppo-neighbourhood")  # fmt: skip
+            "shared-ppo-neighbourhood", *TUNED_LAW_STARTS)  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -284,6 +293,14 @@ def update_options(run: Run) -> list[str]:
     return []
 
 
+def tuned_law_gains(graph: str) -> dict:
+    """The gains of the graph's tuned law, from its record (its run comes first)."""
+    path = RECORDS / f"{graph}__consensus-tuned__s0" / "gains.json"
+    if not path.exists():
+        raise RuntimeError(f"{path} is missing: run {graph}__consensus-tuned__s0 first")
+    return json.loads(path.read_text())
+
+
 def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
     method = METHODS[run.method]
     reward = [] if "--reward" in method.options else ["--reward", "private"]  # POSG
@@ -291,8 +308,13 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
                str(run.seed), *reward]  # fmt: skip
     if run.method in LEARNERS:
         command += ["--episodes", str(episodes(run)), *update_options(run)]
+    if algo(run) == "ppo":  # its checkpoint holds no replay: small, so often (N = 100 takes hours)
+        command += ["--checkpoint-every", str(PPO_CHECKPOINT_EVERY)]
     if gains:
         command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
+    if run.method in TUNED_LAW_STARTS:
+        tuned = tuned_law_gains(run.graph)
+        command += ["--law-gain-p", str(tuned["gain_p"]), "--law-gain-d", str(tuned["gain_d"])]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
         command += ["--episodes", "50", "--num-envs", "50", "--final-eval-episodes", "200"]
     return [*command, "--out", str(folder)]
@@ -409,6 +431,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "shared-ppo-neighbourhood": "PPO, shared, trained on the neighbourhood reward",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
+          "residual-ppo-tuned-law": "PPO, shared, residual on the law tuned for the graph",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})

@@ -224,3 +224,19 @@ def test_best_snapshots_transfer_beside_those_trained_there_on_the_same_starts(s
     lines = study.best_transfer_section()
     assert "| MAD3PG, shared (tuned) | grid-5x10 | 0 | -0.0310 | – |" in lines
     assert "| MAD3PG, shared (tuned) | (each graph itself) | – | -0.0200 | – |" in lines
+
+
+def test_the_residual_on_the_tuned_law_starts_at_the_graphs_tuned_gains(study, tmp_path):
+    run = study.Run("grid-5x10", "residual-ppo-tuned-law", 0)
+    with pytest.raises(RuntimeError, match="grid-5x10__consensus-tuned__s0 first"):
+        study.train_command(run, tmp_path / "x")
+    tuned = study.RECORDS / "grid-5x10__consensus-tuned__s0"
+    tuned.mkdir(parents=True)
+    (tuned / "gains.json").write_text(json.dumps({"gain_p": 1.5, "gain_d": 0.125}))
+    command = study.train_command(run, tmp_path / "x")
+    assert command[command.index("--law-gain-p") + 1] == "1.5"
+    assert command[command.index("--law-gain-d") + 1] == "0.125"
+    assert "--residual-law" in command and command[command.index("--episodes") + 1] == "5000"
+    assert command[command.index("--checkpoint-every") + 1] == "1000"  # PPO's, small
+    mad3pg = study.train_command(study.Run("grid-5x10", "shared-mad3pg", 0), tmp_path / "x")
+    assert "--checkpoint-every" not in mad3pg  # a replay buffer in each: the default 5,000
