@@ -593,7 +593,7 @@ def best_transfer_section() -> list[str]:
         "",
         "Each source run's best snapshot (early stopping, above) evaluated zero-shot on the "
         "first 200 evaluation starts, beside the best snapshots of the method's runs trained "
-        "on that graph, on the same starts (mean over those runs).",
+        "on that graph and the two laws, on the same starts (mean over those runs).",
         "",
         "| method | trained on | seed | " + " | ".join(BEST_TRANSFER_TARGETS) + " |",
         "| --- | --- | --- | " + " | ".join("---" for _ in BEST_TRANSFER_TARGETS) + " |",
@@ -609,6 +609,9 @@ def best_transfer_section() -> list[str]:
             chosen = [b["episode_rewards"][:200] for _, b in chosen_snapshots(target, method)]
             native.append(_reward(mean_ci(sum(r) / len(r) for r in chosen).mean))
         lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
+    for method in ("consensus", "consensus-tuned"):
+        laws = [_reward(mean_reward(target, method, first=200)) for target in BEST_TRANSFER_TARGETS]
+        lines.append(f"| {LABELS[method]} | (each graph itself) | – | " + " | ".join(laws) + " |")
     return [*lines, ""]
 
 

@@ -221,7 +221,11 @@ def test_best_snapshots_transfer_beside_those_trained_there_on_the_same_starts(s
     (native / "eval.json").write_text(json.dumps({"tracking_reward": -0.05}))
     rewards = [-0.02] * 200 + [-1.0] * 800  # the transfer's 200 starts are the first 200
     (native / "best_snapshot.json").write_text(json.dumps({"episode_rewards": rewards}))
+    law = study.RECORDS / "grid-10x10__consensus__s0"
+    law.mkdir()
+    (law / "eval.json").write_text(json.dumps({"episode_rewards": [-0.03] * 200 + [-9.0] * 800}))
     lines = study.best_transfer_section()
+    assert "| consensus law | (each graph itself) | – | -0.0300 | – |" in lines
     assert "| MAD3PG, shared (tuned) | grid-5x10 | 0 | -0.0310 | – |" in lines
     assert "| MAD3PG, shared (tuned) | (each graph itself) | – | -0.0200 | – |" in lines
 
