@@ -415,8 +415,8 @@ def results_of(graph: str, method: str) -> list[dict]:
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
         "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
-        "shared-ppo-neighbourhood", "residual-mad3pg", "residual-ppo", "mad3pg-tuned", "mad3pg",
-        "ppo")  # fmt: skip
+        "shared-ppo-neighbourhood", "residual-mad3pg", "residual-ppo", "residual-ppo-tuned-law",
+        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",

@@ -241,6 +241,7 @@ def test_the_residual_on_the_tuned_law_starts_at_the_graphs_tuned_gains(study, t
     assert command[command.index("--law-gain-p") + 1] == "1.5"
     assert command[command.index("--law-gain-d") + 1] == "0.125"
     assert "--residual-law" in command and command[command.index("--episodes") + 1] == "5000"
+    assert set(study.LEARNERS) - set(study.HOPS) <= set(study.ROWS)  # each has its table row
     assert command[command.index("--checkpoint-every") + 1] == "1000"  # PPO's, small
     mad3pg = study.train_command(study.Run("grid-5x10", "shared-mad3pg", 0), tmp_path / "x")
     assert "--checkpoint-every" not in mad3pg  # a replay buffer in each: the default 5,000
