@@ -20,7 +20,8 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   (``update_options``; its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
   at the law; settings in ``METHODS``), seeds 0-2, and residual PPO started at the law
-  retuned for the graph (``--law-gain-p/-d``), seed 0 on grid-5x10;
+  retuned for the graph (``--law-gain-p/-d``), with PPO's usual and with less exploration
+  noise, seed 0 on grid-5x10;
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
   ``results/scaling`` and ``results/reproduction`` (not run again);
 - probes of shared MAD3PG's trouble on the undirected graphs, seed 0 on a few graphs each:
@@ -201,7 +202,15 @@ METHODS["shared-ppo-neighbourhood"] = Method(
 METHODS["residual-ppo-tuned-law"] = Method(
     "residual-ppo-tuned-law", METHODS["residual-ppo"].options, graphs=("grid-5x10",), cost=1.5
 )  # fmt: skip
-TUNED_LAW_STARTS = ("residual-ppo-tuned-law",)
+# the same with less exploration noise (σ 0.1, no entropy bonus, so σ is free to shrink):
+# under σ ≈ 0.28 the first one ties the tuned law and without noise it loses 6%
+# (``exploration_noise.py``): PPO improved the noisy game, not the policy it is scored on
+METHODS["residual-ppo-tuned-law-quiet"] = Method(
+    "residual-ppo-tuned-law-quiet",
+    tuple("--algo ppo --share-params --residual-law --log-std-init -2.3 --entropy-coef 0".split()),
+    graphs=("grid-5x10",), cost=1.5,
+)  # fmt: skip
+TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
@@ -416,7 +425,7 @@ ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-m
         "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
         "shared-ppo-neighbourhood", "residual-mad3pg", "residual-ppo", "residual-ppo-tuned-law",
-        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "residual-ppo-tuned-law-quiet", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -432,6 +441,8 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
           "residual-ppo-tuned-law": "PPO, shared, residual on the law tuned for the graph",
+          "residual-ppo-tuned-law-quiet": "PPO, shared, residual on the tuned law, σ 0.1, "
+          "no entropy bonus",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})
