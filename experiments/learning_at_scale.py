@@ -555,16 +555,28 @@ def early_stopping_section() -> list[str]:
     return [*lines, ""] if len(lines) > header else []
 
 
+def transfer_rows(targets: tuple[str, ...], best: bool = False) -> list[tuple]:
+    """(method, source, seed, each target's ``transfer`` or None) of every transfer source
+    run with at least one result."""
+    rows = [(method, source, seed, [transfer(method, source, seed, t, best) for t in targets])
+            for method in TRANSFER_METHODS for source in TRANSFER_SOURCES
+            for seed in METHODS[method].seeds]  # fmt: skip
+    return [row for row in rows if any(row[3])]
+
+
+def source_lines(rows: list[tuple], method: str) -> list[str]:
+    """The table lines of ``method``'s transfer rows: one per source run."""
+    return [
+        f"| {LABELS[method]} | {source} | {seed} | "
+        + " | ".join(f"{c['tracking_reward']:.4f}" if c else "–" for c in cells) + " |"
+        for row_method, source, seed, cells in rows if row_method == method
+    ]  # fmt: skip
+
+
 def transfer_section() -> list[str]:
     """Zero-shot: the shared policies of the transfer sources on every graph, beside the same
     method trained on each graph itself (mean over its seeds)."""
-    rows = []
-    for method in TRANSFER_METHODS:
-        for source in TRANSFER_SOURCES:
-            for seed in METHODS[method].seeds:
-                cells = [transfer(method, source, seed, target) for target in GRAPHS]
-                if any(cells):
-                    rows.append((method, source, seed, cells))
+    rows = transfer_rows(GRAPHS)
     if not rows:
         return []
     lines = [
@@ -579,10 +591,7 @@ def transfer_section() -> list[str]:
     ]
     for method in TRANSFER_METHODS:
         label = LABELS[method]
-        for row_method, source, seed, cells in rows:
-            if row_method == method:
-                values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
-                lines.append(f"| {label} | {source} | {seed} | " + " | ".join(values) + " |")
+        lines += source_lines(rows, method)
         native = [_reward(mean_reward(g, method)) for g in GRAPHS]
         lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
     return [*lines, ""]
@@ -592,11 +601,7 @@ def best_transfer_section() -> list[str]:
     """Zero-shot at N = 100, early-stopped: each transfer source's best snapshot on
     ``BEST_TRANSFER_TARGETS``, beside the best snapshots of the runs trained there, on the same
     starts (the first 200 evaluation starts)."""
-    rows = [(method, source, seed, [transfer(method, source, seed, t, best=True)
-                                    for t in BEST_TRANSFER_TARGETS])
-            for method in TRANSFER_METHODS for source in TRANSFER_SOURCES
-            for seed in METHODS[method].seeds]  # fmt: skip
-    rows = [row for row in rows if any(row[3])]
+    rows = transfer_rows(BEST_TRANSFER_TARGETS, best=True)
     if not rows:
         return []
     lines = [
@@ -611,10 +616,7 @@ def best_transfer_section() -> list[str]:
     ]
     for method in TRANSFER_METHODS:
         label = LABELS[method]
-        for row_method, source, seed, cells in rows:
-            if row_method == method:
-                values = [f"{c['tracking_reward']:.4f}" if c else "–" for c in cells]
-                lines.append(f"| {label} | {source} | {seed} | " + " | ".join(values) + " |")
+        lines += source_lines(rows, method)
         native = []
         for target in BEST_TRANSFER_TARGETS:
             chosen = [b["episode_rewards"][:200] for _, b in chosen_snapshots(target, method)]
