@@ -62,6 +62,8 @@ AGENTS = {"paper-n3": 3, "paper-n5-a1": 5, "tree-10": 10, "chain-20": 20, "grid-
 KAPPA_GRAPHS = ("chain-20", "grid-4x5")  # the K sweep: shared MAD3PG with --critic-hops K
 HOPS = {"shared-mad3pg-k0": "0", "shared-mad3pg-k2": "2", "shared-mad3pg-k4": "4",
         "shared-mad3pg-kall": "all"}  # K = 1 is shared-mad3pg itself  # fmt: skip
+# the graphs where the retuned law gains 13-20% (elsewhere 0-1%): the residual learners' ground
+UNDIRECTED = ("grid-4x5", "grid-5x10", "geometric-50", "grid-10x10", "geometric-100")
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # shared policies evaluated zero-shot everywhere
 BEST_TRANSFER_TARGETS = ("grid-10x10", "geometric-100")  # the best snapshots' transfers
 TRANSFER_METHODS = (
@@ -208,7 +210,7 @@ METHODS["residual-ppo-tuned-law"] = Method(
 METHODS["residual-ppo-tuned-law-quiet"] = Method(
     "residual-ppo-tuned-law-quiet",
     tuple("--algo ppo --share-params --residual-law --log-std-init -2.3 --entropy-coef 0".split()),
-    graphs=("grid-5x10",), cost=1.5,
+    graphs=UNDIRECTED, cost=1.5,
 )  # fmt: skip
 TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
