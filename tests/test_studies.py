@@ -122,6 +122,20 @@ def test_run_all_runs_jobs_at_a_time(jobs):
     assert company == [jobs == 2] * 2
 
 
+def test_run_all_redraws_after_a_short_run_while_a_long_one_goes_on():
+    """The long run, submitted first, ends only once the short one's redraw has happened (or
+    after a timeout, when the redraws wait for the runs' submission order)."""
+    redrawn = threading.Event()
+    seen = []
+
+    def execute(run: str) -> None:
+        if run == "long":
+            seen.append(redrawn.wait(timeout=5.0))
+
+    studies.run_all(["long", "short"], execute, jobs=2, after_each=redrawn.set)
+    assert seen == [True]
+
+
 def test_run_all_goes_on_past_a_failure_and_redraws_after_each_run(capsys):
     done, redraws = [], []
 

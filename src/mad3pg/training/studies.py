@@ -12,7 +12,7 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import TypeVar
 
@@ -73,11 +73,12 @@ def run_all(
     after_each: Callable[[], None] = lambda: None,
 ) -> list[str]:
     """``execute`` each run, ``jobs`` at a time (threads, each waiting on a process of its
-    own), ``after_each`` as each finishes in order; a run that raises RuntimeError is left to
-    a rerun while the others go on. -> the failures' messages."""
+    own), ``after_each`` as each finishes, so a short run behind a long one is reported
+    without waiting for it; a run that raises RuntimeError is left to a rerun while the
+    others go on. -> the failures' messages."""
     failed = []
     with ThreadPoolExecutor(jobs) as pool:
-        for future in [pool.submit(execute, run) for run in runs]:
+        for future in as_completed([pool.submit(execute, run) for run in runs]):
             try:
                 future.result()
             except RuntimeError as error:
