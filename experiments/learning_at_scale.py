@@ -210,7 +210,7 @@ METHODS["residual-ppo-tuned-law"] = Method(
 METHODS["residual-ppo-tuned-law-quiet"] = Method(
     "residual-ppo-tuned-law-quiet",
     tuple("--algo ppo --share-params --residual-law --log-std-init -2.3 --entropy-coef 0".split()),
-    graphs=UNDIRECTED, cost=1.5,
+    graphs=UNDIRECTED, seeds=(0, 1, 2), cost=1.5,  # the first RL policy past the tuned law
 )  # fmt: skip
 TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
