@@ -13,13 +13,18 @@ target link given one of weight w, read from the env's true state,
                + K_d·[Σ_j α_ij (v_j − v_i) + β'_i (v_T − v_i)], −1, 1),   β'_i = β_i or w,
 
 acting in the env of the graph itself (its A and B, so the reward, eq. (9), is unchanged).
-And the MPC itself at shorter horizons (``HORIZONS``, on the graphs up to N = 20): how far
-ahead it must look to take its margin.
-(K_p, K_d, w) are chosen on ``TUNING_STARTS`` training starts (seed 0) over the study's gain
-grid, and the law is scored on the env's evaluation starts, as many as the graph's MPC record
-has, beside the law and the MPC on the same starts. Its share of the margin is what seeing
-the target alone buys; the rest needs planning. It is not a distributed policy: it is a
-measurement of what eq. (8) leaves out.
+Two more measurements on the graphs up to N = ``SMALL`` (above, the plans are badly
+conditioned and slow: grid-10x10's κ is 2581):
+
+- the law with its neighbours' current actions (one message per link, ``MESSAGE_ROUNDS``
+  rounds a step): u = clip(PD_i + c·Σ_j (α_ij / Σ_k α_ik) u_j, −1, 1), a fixed point found
+  from u = clip(PD). A follower then moves with its neighbours instead of after them;
+- the MPC itself at shorter horizons (``HORIZONS``): how far ahead it must look.
+
+Each law's (K_p, K_d, w or c) is chosen on ``TUNING_STARTS`` training starts (seed 0) over the
+study's gain grid, and scored on the env's evaluation starts, as many as the graph's MPC
+record has, beside the law and the MPC on the same starts. Neither is a policy eq. (8)
+allows: they measure what it leaves out.
 """
 
 from __future__ import annotations
@@ -47,9 +52,11 @@ GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x
 GAINS_P = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)  # the study's tuning grid (``tuned_gains``)
 GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
 WEIGHTS = (0.0, 0.1, 0.25, 0.5, 1.0)  # w, the target link of each agent without one; 0: the law
+COUPLINGS = (0.0, 0.25, 0.5, 0.75, 1.0)  # c, the weight of the neighbours' actions; 0: the law
 TUNING_STARTS = 200
+MESSAGE_ROUNDS = 10  # at c ≤ 0.75 what is left after them is ≤ 0.75¹⁰ ≈ 6% of the first
 HORIZONS = (5, 10, 15)  # beside the MPC record's H = 20 (H = 1 and 2 do as badly as 5)
-HORIZON_MAX_AGENTS = 20  # above, the plans are badly conditioned and slow (grid-10x10: κ 2581)
+SMALL = 20  # the communicating law and the horizons run up to this N
 EVAL_SEED = TrainConfig().eval_seed
 
 
@@ -80,14 +87,33 @@ class TargetInformedLaw:
         return (self.gain_p * position + self.gain_d * velocity).clamp(-1.0, 1.0)
 
 
-def tuned(topology: Topology) -> dict:
-    """The best (K_p, K_d, w) on the tuning starts, and its training-start reward."""
+class CommunicatingLaw:
+    """The consensus law plus ``coupling`` × the α-weighted mean of the neighbours' actions
+    at this step, from obs alone and a message per link."""
+
+    def __init__(self, topology: Topology, gain_p: float, gain_d: float, coupling: float) -> None:
+        self.gain_p, self.gain_d, self.coupling = gain_p, gain_d, coupling
+        weights = torch.tensor(topology.A)
+        self.mean = weights / weights.sum(dim=1, keepdim=True).clamp(min=1e-12)  # [N, N]
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs [E, N, D] -> actions [E, N, 2]"""
+        slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)
+        own = self.gain_p * slots[..., :2] + self.gain_d * slots[..., 2:]  # before the clip
+        action = own.clamp(-1.0, 1.0)
+        for _ in range(MESSAGE_ROUNDS if self.coupling else 0):
+            action = (own + self.coupling * self.mean @ action).clamp(-1.0, 1.0)
+        return action
+
+
+def tuned(topology: Topology, law: type, thirds: tuple[float, ...]) -> dict:
+    """The best (K_p, K_d, third) of ``law`` on the tuning starts, with its training reward."""
     config, best = TrackingConfig(), None
-    for gain_p, gain_d, weight in itertools.product(GAINS_P, GAINS_D, WEIGHTS):
-        law = TargetInformedLaw(topology, gain_p, gain_d, weight)
-        reward = evaluate_policy(law, topology, config, TUNING_STARTS, 0)["tracking_reward"]
+    for gain_p, gain_d, third in itertools.product(GAINS_P, GAINS_D, thirds):
+        policy = law(topology, gain_p, gain_d, third)
+        reward = evaluate_policy(policy, topology, config, TUNING_STARTS, 0)["tracking_reward"]
         if best is None or reward > best["training_reward"]:
-            best = {"gain_p": gain_p, "gain_d": gain_d, "weight": weight,
+            best = {"gain_p": gain_p, "gain_d": gain_d, "third": third,
                     "training_reward": reward}  # fmt: skip
     return best
 
@@ -101,81 +127,101 @@ def roles(topology: Topology, result: dict) -> dict:
 
 
 def measure(graph: str) -> dict:
-    """The informed law, the law and the tuned law on the MPC record's evaluation starts."""
+    """The laws on the MPC record's evaluation starts: reward, choice and reward by role."""
     topology, config = resolve_topology(graph), TrackingConfig()
-    mpc_result = json.loads((RECORDS / f"{graph}__mpc__s0" / "eval.json").read_text())
-    mpc, starts = mpc_result["tracking_reward"], mpc_result["episodes"]
-    by_role = {"mpc": roles(topology, mpc_result)}
+    mpc = json.loads((RECORDS / f"{graph}__mpc__s0" / "eval.json").read_text())
+    starts = mpc["episodes"]
+    found = {"mpc": {"reward": mpc["tracking_reward"], "roles": roles(topology, mpc)}}
     gains = json.loads((RECORDS / f"{graph}__consensus-tuned__s0" / "gains.json").read_text())
-    choice = tuned(topology)
-    law, laws = ConsensusConfig(), {}
-    pairs = {"law": (law.gain_p, law.gain_d), "tuned law": (gains["gain_p"], gains["gain_d"])}
-    for name, (gain_p, gain_d) in pairs.items():
-        policy = functools.partial(consensus_action, gain_p=gain_p, gain_d=gain_d)
+    law = ConsensusConfig()
+    policies = {name: (functools.partial(consensus_action, gain_p=p, gain_d=d), None)
+                for name, p, d in (("law", law.gain_p, law.gain_d),
+                                   ("tuned law", gains["gain_p"], gains["gain_d"]))}  # fmt: skip
+    searches = {"informed law": (TargetInformedLaw, WEIGHTS)}
+    if topology.num_agents <= SMALL:
+        searches["communicating law"] = (CommunicatingLaw, COUPLINGS)
+    for name, (kind, thirds) in searches.items():
+        choice = tuned(topology, kind, thirds)
+        policy = kind(topology, choice["gain_p"], choice["gain_d"], choice["third"])
+        policies[name] = (policy, choice)
+    for name, (policy, choice) in policies.items():
         result = evaluate_policy(policy, topology, config, starts, EVAL_SEED)
-        laws[name], by_role[name] = result["tracking_reward"], roles(topology, result)
-    informed = TargetInformedLaw(topology, choice["gain_p"], choice["gain_d"], choice["weight"])
-    result = evaluate_policy(informed, topology, config, starts, EVAL_SEED)
-    reward, by_role["informed law"] = result["tracking_reward"], roles(topology, result)
+        found[name] = {"reward": result["tracking_reward"], "roles": roles(topology, result),
+                       "choice": choice}  # fmt: skip
     horizons = {}
-    if topology.num_agents <= HORIZON_MAX_AGENTS:
+    if topology.num_agents <= SMALL:
         for horizon in HORIZONS:
             planner = MPC(topology, MPCConfig(horizon=horizon)).act
             result = evaluate_policy(planner, topology, config, starts, EVAL_SEED)
             horizons[str(horizon)] = result["tracking_reward"]
-    return {"graph": graph, "starts": starts, "mpc": mpc, **laws, "informed law": reward,
-            "choice": choice, "mpc_horizons": horizons, "roles": by_role}  # fmt: skip
+    return {"graph": graph, "starts": starts, "laws": found, "mpc_horizons": horizons}
 
 
 def share(result: dict, reward: float) -> float:
     """(R − R_law) / (R_MPC − R_law) on the same starts."""
-    return (reward - result["law"]) / (result["mpc"] - result["law"])
+    law, mpc = result["laws"]["law"]["reward"], result["laws"]["mpc"]["reward"]
+    return (reward - law) / (mpc - law)
+
+
+SEARCHED = ("informed law", "communicating law")  # a third number beside the two gains
 
 
 def report(results: list[dict]) -> str:
     lines = [
-        "# The law with a target link for every agent: how much of the MPC margin is information",
+        "# What the law-to-MPC margin is made of: the target, the neighbours' actions, the horizon",
         "",
         "`python experiments/information_ceiling.py`. POSG tracking reward on the env's evaluation "
         "starts (as many as the graph's MPC record in `results/learning_at_scale/runs/` has: 1000, "
-        "200 from N = 50), the law, the tuned law and the informed law recomputed on them; share: "
-        "(R − R_law) / (R_MPC − R_law). The informed law gives each agent without a target link "
-        f"one of weight w, read from the true state; (K_p, K_d, w) chosen on {TUNING_STARTS} "
-        f"training starts over K_p ∈ {GAINS_P}, K_d ∈ {GAINS_D}, w ∈ {WEIGHTS}. Machine: "
-        f"{platform.machine()}, torch {torch.__version__}.",
+        "200 from N = 50), every law recomputed on them; share: (R − R_law) / (R_MPC − R_law). "
+        "The informed law gives each agent without a target link one of weight w, read from the "
+        "true state; the communicating law adds c × the α-weighted mean of the neighbours' "
+        f"actions at the same step ({MESSAGE_ROUNDS} rounds of messages), up to N = {SMALL}. "
+        f"(K_p, K_d, w or c) chosen on {TUNING_STARTS} training starts over K_p ∈ {GAINS_P}, "
+        f"K_d ∈ {GAINS_D}, w ∈ {WEIGHTS}, c ∈ {COUPLINGS}. Machine: {platform.machine()}, "
+        f"torch {torch.__version__}.",
         "",
-        "| graph | starts | law | tuned law | informed law | (K_p, K_d, w) | MPC "
-        "| share: tuned law | share: informed law |",
+        "| graph | starts | law | MPC | tuned law (share) | informed law (share) | (K_p, K_d, w) "
+        "| communicating law (share) | (K_p, K_d, c) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
-        c = r["choice"]
-        lines.append(
-            f"| {r['graph']} | {r['starts']} | {r['law']:.5f} | {r['tuned law']:.5f} | "
-            f"{r['informed law']:.5f} | ({c['gain_p']}, {c['gain_d']}, {c['weight']}) | "
-            f"{r['mpc']:.5f} | {share(r, r['tuned law']):.2f} | "
-            f"{share(r, r['informed law']):.2f} |"
-        )
+        laws = r["laws"]
+        cells = [r["graph"], str(r["starts"]), f"{laws['law']['reward']:.5f}",
+                 f"{laws['mpc']['reward']:.5f}"]  # fmt: skip
+        for name in ("tuned law", *SEARCHED):
+            if name not in laws:
+                cells += ["–", "–"] if name in SEARCHED else ["–"]
+                continue
+            reward = laws[name]["reward"]
+            cells.append(f"{reward:.5f} ({share(r, reward):.2f})")
+            if name in SEARCHED:
+                c = laws[name]["choice"]
+                cells.append(f"({c['gain_p']}, {c['gain_d']}, {c['third']})")
+        lines.append("| " + " | ".join(cells) + " |")
+    names = ("informed law", "communicating law", "mpc")
     lines += [
         "",
-        "By role: the mean tracking reward of the agents with a target link and of the others "
-        "(÷ the law's for the same agents; below 1 is better):",
+        "By role: the mean tracking reward of the agents with a target link and of the others, "
+        "÷ the law's for the same agents (below 1 is better):",
         "",
-        "| graph | law: linked | law: others | informed law: linked | informed law: others "
-        "| MPC: linked | MPC: others |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| graph | law: linked | law: others | "
+        + " | ".join(f"{n.replace('mpc', 'MPC')}: {k}" for n in names for k in ("linked", "others"))
+        + " |",
+        "| --- | --- | --- |" + " --- |" * (2 * len(names)),
     ]
     for r in results:
-        law = r["roles"]["law"]
+        law = r["laws"]["law"]["roles"]
         cells = [f"{law['linked']:.5f}", f"{law['others']:.5f}"]
-        for name in ("informed law", "mpc"):
-            role = r["roles"][name]
-            cells += [f"{role[k]:.5f} ({role[k] / law[k]:.2f})" for k in ("linked", "others")]
+        for name in names:
+            role = r["laws"].get(name, {}).get("roles")
+            cells += ["–"] * 2 if role is None else [
+                f"{role[k]:.5f} ({role[k] / law[k]:.2f})" for k in ("linked", "others")
+            ]  # fmt: skip
         lines.append(f"| {r['graph']} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"The MPC at shorter horizons H (its share of its own margin at H = 20, the record's), "
-        f"on the graphs up to N = {HORIZON_MAX_AGENTS}:",
+        "The MPC at shorter horizons H (its share of the margin of the record's H = 20), up to "
+        f"N = {SMALL}:",
         "",
         "| graph | " + " | ".join(f"H = {h}" for h in HORIZONS) + " | H = 20 |",
         "| --- |" + " --- |" * (len(HORIZONS) + 1),
@@ -183,7 +229,8 @@ def report(results: list[dict]) -> str:
     for r in results:
         if r["mpc_horizons"]:
             cells = [f"{v:.5f} ({share(r, v):.2f})" for v in r["mpc_horizons"].values()]
-            lines.append(f"| {r['graph']} | " + " | ".join(cells) + f" | {r['mpc']:.5f} (1) |")
+            mpc = r["laws"]["mpc"]["reward"]
+            lines.append(f"| {r['graph']} | " + " | ".join(cells) + f" | {mpc:.5f} (1) |")
     return "\n".join(lines) + "\n"
 
 

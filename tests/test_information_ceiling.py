@@ -65,7 +65,7 @@ def test_at_w_zero_it_is_the_law_and_it_refuses_to_act_without_an_env():
 
 
 def test_the_share_of_the_margin():
-    result = {"law": -0.005, "mpc": -0.004}
+    result = {"laws": {"law": {"reward": -0.005}, "mpc": {"reward": -0.004}}}
     assert _script().share(result, -0.0045) == pytest.approx(0.5)
 
 
@@ -82,3 +82,46 @@ def test_it_refuses_to_overwrite_a_report(tmp_path, monkeypatch):
     with pytest.raises(SystemExit, match="exists"):
         script.main()
     assert out.read_text() == "kept"
+
+
+def test_the_communicating_law_adds_its_neighbours_actions_of_the_same_step():
+    script = _script()
+    env, obs = _env_and_obs()
+    sums = obs[0, :, 4:].unflatten(-1, (-1, 4)).sum(-2)  # the law's sums of the slots
+    own = 0.5 * sums[:, :2] + 2.0 * sums[:, 2:]
+    # on the chain 0 <- 1 <- 2 the fixed point is found down the chain, by hand
+    u0 = own[0].clamp(-1, 1)  # no neighbour
+    u1 = (own[1] + 0.5 * u0).clamp(-1, 1)
+    u2 = (own[2] + 0.5 * u1).clamp(-1, 1)  # α_21 = 0.5 is its only weight: the mean is u1
+    action = script.CommunicatingLaw(CHAIN, gain_p=0.5, gain_d=2.0, coupling=0.5)(obs)[0]
+    assert torch.allclose(action, torch.stack([u0, u1, u2]), atol=1e-6)
+    assert not torch.allclose(action, consensus_action(obs, 0.5, 2.0)[0])
+    law = script.CommunicatingLaw(CHAIN, gain_p=0.5, gain_d=2.0, coupling=0.0)
+    assert torch.equal(law(obs), consensus_action(obs, 0.5, 2.0))
+
+
+def test_the_report_shows_every_law_and_a_dash_where_one_did_not_run():
+    def law(reward, third=None):
+        choice = None if third is None else {"gain_p": 1.0, "gain_d": 0.5, "third": third}
+        return {
+            "reward": reward,
+            "roles": {"linked": 2 * reward, "others": reward},
+            "choice": choice,
+        }
+
+    horizons = {"5": -0.006, "10": -0.004, "15": -0.004}
+    small = {"graph": "g-small", "starts": 1000, "mpc_horizons": horizons,
+             "laws": {"law": law(-0.005), "mpc": law(-0.004), "tuned law": law(-0.005),
+                      "informed law": law(-0.0049, 0.25),
+                      "communicating law": law(-0.0045, 0.5)}}  # fmt: skip
+    large = {"graph": "g-large", "starts": 200, "mpc_horizons": {},
+             "laws": {"law": law(-0.02), "mpc": law(-0.01), "tuned law": law(-0.018),
+                      "informed law": law(-0.017, 0.0)}}  # fmt: skip
+    text = _script().report([small, large])
+    assert "-0.00450 (0.50) | (1.0, 0.5, 0.5)" in text  # the communicating law's share
+    large_row = "| g-large | 200 | -0.02000 | -0.01000 | -0.01800 (0.20) | -0.01700 (0.30) | "
+    assert large_row + "(1.0, 0.5, 0.0) | – | – |" in text
+    assert (
+        "| g-small | -0.00600 (-1.00) | -0.00400 (1.00) | -0.00400 (1.00) | -0.00400 (1) |" in text
+    )
+    assert text.count("| g-small |") == 3 and text.count("| g-large |") == 2  # no horizons
