@@ -19,7 +19,9 @@ conditioned and slow: grid-10x10's κ is 2581):
 - the law with its neighbours' current actions (one message per link, ``MESSAGE_ROUNDS``
   rounds a step): u = clip(PD_i + c·Σ_j (α_ij / Σ_k α_ik) u_j, −1, 1), a fixed point found
   from u = clip(PD). A follower then moves with its neighbours instead of after them;
-- the MPC itself at shorter horizons (``HORIZONS``): how far ahead it must look.
+- the MPC itself at shorter horizons (``HORIZONS``): how far ahead it must look; and without
+  the contact force in its model (``ContactBlindMPC``): what knowing the pushes between
+  trackers is worth to it.
 
 Each law's (K_p, K_d, w or c) is chosen on ``TUNING_STARTS`` training starts (seed 0) over the
 study's gain grid, and scored on the env's evaluation starts, as many as the graph's MPC
@@ -106,6 +108,15 @@ class CommunicatingLaw:
         return action
 
 
+class ContactBlindMPC(MPC):
+    """The MPC with no contact force in its model: it plans as if the trackers passed
+    through each other (the env still pushes them apart)."""
+
+    def bind_env(self, env: TrackingEnv) -> None:
+        super().bind_env(env)
+        self.contacts = False
+
+
 def tuned(topology: Topology, law: type, thirds: tuple[float, ...]) -> dict:
     """The best (K_p, K_d, third) of ``law`` on the tuning starts, with its training reward."""
     config, best = TrackingConfig(), None
@@ -148,13 +159,14 @@ def measure(graph: str) -> dict:
         result = evaluate_policy(policy, topology, config, starts, EVAL_SEED)
         found[name] = {"reward": result["tracking_reward"], "roles": roles(topology, result),
                        "choice": choice}  # fmt: skip
-    horizons = {}
+    planners = {}
     if topology.num_agents <= SMALL:
-        for horizon in HORIZONS:
-            planner = MPC(topology, MPCConfig(horizon=horizon)).act
-            result = evaluate_policy(planner, topology, config, starts, EVAL_SEED)
-            horizons[str(horizon)] = result["tracking_reward"]
-    return {"graph": graph, "starts": starts, "laws": found, "mpc_horizons": horizons}
+        planners = {f"H = {h}": MPC(topology, MPCConfig(horizon=h)) for h in HORIZONS}
+        planners["no contact model"] = ContactBlindMPC(topology)
+    for name, planner in planners.items():
+        result = evaluate_policy(planner.act, topology, config, starts, EVAL_SEED)
+        planners[name] = result["tracking_reward"]
+    return {"graph": graph, "starts": starts, "laws": found, "mpc_variants": planners}
 
 
 def share(result: dict, reward: float) -> float:
@@ -218,17 +230,19 @@ def report(results: list[dict]) -> str:
                 f"{role[k]:.5f} ({role[k] / law[k]:.2f})" for k in ("linked", "others")
             ]  # fmt: skip
         lines.append(f"| {r['graph']} | " + " | ".join(cells) + " |")
+    variants = (*(f"H = {h}" for h in HORIZONS), "no contact model")
     lines += [
         "",
-        "The MPC at shorter horizons H (its share of the margin of the record's H = 20), up to "
-        f"N = {SMALL}:",
+        "The MPC at shorter horizons H, and at H = 20 with no contact force in its model (its "
+        f"share of the margin of the record's MPC: H = 20 with it), up to N = {SMALL}:",
         "",
-        "| graph | " + " | ".join(f"H = {h}" for h in HORIZONS) + " | H = 20 |",
-        "| --- |" + " --- |" * (len(HORIZONS) + 1),
+        "| graph | " + " | ".join(variants) + " | H = 20 |",
+        "| --- |" + " --- |" * (len(variants) + 1),
     ]
     for r in results:
-        if r["mpc_horizons"]:
-            cells = [f"{v:.5f} ({share(r, v):.2f})" for v in r["mpc_horizons"].values()]
+        if r["mpc_variants"]:
+            cells = [f"{r['mpc_variants'][v]:.5f} ({share(r, r['mpc_variants'][v]):.2f})"
+                     for v in variants]  # fmt: skip
             mpc = r["laws"]["mpc"]["reward"]
             lines.append(f"| {r['graph']} | " + " | ".join(cells) + f" | {mpc:.5f} (1) |")
     return "\n".join(lines) + "\n"

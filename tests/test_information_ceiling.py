@@ -109,12 +109,12 @@ def test_the_report_shows_every_law_and_a_dash_where_one_did_not_run():
             "choice": choice,
         }
 
-    horizons = {"5": -0.006, "10": -0.004, "15": -0.004}
-    small = {"graph": "g-small", "starts": 1000, "mpc_horizons": horizons,
+    horizons = {"H = 5": -0.006, "H = 10": -0.004, "H = 15": -0.004, "no contact model": -0.0045}
+    small = {"graph": "g-small", "starts": 1000, "mpc_variants": horizons,
              "laws": {"law": law(-0.005), "mpc": law(-0.004), "tuned law": law(-0.005),
                       "informed law": law(-0.0049, 0.25),
                       "communicating law": law(-0.0045, 0.5)}}  # fmt: skip
-    large = {"graph": "g-large", "starts": 200, "mpc_horizons": {},
+    large = {"graph": "g-large", "starts": 200, "mpc_variants": {},
              "laws": {"law": law(-0.02), "mpc": law(-0.01), "tuned law": law(-0.018),
                       "informed law": law(-0.017, 0.0)}}  # fmt: skip
     text = _script().report([small, large])
@@ -122,6 +122,32 @@ def test_the_report_shows_every_law_and_a_dash_where_one_did_not_run():
     large_row = "| g-large | 200 | -0.02000 | -0.01000 | -0.01800 (0.20) | -0.01700 (0.30) | "
     assert large_row + "(1.0, 0.5, 0.0) | – | – |" in text
     assert (
-        "| g-small | -0.00600 (-1.00) | -0.00400 (1.00) | -0.00400 (1.00) | -0.00400 (1) |" in text
+        "| g-small | -0.00600 (-1.00) | -0.00400 (1.00) | -0.00400 (1.00) | -0.00450 (0.50) "
+        "| -0.00400 (1) |" in text
     )
     assert text.count("| g-small |") == 3 and text.count("| g-large |") == 2  # no horizons
+
+
+def test_the_contact_blind_mpc_plans_as_the_mpc_but_for_the_pushes():
+    """Apart, the two make the same plan; with two trackers overlapping, they differ."""
+    script = _script()
+    from mad3pg.algorithms.mpc import MPC
+
+    def plans(states):
+        env = TrackingEnv(CHAIN, num_envs=1)
+        env.reset(seed=0)
+        env.set_state(states[None])
+        planners = [MPC(CHAIN), script.ContactBlindMPC(CHAIN)]
+        for planner in planners:
+            bind_policy(planner.act, env)
+        for planner in planners:
+            planner.act(env.observe())
+        return [planner.plan for planner in planners]  # [N, H, 2, E]
+
+    apart = torch.tensor([[0.0, 0.0, 0, 0], [0.3, 0.0, 0, 0], [0.6, 0.0, 0, 0], [0.0, 0.1, 0, 0]])
+    seeing, blind = plans(apart)
+    assert torch.allclose(seeing, blind) and seeing.abs().min() < 0.9  # not all at the bounds
+    overlapping = apart.clone()
+    overlapping[1, :2] = torch.tensor([0.02, 0.0])  # inside 2 × tracker_size of agent 0
+    seeing, blind = plans(overlapping)
+    assert not torch.allclose(seeing, blind, atol=1e-3)
