@@ -1,4 +1,4 @@
-"""How much of the law-to-MPC margin is information: the law with a target link for everyone.
+"""What the law-to-MPC margin is made of: the target, the neighbours' actions, the horizon.
 
     python experiments/information_ceiling.py [--graphs G ...] [--out FILE.md]
 
@@ -13,7 +13,7 @@ target link given one of weight w, read from the env's true state,
                + K_d·[Σ_j α_ij (v_j − v_i) + β'_i (v_T − v_i)], −1, 1),   β'_i = β_i or w,
 
 acting in the env of the graph itself (its A and B, so the reward, eq. (9), is unchanged).
-Two more measurements on the graphs up to N = ``SMALL`` (above, the plans are badly
+Two more measurements on the graphs up to N = ``SMALL`` (above, the MPC's plans are badly
 conditioned and slow: grid-10x10's κ is 2581):
 
 - the law with its neighbours' current actions (one message per link, ``MESSAGE_ROUNDS``
