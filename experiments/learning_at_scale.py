@@ -212,12 +212,19 @@ METHODS["residual-ppo-tuned-law-quiet"] = Method(
     tuple("--algo ppo --share-params --residual-law --log-std-init -2.3 --entropy-coef 0".split()),
     graphs=UNDIRECTED, seeds=(0, 1, 2), cost=1.5,  # the first RL policy past the tuned law
 )  # fmt: skip
+# plain shared PPO without the entropy bonus: with it, σ fell only from 1 to 0.56 in 5,000
+# episodes on grid-5x10, and the residual runs show what that noise costs a policy scored
+# without noise
+METHODS["shared-ppo-quiet"] = Method(
+    "shared-ppo-quiet", (*METHODS["shared-ppo"].options, "--entropy-coef", "0"),
+    graphs=("grid-5x10",), cost=1.5,
+)  # fmt: skip
 TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
             "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
-            "shared-ppo-neighbourhood", *TUNED_LAW_STARTS)  # fmt: skip
+            "shared-ppo-neighbourhood", "shared-ppo-quiet", *TUNED_LAW_STARTS)  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -426,8 +433,9 @@ def results_of(graph: str, method: str) -> list[dict]:
 ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
         "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
-        "shared-ppo-neighbourhood", "residual-mad3pg", "residual-ppo", "residual-ppo-tuned-law",
-        "residual-ppo-tuned-law-quiet", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "shared-ppo-neighbourhood", "shared-ppo-quiet", "residual-mad3pg", "residual-ppo",
+        "residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet", "mad3pg-tuned", "mad3pg",
+        "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
@@ -440,6 +448,7 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "shared-mad3pg-neighbourhood-td3": "MAD3PG, shared (tuned), neighbourhood actor, TD3",
           "shared-ppo": "PPO, shared",
           "shared-ppo-neighbourhood": "PPO, shared, trained on the neighbourhood reward",
+          "shared-ppo-quiet": "PPO, shared, no entropy bonus",
           "residual-mad3pg": "MAD3PG, shared, residual on the law",
           "residual-ppo": "PPO, shared, residual on the law",
           "residual-ppo-tuned-law": "PPO, shared, residual on the law tuned for the graph",
