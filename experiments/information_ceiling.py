@@ -21,7 +21,8 @@ conditioned and slow: grid-10x10's κ is 2581):
   from u = clip(PD). A follower then moves with its neighbours instead of after them;
 - the MPC itself at shorter horizons (``HORIZONS``): how far ahead it must look; and without
   the contact force in its model (``ContactBlindMPC``): what knowing the pushes between
-  trackers is worth to it.
+  trackers is worth to it. For comparison, the law and the MPC in the env without contacts
+  (another task).
 
 Each law's (K_p, K_d, w or c) is chosen on ``TUNING_STARTS`` training starts (seed 0) over the
 study's gain grid, and scored on the env's evaluation starts, as many as the graph's MPC
@@ -166,7 +167,15 @@ def measure(graph: str) -> dict:
     for name, planner in planners.items():
         result = evaluate_policy(planner.act, topology, config, starts, EVAL_SEED)
         planners[name] = result["tracking_reward"]
-    return {"graph": graph, "starts": starts, "laws": found, "mpc_variants": planners}
+    untouched = {}  # another task: the trackers pass through each other
+    if topology.num_agents <= SMALL:
+        free = TrackingConfig(contacts=False)
+        for name, policy in (("law", policies["law"][0]), ("mpc", MPC(topology).act)):
+            untouched[name] = evaluate_policy(policy, topology, free, starts, EVAL_SEED)[
+                "tracking_reward"
+            ]  # fmt: skip
+    return {"graph": graph, "starts": starts, "laws": found, "mpc_variants": planners,
+            "without_contacts": untouched}  # fmt: skip
 
 
 def share(result: dict, reward: float) -> float:
@@ -245,6 +254,21 @@ def report(results: list[dict]) -> str:
                      for v in variants]  # fmt: skip
             mpc = r["laws"]["mpc"]["reward"]
             lines.append(f"| {r['graph']} | " + " | ".join(cells) + f" | {mpc:.5f} (1) |")
+    lines += [
+        "",
+        "Another task, for comparison: the env without contacts (`contacts=False`, the trackers "
+        "pass through each other), the law and the MPC (H = 20) on the same starts:",
+        "",
+        "| graph | law | MPC | MPC ÷ law | with contacts: MPC ÷ law |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for r in results:
+        if r["without_contacts"]:
+            law, mpc = r["without_contacts"]["law"], r["without_contacts"]["mpc"]
+            ratio = r["laws"]["mpc"]["reward"] / r["laws"]["law"]["reward"]
+            lines.append(
+                f"| {r['graph']} | {law:.5f} | {mpc:.5f} | {mpc / law:.2f} | {ratio:.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 

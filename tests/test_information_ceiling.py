@@ -111,10 +111,11 @@ def test_the_report_shows_every_law_and_a_dash_where_one_did_not_run():
 
     horizons = {"H = 5": -0.006, "H = 10": -0.004, "H = 15": -0.004, "no contact model": -0.0045}
     small = {"graph": "g-small", "starts": 1000, "mpc_variants": horizons,
+             "without_contacts": {"law": -0.004, "mpc": -0.003},
              "laws": {"law": law(-0.005), "mpc": law(-0.004), "tuned law": law(-0.005),
                       "informed law": law(-0.0049, 0.25),
                       "communicating law": law(-0.0045, 0.5)}}  # fmt: skip
-    large = {"graph": "g-large", "starts": 200, "mpc_variants": {},
+    large = {"graph": "g-large", "starts": 200, "mpc_variants": {}, "without_contacts": {},
              "laws": {"law": law(-0.02), "mpc": law(-0.01), "tuned law": law(-0.018),
                       "informed law": law(-0.017, 0.0)}}  # fmt: skip
     text = _script().report([small, large])
@@ -125,7 +126,8 @@ def test_the_report_shows_every_law_and_a_dash_where_one_did_not_run():
         "| g-small | -0.00600 (-1.00) | -0.00400 (1.00) | -0.00400 (1.00) | -0.00450 (0.50) "
         "| -0.00400 (1) |" in text
     )
-    assert text.count("| g-small |") == 3 and text.count("| g-large |") == 2  # no horizons
+    assert "| g-small | -0.00400 | -0.00300 | 0.75 | 0.80 |" in text  # the MPC ÷ the law
+    assert text.count("| g-small |") == 4 and text.count("| g-large |") == 2  # none of N ≤ 20's
 
 
 def test_the_contact_blind_mpc_plans_as_the_mpc_but_for_the_pushes():
