@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from script_loader import load_script
 
 pytestmark = pytest.mark.slow  # each starts a Python process that imports torch and trains
 
@@ -58,11 +59,7 @@ def test_scaling_quick_run_writes_its_table_and_figure(tmp_path):
 
 def test_critic_hops_benchmark_times_the_views_of_each_k():
     """|V| of each K on the directed chain is K + 1 agents (self and K ancestors), all 20."""
-    spec = importlib.util.spec_from_file_location(
-        "critic_hops", ROOT / "benchmarks" / "critic_hops.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("benchmarks/critic_hops.py")
     result = module.measure("chain-20", budget=0.01)
     assert [(r["hops"], r["critic_slots"]) for r in result["rows"]] == [
         ("0", 1), ("1", 2), ("2", 3), ("4", 5), ("all", 20)
@@ -73,11 +70,7 @@ def test_critic_hops_benchmark_times_the_views_of_each_k():
 
 def test_freed_memory_benchmark_measures_each_call_and_reports_the_ratio(monkeypatch):
     monkeypatch.setenv("MAD3PG_KEEP_FREED_MEMORY", "1")  # restored after the child's setting
-    spec = importlib.util.spec_from_file_location(
-        "freed_memory", ROOT / "benchmarks" / "freed_memory.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("benchmarks/freed_memory.py")
     row = module.measure("paper-n3", "default")
     assert set(row) == {f"{q}_{u}" for q in ("env_step", "act", "update") for u in ("ms", "faults")}
     assert all(row[f"{q}_ms"] > 0 for q in ("env_step", "act", "update"))

@@ -1,20 +1,11 @@
 """experiments/exploration_noise.py: the noise is the same for every policy it compares."""
 
-import importlib.util
-from pathlib import Path
-
 import torch
-
-ROOT = Path(__file__).parents[1]
+from script_loader import load_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "exploration_noise", ROOT / "experiments" / "exploration_noise.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/exploration_noise.py")
 
 
 def test_every_policy_meets_the_same_noise_so_the_differences_are_paired():

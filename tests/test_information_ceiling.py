@@ -1,28 +1,20 @@
 """experiments/information_ceiling.py: the law with a target link for every agent."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
+from script_loader import load_script
 
 from mad3pg.algorithms.consensus import consensus_action
 from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import bind_policy
 from mad3pg.topology import Topology
 
-ROOT = Path(__file__).parents[1]
 # agent 0 sees the target (β_0 = 2); 1 listens to 0 and 2 to 1, neither sees the target
 CHAIN = Topology(A=((0, 0, 0), (1, 0, 0), (0, 0.5, 0)), B=(2, 0, 0), name="chain-3")
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "information_ceiling", ROOT / "experiments" / "information_ceiling.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/information_ceiling.py")
 
 
 def _env_and_obs():

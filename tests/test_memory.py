@@ -1,14 +1,13 @@
 """The memory budget reads the tightest of MemAvailable, RLIMIT_AS and the cgroup's limit,
 so a run under ``ulimit -v`` or in a container is refused in one line, not killed."""
 
-import importlib.util
 import os
 import resource
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from script_loader import load_script
 
 from mad3pg import memory
 from mad3pg.env.tracking import TrackingEnv, step_memory_bytes
@@ -82,10 +81,7 @@ def test_a_run_under_ulimit_v_is_refused_in_one_line(tmp_path):
 
 def test_the_env_memory_estimate_is_within_2x_of_the_measured_peak():
     """Issue 25 §2.1: small cases here; N = 1000 in benchmarks/results/env_memory.md."""
-    path = Path(__file__).parents[1] / "benchmarks" / "env_memory.py"
-    spec = importlib.util.spec_from_file_location("env_memory", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks/env_memory.py")
     for case in bench.QUICK:  # N = 3 and 100, with and without contacts
         row = bench.measure(*case)
         assert 0.5 <= row["ratio"] <= 2.0, row

@@ -5,6 +5,7 @@ import csv
 import json
 
 import pytest
+from script_loader import load_script
 
 from mad3pg.cli import main
 from mad3pg.robustness import markdown_table, settings
@@ -113,16 +114,10 @@ def test_an_unfinished_run_is_refused_not_read_as_its_last_snapshot(tmp_path, ca
 
 
 def test_the_study_trains_the_reproductions_cells_with_failures_on():
-    import importlib.util
-    from pathlib import Path
-
     from mad3pg.reproduce.grid import RunSpec
     from mad3pg.reproduce.runner import run_config
 
-    path = Path(__file__).parents[1] / "experiments" / "robustness.py"
-    spec = importlib.util.spec_from_file_location("robustness_study", path)
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
+    study = load_script("experiments/robustness.py")
     runs = study.fault_trained_runs(seeds=1)
     assert sorted(p.name for p in runs) == [
         "paper-n3__private__mad3pg__seed0__p0.2", "paper-n3__private__ppo__seed0__p0.2",

@@ -7,6 +7,7 @@ import json
 
 import pytest
 import torch
+from script_loader import load_script
 from test_ddpg_family import make_learner, random_batch
 
 from mad3pg.training import train
@@ -168,14 +169,7 @@ def test_a_run_with_options_trains_resumes_and_differs_from_the_default(tmp_path
 
 
 def _study():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "experiments" / "ddpg_tuned.py"
-    spec = importlib.util.spec_from_file_location("ddpg_tuned_study", path)
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    return study
+    return load_script("experiments/ddpg_tuned.py")
 
 
 def test_the_tuned_study_changes_only_its_variants_options():
