@@ -41,7 +41,7 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action
+from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action, slot_sums
 from mad3pg.algorithms.mpc import MPC, MPCConfig
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv
 from mad3pg.evaluation import evaluate_policy
@@ -81,7 +81,7 @@ class TargetInformedLaw:
         if self.env is None or self.env.num_envs != obs.shape[0]:
             raise RuntimeError("the informed law reads the target from the env it acts in: "
                                "call bind_policy(law, env) first")  # fmt: skip
-        slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)  # the law's sums, [E, N, 4]
+        slots = slot_sums(obs)  # [E, N, 4]
         pos, vel = self.env.pos, self.env.vel  # [E, N+1, 2], the target last
         n = obs.shape[1]
         to_target_p, to_target_v = pos[:, n:] - pos[:, :n], vel[:, n:] - vel[:, :n]
@@ -101,7 +101,7 @@ class CommunicatingLaw:
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         """obs [E, N, D] -> actions [E, N, 2]"""
-        slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)
+        slots = slot_sums(obs)
         own = self.gain_p * slots[..., :2] + self.gain_d * slots[..., 2:]  # before the clip
         action = own.clamp(-1.0, 1.0)
         for _ in range(MESSAGE_ROUNDS if self.coupling else 0):

@@ -45,13 +45,19 @@ class ConsensusConfig:
         require_non_negative(self, ("gain_p", "gain_d"))
 
 
+def slot_sums(obs: torch.Tensor, slot_width: int = 4) -> torch.Tensor:
+    """The law's two sums, Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i) and the same in velocities,
+    from eq. (8)'s slots: obs [E, N, D] -> [E, N, 4]. ``slot_width`` 5: each slot ends with a
+    link flag (``mad3pg.env.links``); a down link's slot is zero, so the sum runs over the
+    links that are up."""
+    return obs[..., 4:].unflatten(-1, (-1, slot_width))[..., :4].sum(dim=-2)
+
+
 def consensus_action(
     obs: torch.Tensor, gain_p: float, gain_d: float, slot_width: int = 4
 ) -> torch.Tensor:
-    """The law above on observations [E, N, D] -> actions [E, N, 2]. ``slot_width`` 5: each
-    slot ends with a link flag (``mad3pg.env.links``); a down link's slot is zero, so the sum
-    runs over the links that are up."""
-    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., :4].sum(dim=-2)  # [E, N, 4]
+    """The law above on observations [E, N, D] -> actions [E, N, 2] (``slot_sums``)."""
+    slots = slot_sums(obs, slot_width)
     return (gain_p * slots[..., :2] + gain_d * slots[..., 2:]).clamp(-1.0, 1.0)
 
 
