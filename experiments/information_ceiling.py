@@ -160,21 +160,17 @@ def measure(graph: str) -> dict:
         result = evaluate_policy(policy, topology, config, starts, EVAL_SEED)
         found[name] = {"reward": result["tracking_reward"], "roles": roles(topology, result),
                        "choice": choice}  # fmt: skip
-    planners = {}
+    variants, untouched = {}, {}
     if topology.num_agents <= SMALL:
         planners = {f"H = {h}": MPC(topology, MPCConfig(horizon=h)) for h in HORIZONS}
         planners["no contact model"] = ContactBlindMPC(topology)
-    for name, planner in planners.items():
-        result = evaluate_policy(planner.act, topology, config, starts, EVAL_SEED)
-        planners[name] = result["tracking_reward"]
-    untouched = {}  # another task: the trackers pass through each other
-    if topology.num_agents <= SMALL:
-        free = TrackingConfig(contacts=False)
-        for name, policy in (("law", policies["law"][0]), ("mpc", MPC(topology).act)):
-            untouched[name] = evaluate_policy(policy, topology, free, starts, EVAL_SEED)[
-                "tracking_reward"
-            ]  # fmt: skip
-    return {"graph": graph, "starts": starts, "laws": found, "mpc_variants": planners,
+        free = TrackingConfig(contacts=False)  # another task: the trackers pass through
+        compared = {"law": policies["law"][0], "mpc": MPC(topology).act}
+        variants = {name: evaluate_policy(planner.act, topology, config, starts, EVAL_SEED)
+                    ["tracking_reward"] for name, planner in planners.items()}  # fmt: skip
+        untouched = {name: evaluate_policy(policy, topology, free, starts, EVAL_SEED)
+                     ["tracking_reward"] for name, policy in compared.items()}  # fmt: skip
+    return {"graph": graph, "starts": starts, "laws": found, "mpc_variants": variants,
             "without_contacts": untouched}  # fmt: skip
 
 
