@@ -184,6 +184,11 @@ SEARCHED = ("informed law", "communicating law")  # a third number beside the tw
 
 
 def report(results: list[dict]) -> str:
+    return "\n".join([*main_table(results), *role_table(results), *planner_table(results),
+                      *contact_free_table(results)]) + "\n"  # fmt: skip
+
+
+def main_table(results: list[dict]) -> list[str]:
     lines = [
         "# What the law-to-MPC margin is made of: the target, the neighbours' actions, the horizon",
         "",
@@ -215,8 +220,12 @@ def report(results: list[dict]) -> str:
                 c = laws[name]["choice"]
                 cells.append(f"({c['gain_p']}, {c['gain_d']}, {c['third']})")
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def role_table(results: list[dict]) -> list[str]:
     names = ("informed law", "communicating law", "mpc")
-    lines += [
+    lines = [
         "",
         "By role: the mean tracking reward of the agents with a target link and of the others, "
         "÷ the law's for the same agents (below 1 is better):",
@@ -235,8 +244,12 @@ def report(results: list[dict]) -> str:
                 f"{role[k]:.5f} ({role[k] / law[k]:.2f})" for k in ("linked", "others")
             ]  # fmt: skip
         lines.append(f"| {r['graph']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def planner_table(results: list[dict]) -> list[str]:
     variants = (*(f"H = {h}" for h in HORIZONS), "no contact model")
-    lines += [
+    lines = [
         "",
         "The MPC at shorter horizons H, and at H = 20 with no contact force in its model (its "
         f"share of the margin of the record's MPC: H = 20 with it), up to N = {SMALL}:",
@@ -250,7 +263,11 @@ def report(results: list[dict]) -> str:
                      for v in variants]  # fmt: skip
             mpc = r["laws"]["mpc"]["reward"]
             lines.append(f"| {r['graph']} | " + " | ".join(cells) + f" | {mpc:.5f} (1) |")
-    lines += [
+    return lines
+
+
+def contact_free_table(results: list[dict]) -> list[str]:
+    lines = [
         "",
         "Another task, for comparison: the env without contacts (`contacts=False`, the trackers "
         "pass through each other), the law and the MPC (H = 20) on the same starts:",
@@ -265,7 +282,7 @@ def report(results: list[dict]) -> str:
             lines.append(
                 f"| {r['graph']} | {law:.5f} | {mpc:.5f} | {mpc / law:.2f} | {ratio:.2f} |"
             )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main() -> None:
