@@ -71,6 +71,7 @@ TRANSFER_METHODS = (
     "shared-mad3pg-u100",
     "shared-mad3pg-neighbourhood",
     "shared-ppo",
+    "residual-ppo-tuned-law-quiet",  # the law's gains tuned for the source travel with it
 )
 LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
@@ -274,6 +275,11 @@ def priority(run: Run) -> tuple:
             METHODS[run.method].cost)  # fmt: skip
 
 
+def transfer_starts(target: str) -> int:
+    """How many evaluation starts a transfer to ``target`` is scored on."""
+    return 200 if AGENTS[target] >= LARGE else 1000
+
+
 def transfer(method: str, source: str, seed: int, target: str, best: bool = False) -> dict | None:
     """A shared policy (``method``) trained on ``source`` evaluated zero-shot on ``target``
     (its record's final actor, or with ``best`` its best snapshot; the run's other options;
@@ -284,9 +290,8 @@ def transfer(method: str, source: str, seed: int, target: str, best: bool = Fals
     name = f"{record.name}{'__best' if best else ''}__on__{target}.json"
     out = RECORDS.parent / "transfer" / name
     if not out.exists() and policy.exists():
-        count = "200" if AGENTS[target] >= LARGE else "1000"
-        command = [cli(), "evaluate", str(policy if best else record),
-                   "--topology", target, "--episodes", count, "--out", str(out)]  # fmt: skip
+        command = [cli(), "evaluate", str(policy if best else record), "--topology", target,
+                   "--episodes", str(transfer_starts(target)), "--out", str(out)]  # fmt: skip
         run_cli(command, f"transfer {name.removesuffix('.json')}")
     return json.loads(out.read_text()) if out.exists() else None
 
@@ -594,8 +599,9 @@ def transfer_section() -> list[str]:
         "",
         "## Transfer: shared policies trained on one graph, evaluated on every graph",
         "",
-        "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`); the rows "
-        "'(each graph itself)': the method trained on that graph (mean over its seeds).",
+        "Tracking reward zero-shot (`mad3pg evaluate RUN --topology GRAPH`, 1000 evaluation "
+        "starts, the first 200 at N ≥ 50); the rows '(each graph itself)': the method trained "
+        "on that graph (mean over its seeds), on the same starts.",
         "",
         "| method | trained on | seed | " + " | ".join(GRAPHS) + " |",
         "| --- | --- | --- | " + " | ".join("---" for _ in GRAPHS) + " |",
@@ -603,7 +609,7 @@ def transfer_section() -> list[str]:
     for method in TRANSFER_METHODS:
         label = LABELS[method]
         lines += source_lines(rows, method)
-        native = [_reward(mean_reward(g, method)) for g in GRAPHS]
+        native = [_reward(mean_reward(g, method, first=transfer_starts(g))) for g in GRAPHS]
         lines.append(f"| {label} | (each graph itself) | – | " + " | ".join(native) + " |")
     return [*lines, ""]
 
