@@ -517,8 +517,8 @@ def report() -> str:
                 f"{ratio_text(ratio_to_consensus(reward.mean, level['consensus']))} | "
                 f"{ratio_text(share)} | {'–' if math.isnan(seconds) else f'{seconds:,.0f}'} |"
             )
-    sections = (early_stopping_section, transfer_section, best_transfer_section, kappa_section,
-                budget_section)  # fmt: skip
+    sections = (goals_section, early_stopping_section, transfer_section, best_transfer_section,
+                kappa_section, budget_section)  # fmt: skip
     lines += [line for section in sections for line in section()]
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
@@ -535,6 +535,104 @@ def report() -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+RL_POLICIES = (*LEARNERS, "mad3pg-tuned", "mad3pg", "ppo")  # learned by RL, shared or not
+KAPPA_NAMES = {"shared-mad3pg-k0": "0", "shared-mad3pg": "1", "shared-mad3pg-k2": "2",
+               "shared-mad3pg-k4": "4", "shared-mad3pg-kall": "all"}  # fmt: skip
+
+
+def seed_means(graph: str, methods: tuple[str, ...]) -> dict[str, float]:
+    """Each method's tracking reward on ``graph``, the mean over its finished seeds."""
+    return {m: mean_ci(e["tracking_reward"] for e in found).mean
+            for m in methods if (found := results_of(graph, m))}  # fmt: skip
+
+
+def goals_section() -> list[str]:
+    """The issue's three goals, each read off the records: the best learned policy per graph
+    against the law and the MPC, the transfer from grid-5x10 to grid-10x10, and where the
+    reward stops improving with K."""
+    from mad3pg.reproduce.statistics import margin_share, ratio_text
+
+    lines = [
+        "",
+        "## The goals, measured",
+        "",
+        "**A learned distributed policy ≥ 10% past the consensus law on every graph (÷ "
+        "consensus ≤ 0.90), and ≥ 90% of the law-to-MPC margin somewhere.** Per graph, the RL "
+        "policy with the best mean over its seeds (one-seed probes included), and the "
+        "CEM-trained linear law.",
+        "",
+        "| graph | best RL policy | seeds | ÷ consensus | share of margin | ≥ 10% past the law "
+        "| linear law ÷ consensus | its share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    shares, passed = {}, []
+    for graph in GRAPHS:
+        means = seed_means(graph, (*RL_POLICIES, "consensus", "mpc", "linear-law"))
+        learned = {m: r for m, r in means.items() if m in RL_POLICIES}
+        if not learned or "consensus" not in means or "mpc" not in means:
+            continue
+        method, reward = max(learned.items(), key=lambda pair: pair[1])
+        law, mpc = means["consensus"], means["mpc"]
+        shares[graph] = margin_share(reward, law, mpc)
+        linear = means.get("linear-law", math.nan)
+        passed += [graph] if reward / law <= 0.9 else []
+        lines.append(
+            f"| {graph} | {LABELS[method]} | {len(results_of(graph, method))} | "
+            f"{reward / law:.2f} | {shares[graph]:.2f} | {'yes' if graph in passed else 'no'} "
+            f"| {ratio_text(linear / law)} | {ratio_text(margin_share(linear, law, mpc))} |"
+        )
+    if shares:
+        top = max(shares, key=shares.get)
+        lines += ["", f"≥ 10% past the law on {len(passed)} of {len(shares)} graphs "
+                  f"({', '.join(passed) or 'none'}); the largest share of the margin an RL "
+                  f"policy takes: {shares[top]:.2f} ({top}; the goal 0.90)."]  # fmt: skip
+    lines += transfer_goal_lines() + kappa_goal_lines()
+    return [*lines, ""]
+
+
+def transfer_goal_lines() -> list[str]:
+    """Zero-shot from grid-5x10 against trained on grid-10x10, both on grid-10x10's first 200
+    evaluation starts (the goal: within 10%)."""
+    lines = []
+    for method in TRANSFER_METHODS:
+        cells = [transfer(method, "grid-5x10", s, "grid-10x10") for s in METHODS[method].seeds]
+        moved = mean_ci(c["tracking_reward"] for c in cells if c)
+        native = mean_reward("grid-10x10", method, first=transfer_starts("grid-10x10"))
+        if moved.n and not math.isnan(native):
+            ratio = moved.mean / native
+            lines.append(
+                f"| {LABELS[method]} | {moved.n} | {moved.mean:.4f} | {native:.4f} | "
+                f"{ratio:.2f} | {'yes' if ratio <= 1.1 else 'no'} |"
+            )
+    header = [
+        "",
+        "**Zero-shot transfer: a policy trained on grid-5x10 within 10% of one trained on "
+        "grid-10x10, evaluated there** (the first 200 evaluation starts; the mean over the "
+        "source seeds and over the grid-10x10 seeds).",
+        "",
+        "| method | source seeds | from grid-5x10 | trained on grid-10x10 | ratio | within 10% |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    return header + lines if lines else []
+
+
+def kappa_goal_lines() -> list[str]:
+    """The smallest K whose mean reward is within 5% of the best K's, per graph of the sweep."""
+    lines = []
+    for graph in KAPPA_GRAPHS:
+        means = seed_means(graph, tuple(KAPPA_NAMES))
+        if len(means) < len(KAPPA_NAMES) - 1:
+            continue
+        best = max(means.values())
+        first = next(KAPPA_NAMES[m] for m in KAPPA_NAMES if m in means and means[m] >= 1.05 * best)
+        top = KAPPA_NAMES[max(means, key=means.get)]
+        lines.append(f"- {graph}: best at K = {top}; within 5% of it from K = {first} "
+                     f"(K measured: {', '.join(KAPPA_NAMES[m] for m in means)}).")  # fmt: skip
+    header = ["", "**Where the reward stops improving with K** (shared MAD3PG, final policies, "
+              "the mean over seeds; cost against K in the K-hop section below):", ""]  # fmt: skip
+    return header + lines if lines else []
 
 
 def early_stopping_section() -> list[str]:
@@ -647,8 +745,7 @@ def best_transfer_section() -> list[str]:
 
 def kappa_section() -> list[str]:
     """The K sweep: shared MAD3PG's tracking reward against its critic's hops."""
-    names = {"shared-mad3pg-k0": "0", "shared-mad3pg": "1", "shared-mad3pg-k2": "2",
-             "shared-mad3pg-k4": "4", "shared-mad3pg-kall": "all"}  # fmt: skip
+    names = KAPPA_NAMES
     if not any(results_of(g, m) for g in KAPPA_GRAPHS for m in HOPS):
         return []
     lines = [

@@ -245,3 +245,39 @@ def test_the_residual_on_the_tuned_law_starts_at_the_graphs_tuned_gains(study, t
     assert command[command.index("--checkpoint-every") + 1] == "1000"  # PPO's, small
     mad3pg = study.train_command(study.Run("grid-5x10", "shared-mad3pg", 0), tmp_path / "x")
     assert "--checkpoint-every" not in mad3pg  # a replay buffer in each: the default 5,000
+
+
+def test_the_goals_are_read_off_the_records(study, monkeypatch):
+    monkeypatch.setattr(study, "PER_AGENT", {})  # the committed per-agent runs left out
+
+    def record(name, **result):
+        (study.RECORDS / name).mkdir(parents=True)
+        (study.RECORDS / name / "eval.json").write_text(json.dumps(result))
+
+    for method, reward in (("consensus", -0.005), ("mpc", -0.004), ("shared-ppo", -0.0048),
+                           ("residual-ppo", -0.0044)):  # fmt: skip
+        record(f"paper-n3__{method}__s0", tracking_reward=reward)
+    for method, reward in (("consensus", -0.02), ("mpc", -0.01), ("shared-mad3pg", -0.019)):
+        record(f"tree-10__{method}__s0", tracking_reward=reward)
+    lines = study.goals_section()
+    # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6
+    assert "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | – | – |" in (
+        lines
+    )
+    assert "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – |" in lines
+    assert any("on 1 of 2 graphs (paper-n3)" in line and "0.60 (paper-n3" in line for line in lines)
+    assert not any("grid-5x10" in line for line in lines)  # no transfer measured: no table
+
+    cached = study.RECORDS.parent / "transfer" / "grid-5x10__shared-ppo__s0__on__grid-10x10.json"
+    cached.parent.mkdir()
+    cached.write_text(json.dumps({"tracking_reward": -0.0327}))
+    # trained there: scored on the transfer's starts, the first 200
+    rewards = [-0.03] * 200 + [-9.0] * 800
+    record("grid-10x10__shared-ppo__s0", episode_rewards=rewards, tracking_reward=-7.206)
+    for method, reward in (("k0", -0.01), ("", -0.008), ("k2", -0.0078), ("k4", -0.0076)):
+        record(f"chain-20__shared-mad3pg{'-' * bool(method)}{method}__s0", tracking_reward=reward)
+    lines = study.goals_section()
+    assert "| PPO, shared | 1 | -0.0327 | -0.0300 | 1.09 | yes |" in lines
+    # best K = 4; K = 2 is within 5% of it (−0.0078 ≥ 1.05 × −0.0076), K = 1 is not
+    kappa = "- chain-20: best at K = 4; within 5% of it from K = 2 (K measured: 0, 1, 2, 4)."
+    assert kappa in lines
