@@ -221,6 +221,11 @@ METHODS["shared-ppo-quiet"] = Method(
     graphs=("grid-5x10",), cost=1.5,
 )  # fmt: skip
 TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
+# the issue's learners and the best one found (the quiet residual): their seeds come before
+# the probes'. The probes' seeds 1-2 come last: the residuals on the default law kept the law
+# to within 0.1% on paper-n3 and A1 (seed 0), and the quiet residual supersedes them on the
+# undirected graphs
+CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
@@ -266,13 +271,13 @@ def study() -> list[Run]:
 
 
 def priority(run: Run) -> tuple:
-    """Every graph's yardsticks first, then seed 0, small graphs first, the K sweep after the
-    main cells of each seed, so an interrupted study has answered as much as it could. The
-    residual learners' seeds 1-2 come last: they are beyond the issue's cells, and on
-    paper-n3 and A1 their seed 0 kept the law to within 0.1%."""
-    learner, extra = run.method in LEARNERS, run.method.startswith("residual") and run.seed > 0
-    return (learner, extra, run.seed, run.method in HOPS, AGENTS[run.graph],
-            METHODS[run.method].cost)  # fmt: skip
+    """Every graph's yardsticks first, then the ``CORE`` learners' seed 0, then their seeds
+    1-2, then the probes (seed 0 first); within each, small graphs first and the K sweep
+    after the main cells of a seed, so an interrupted study has answered as much as it
+    could."""
+    core = run.method in CORE
+    tier = 0 if run.method not in LEARNERS else 1 if core and run.seed == 0 else 2 if core else 3
+    return (tier, run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
 
 
 def transfer_starts(target: str) -> int:

@@ -41,6 +41,8 @@ def test_each_cell_gets_its_budget(study, tmp_path):
     assert names.index("grid-4x5__shared-mad3pg-kall__s2") < names.index(
         "paper-n3__residual-ppo__s1"
     )
+    # the learners' seeds before the probes'
+    assert names.index("geometric-100__shared-ppo__s2") < names.index("tree-10__residual-ppo__s0")
 
 
 def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
