@@ -94,11 +94,14 @@ PPO_CHECKPOINT_EVERY = 1_000  # episodes; the DDPG family's keep the default 5,0
 TUNING_GAINS_P = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 TUNING_GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
 TUNING_STARTS = 200  # training starts (seed 0), not the evaluation ones
+# c of the law that answers its observed neighbours' contact force (``consensus-contacts``)
+TUNING_CONTACT_COMPENSATIONS = (0.0, 0.5, 1.0)
 
 
-def tuned_gains(graph: str) -> dict:
+def tuned_gains(graph: str, contacts: bool = False) -> dict:
     """The best (K_p, K_d) of the consensus law on ``graph`` over the tuning grid, on
-    ``TUNING_STARTS`` training starts, with the grid's results."""
+    ``TUNING_STARTS`` training starts, with the grid's results; with ``contacts``, the best
+    (K_p, K_d, c) of the law with ``contact_compensation`` c."""
     import torch
 
     from mad3pg.algorithms.consensus import grid_search
@@ -106,10 +109,13 @@ def tuned_gains(graph: str) -> dict:
     from mad3pg.topology import resolve_topology
 
     torch.set_num_threads(1)
+    searched = TUNING_CONTACT_COMPENSATIONS if contacts else ()
     results = grid_search(resolve_topology(graph), TrackingConfig(), TUNING_GAINS_P,
-                          TUNING_GAINS_D, TUNING_STARTS, seed=0)  # fmt: skip
-    grid = [{k: r[k] for k in ("gain_p", "gain_d", "tracking_reward")} for r in results]
-    return {"gain_p": grid[0]["gain_p"], "gain_d": grid[0]["gain_d"], "grid": grid}
+                          TUNING_GAINS_D, TUNING_STARTS, seed=0,
+                          contact_compensations=searched)  # fmt: skip
+    keys = ("gain_p", "gain_d", *["contact_compensation"] * contacts, "tracking_reward")
+    grid = [{k: r[k] for k in keys} for r in results]
+    return {**{k: grid[0][k] for k in keys[:-1]}, "grid": grid}
 
 
 @dataclass(frozen=True)
@@ -128,6 +134,10 @@ METHODS = {
     # the same law with its two gains chosen for this graph (``tuned_gains``): how much of
     # the margin to the MPC a retuning alone takes
     "consensus-tuned": Method("consensus-tuned", METHODS_CONSENSUS, cost=0.05),
+    # and with (K_p, K_d, c) chosen for the graph, c its answer to the contact force of its
+    # observed neighbours (``consensus.contact_cancelling``): on the undirected graphs the
+    # MPC's margin is mostly its contact model (``information_ceiling.py``)
+    "consensus-contacts": Method("consensus-contacts", METHODS_CONSENSUS, cost=0.1),
     "mpc": Method("mpc", ("--algo", "mpc", "--eval-every", "0"), cost=0.3),
     "shared-mad3pg": Method(
         "shared-mad3pg",
@@ -220,7 +230,16 @@ METHODS["shared-ppo-quiet"] = Method(
     "shared-ppo-quiet", (*METHODS["shared-ppo"].options, "--entropy-coef", "0"),
     graphs=("grid-5x10",), cost=1.5,
 )  # fmt: skip
-TUNED_LAW_STARTS = ("residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet")
+# the same, started at the law that also answers the contacts (``consensus-contacts``)
+METHODS["residual-ppo-contact-law-quiet"] = Method(
+    "residual-ppo-contact-law-quiet", METHODS["residual-ppo-tuned-law-quiet"].options,
+    graphs=UNDIRECTED, cost=1.5,
+)  # fmt: skip
+# the residual learners started at a law chosen for the graph: the yardstick whose record
+# holds that law's gains
+LAW_STARTS = {"residual-ppo-tuned-law": "consensus-tuned",
+              "residual-ppo-tuned-law-quiet": "consensus-tuned",
+              "residual-ppo-contact-law-quiet": "consensus-contacts"}  # fmt: skip
 # the issue's learners and the best one found (the quiet residual): their seeds come before
 # the probes'. The probes' seeds 1-2 come last: the residuals on the default law kept the law
 # to within 0.1% on paper-n3 and A1 (seed 0), and the quiet residual supersedes them on the
@@ -230,7 +249,7 @@ CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
             "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
-            "shared-ppo-neighbourhood", "shared-ppo-quiet", *TUNED_LAW_STARTS)  # fmt: skip
+            "shared-ppo-neighbourhood", "shared-ppo-quiet", *LAW_STARTS)  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -321,11 +340,11 @@ def update_options(run: Run) -> list[str]:
     return []
 
 
-def tuned_law_gains(graph: str) -> dict:
-    """The gains of the graph's tuned law, from its record (its run comes first)."""
-    path = RECORDS / f"{graph}__consensus-tuned__s0" / "gains.json"
+def tuned_law_gains(graph: str, law: str = "consensus-tuned") -> dict:
+    """The gains of the graph's ``law`` (a tuned one), from its record (its run comes first)."""
+    path = RECORDS / f"{graph}__{law}__s0" / "gains.json"
     if not path.exists():
-        raise RuntimeError(f"{path} is missing: run {graph}__consensus-tuned__s0 first")
+        raise RuntimeError(f"{path} is missing: run {graph}__{law}__s0 first")
     return json.loads(path.read_text())
 
 
@@ -340,9 +359,13 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
         command += ["--checkpoint-every", str(PPO_CHECKPOINT_EVERY)]
     if gains:
         command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
-    if run.method in TUNED_LAW_STARTS:
-        tuned = tuned_law_gains(run.graph)
+        if "contact_compensation" in gains:
+            command += ["--contact-compensation", str(gains["contact_compensation"])]
+    if run.method in LAW_STARTS:
+        tuned = tuned_law_gains(run.graph, LAW_STARTS[run.method])
         command += ["--law-gain-p", str(tuned["gain_p"]), "--law-gain-d", str(tuned["gain_d"])]
+        if "contact_compensation" in tuned:
+            command += ["--law-contact-compensation", str(tuned["contact_compensation"])]
     if run.method == "mpc" and AGENTS[run.graph] >= LARGE:
         command += ["--episodes", "50", "--num-envs", "50", "--final-eval-episodes", "200"]
     return [*command, "--out", str(folder)]
@@ -357,8 +380,8 @@ def execute(run: Run, runs: Path) -> None:
         gains: dict = {}  # the tuned law's search, made only when the run starts
 
         def fresh_command() -> list[str]:
-            if run.method == "consensus-tuned":
-                gains.update(tuned_gains(run.graph))
+            if run.method in ("consensus-tuned", "consensus-contacts"):
+                gains.update(tuned_gains(run.graph, contacts=run.method == "consensus-contacts"))
             return train_command(run, folder, gains or None)
 
         train_to_end(folder, fresh_command)
@@ -440,14 +463,16 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "consensus-tuned", "linear-law", "mpc", "shared-mad3pg",
-        "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
+ROWS = ("random", "consensus", "consensus-tuned", "consensus-contacts", "linear-law", "mpc",
+        "shared-mad3pg", "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
         "shared-ppo-neighbourhood", "shared-ppo-quiet", "residual-mad3pg", "residual-ppo",
-        "residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet", "mad3pg-tuned", "mad3pg",
-        "ppo")  # fmt: skip
+        "residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet",
+        "residual-ppo-contact-law-quiet", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
+          "consensus-contacts": "consensus law answering the observed contacts, tuned for the "
+          "graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
           "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)",
@@ -464,6 +489,8 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "residual-ppo-tuned-law": "PPO, shared, residual on the law tuned for the graph",
           "residual-ppo-tuned-law-quiet": "PPO, shared, residual on the tuned law, σ 0.1, "
           "no entropy bonus",
+          "residual-ppo-contact-law-quiet": "PPO, shared, residual on the tuned law answering "
+          "the contacts, σ 0.1, no entropy bonus",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})
@@ -543,6 +570,7 @@ def report() -> str:
 
 
 RL_POLICIES = (*LEARNERS, "mad3pg-tuned", "mad3pg", "ppo")  # learned by RL, shared or not
+YARDSTICKS = ("consensus", "mpc", "linear-law", "consensus-contacts")  # the goals' measures
 KAPPA_NAMES = {"shared-mad3pg-k0": "0", "shared-mad3pg": "1", "shared-mad3pg-k2": "2",
                "shared-mad3pg-k4": "4", "shared-mad3pg-kall": "all"}  # fmt: skip
 
@@ -565,29 +593,30 @@ def goals_section() -> list[str]:
         "",
         "**A learned distributed policy ≥ 10% past the consensus law on every graph (÷ "
         "consensus ≤ 0.90), and ≥ 90% of the law-to-MPC margin somewhere.** Per graph, the RL "
-        "policy with the best mean over its seeds (one-seed probes included), and the "
-        "CEM-trained linear law.",
+        "policy with the best mean over its seeds (one-seed probes included), and two laws "
+        "beside it: the CEM-trained linear law and the law answering the observed contacts.",
         "",
         "| graph | best RL policy | seeds | ÷ consensus | share of margin | ≥ 10% past the law "
-        "| linear law ÷ consensus | its share |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| linear law ÷ consensus | its share | contact law ÷ consensus | its share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     shares, passed = {}, []
     for graph in GRAPHS:
-        means = seed_means(graph, (*RL_POLICIES, "consensus", "mpc", "linear-law"))
+        means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS))
         learned = {m: r for m, r in means.items() if m in RL_POLICIES}
         if not learned or "consensus" not in means or "mpc" not in means:
             continue
         method, reward = max(learned.items(), key=lambda pair: pair[1])
         law, mpc = means["consensus"], means["mpc"]
         shares[graph] = margin_share(reward, law, mpc)
-        linear = means.get("linear-law", math.nan)
         passed += [graph] if reward / law <= 0.9 else []
+        laws = [means.get(m, math.nan) for m in ("linear-law", "consensus-contacts")]
         lines.append(
             f"| {graph} | {LABELS[method]} | {len(results_of(graph, method))} | "
-            f"{reward / law:.2f} | {shares[graph]:.2f} | {'yes' if graph in passed else 'no'} "
-            f"| {ratio_text(linear / law)} | {ratio_text(margin_share(linear, law, mpc))} |"
-        )
+            f"{reward / law:.2f} | {shares[graph]:.2f} | {'yes' if graph in passed else 'no'} | "
+            + " | ".join(f"{ratio_text(r / law)} | {ratio_text(margin_share(r, law, mpc))}"
+                         for r in laws) + " |"
+        )  # fmt: skip
     if shares:
         top = max(shares, key=shares.get)
         lines += ["", f"≥ 10% past the law on {len(passed)} of {len(shares)} graphs "

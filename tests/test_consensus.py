@@ -52,3 +52,44 @@ def test_grid_search_ranks_the_gains():
     rewards = [r["tracking_reward"] for r in results]
     assert rewards == sorted(rewards, reverse=True) and len(results) == 4
     assert (results[0]["gain_p"], results[0]["gain_d"]) == (4.0, 1.0)
+
+
+def test_contact_compensation_cancels_the_observed_neighbours_push_alone():
+    """c = 1: the law plus −f̂_0 / sensitivity, f̂_0 the contact force of agent 0's observed
+    neighbour (slot weight α = 0.5, divided out) by the formula, written out by hand; an
+    overlapping tracker agent 0 does not observe adds nothing, and c = 0 is the law."""
+    import math
+
+    from mad3pg.algorithms.learner import LearnerSpec
+    from mad3pg.env.physics import ContactModel
+
+    top = Topology([[0.0, 0.5, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], [1.0, 0.0, 0.0])
+    env = TrackingEnv(top, target="static")
+    env.reset(seed=0)
+    env.pos[0] = torch.tensor([[0.0, 0.0], [0.06, 0.0], [0.0, -0.07], [0.3, 0.4]])
+    env.vel[0] = 0.0
+    obs = env.observe()
+    spec = LearnerSpec(top, tuple(env.obs_sizes), env.obs_dim, contact=ContactModel.of(env.config))
+    law = Consensus.from_spec(spec, ConsensusConfig(0.2, 0.0, contact_compensation=1.0))
+    # tracker 1 at d = 0.06 < 0.1 pushes tracker 0 along (p_0 − p_1)/d = (−1, 0) with
+    # 100·1e-3·log(1 + exp(0.04/1e-3)); tracker 2 overlaps too but 0 does not observe it
+    push = 100.0 * 1e-3 * math.log1p(math.exp(0.04 / 1e-3))
+    cancel = torch.tensor([push / 5.0, 0.0])  # −(−push, 0)/sensitivity
+    expected = (consensus_action(obs, 0.2, 0.0)[0, 0] + cancel).clamp(-1, 1)  # before the clip
+    torch.testing.assert_close(law.act(obs)[0, 0], expected)
+    assert law.act(obs)[0, 0, 0] > consensus_action(obs, 0.2, 0.0)[0, 0, 0] + 0.1
+    plain = Consensus.from_spec(spec, ConsensusConfig(0.2, 0.0))
+    assert torch.equal(plain.act(obs), consensus_action(obs, 0.2, 0.0))
+    no_contacts = LearnerSpec(top, tuple(env.obs_sizes), env.obs_dim, contact=None)
+    blind = Consensus.from_spec(no_contacts, ConsensusConfig(0.2, 0.0, contact_compensation=1.0))
+    assert torch.equal(blind.act(obs), consensus_action(obs, 0.2, 0.0))  # an env without them
+
+
+def test_contact_compensation_takes_a_share_of_the_margin_on_a_grid():
+    """On grid-4x5 the pull of the law and the contacts' push fight: cancelling the observed
+    push is worth more than retuning the gains (200 training starts: the tuned law −0.0177,
+    with c = 1 −0.0163 when measured). The grid search ranks the (K_p, K_d, c)."""
+    results = grid_search(resolve_topology("grid-4x5"), TrackingConfig(), [1.5], [0.125], 50,
+                          seed=0, contact_compensations=[0.0, 1.0])  # fmt: skip
+    assert [r["contact_compensation"] for r in results] == [1.0, 0.0]
+    assert results[0]["tracking_reward"] > results[1]["tracking_reward"] * 0.95  # 5% less cost

@@ -85,7 +85,9 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
         in report
     )
     to_do = len(study.study()) - 3  # all but the three records above
-    next_up = "paper-n3__consensus-tuned__s0, paper-n5-a1__random__s0, "  # yardsticks first
+    next_up = (  # yardsticks first
+        "paper-n3__consensus-tuned__s0, paper-n3__consensus-contacts__s0, paper-n5-a1__random__s0, "
+    )
     assert f"Runs still to do: {to_do}; next: {next_up}" in report
     assert "| linear local law" not in report  # no search on record
     study.LINEAR_LAWS.write_text(
@@ -239,7 +241,20 @@ def test_the_residual_on_the_tuned_law_starts_at_the_graphs_tuned_gains(study, t
     tuned = study.RECORDS / "grid-5x10__consensus-tuned__s0"
     tuned.mkdir(parents=True)
     (tuned / "gains.json").write_text(json.dumps({"gain_p": 1.5, "gain_d": 0.125}))
+    contacts = study.RECORDS / "grid-5x10__consensus-contacts__s0"
+    contacts.mkdir(parents=True)
+    (contacts / "gains.json").write_text(
+        json.dumps({"gain_p": 2.0, "gain_d": 0.25, "contact_compensation": 1.0})
+    )
+    law = study.train_command(study.Run("grid-5x10", "consensus-contacts", 0), tmp_path / "x",
+                              json.loads((contacts / "gains.json").read_text()))  # fmt: skip
+    assert law[law.index("--contact-compensation") + 1] == "1.0"
+    on_it = study.train_command(study.Run("grid-5x10", "residual-ppo-contact-law-quiet", 0),
+                                tmp_path / "x")  # fmt: skip
+    assert on_it[on_it.index("--law-gain-p") + 1] == "2.0"
+    assert on_it[on_it.index("--law-contact-compensation") + 1] == "1.0"
     command = study.train_command(run, tmp_path / "x")
+    assert "--law-contact-compensation" not in command
     assert command[command.index("--law-gain-p") + 1] == "1.5"
     assert command[command.index("--law-gain-d") + 1] == "0.125"
     assert "--residual-law" in command and command[command.index("--episodes") + 1] == "5000"
@@ -263,10 +278,11 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
         record(f"tree-10__{method}__s0", tracking_reward=reward)
     lines = study.goals_section()
     # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6
-    assert "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | – | – |" in (
-        lines
+    assert (
+        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | – | – | – | – |"
+        in (lines)
     )
-    assert "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – |" in lines
+    assert "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – |" in lines
     assert any("on 1 of 2 graphs (paper-n3)" in line and "0.60 (paper-n3" in line for line in lines)
     assert not any("grid-5x10" in line for line in lines)  # no transfer measured: no table
 

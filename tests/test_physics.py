@@ -89,3 +89,19 @@ def test_contact_force_matches_mpe_reference(n):
     )
     assert np.abs(reference).max() > 1.0  # the test exercises real contacts
     np.testing.assert_allclose(ours, reference, rtol=1e-4, atol=1e-5)
+
+
+def test_the_push_one_tracker_reads_from_relative_positions_is_the_contact_force():
+    """physics.push_from, the force on tracker 0 from the others' relative positions, equals
+    contact_force's (MPE's) on the same world; a masked tracker adds nothing."""
+    pos = torch.tensor([[0.0, 0.0], [0.07, 0.03], [-0.02, -0.08], [1.0, 1.0]])  # trackers
+    state = torch.zeros(5, 4, 1)
+    state[:4, :2, 0] = pos
+    model = physics.ContactModel(size=0.05, strength=100.0, margin=1e-3, sensitivity=5.0)
+    pairs = physics.ContactPairs.build(4)
+    reference = physics.contact_force(state, pairs, 0.05, 100.0, 1e-3)[:, :, 0]  # [N, 2]
+    relative = pos[1:] - pos[0]  # [K, 2]
+    pushed = physics.push_from(relative, torch.ones(3), model)
+    torch.testing.assert_close(pushed, reference[0], rtol=1e-5, atol=1e-7)
+    alone = physics.push_from(relative, torch.tensor([1.0, 0.0, 0.0]), model)
+    assert torch.linalg.vector_norm(alone - pushed) > 0.1  # tracker 2 overlapped

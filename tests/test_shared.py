@@ -296,3 +296,29 @@ def test_a_residual_actor_starts_at_the_law_with_the_gains_it_is_given(tiny):
         config_from_options({**tiny, "law_gain_p": 2.5})
     with pytest.raises(ValueError, match="option law_gain_d must be non-negative"):
         config_from_options({**tiny, **gains, "law_gain_d": -1.0})
+
+
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_residual_actor_starts_at_the_law_that_answers_the_contacts(tiny):
+    """--law-contact-compensation: the untrained residual actor is the consensus law with
+    that contact_compensation (a policy file rebuilds it from its config); the option is
+    refused without --residual-law."""
+    from mad3pg.algorithms.consensus import Consensus, ConsensusConfig, consensus_action
+    from mad3pg.algorithms.learner import LearnerSpec
+    from mad3pg.env.physics import ContactModel
+    from mad3pg.training.policy import build_learner
+
+    options = {"residual_law": True, "law_gain_p": 1.5, "law_gain_d": 0.125,
+               "law_contact_compensation": 1.0, "topology": "grid-4x5"}  # fmt: skip
+    env = TrackingEnv("grid-4x5", num_envs=6)
+    obs = env.reset(seed=3)
+    for _ in range(30):  # until some trackers touch
+        obs = env.step(consensus_action(obs, 4.0, 1.0))[0]
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim,
+                       contact=ContactModel.of(env.config))  # fmt: skip
+    law = Consensus.from_spec(spec, ConsensusConfig(1.5, 0.125, contact_compensation=1.0))
+    action = build_learner(config_from_options({**tiny, **options})).act(obs)
+    torch.testing.assert_close(action, law.act(obs))
+    assert not torch.allclose(action, consensus_action(obs, 1.5, 0.125))
+    with pytest.raises(ValueError, match="option law_contact_compensation needs residual_law"):
+        config_from_options({**tiny, "law_contact_compensation": 1.0})

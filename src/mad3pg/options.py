@@ -83,6 +83,9 @@ def require_shared(config: object, name: str) -> None:
 
 def require_residual_gains(config: object) -> None:
     """The residual actor's law gains: non-negative, and only with ``residual_law``."""
+    if config.law_contact_compensation and not config.residual_law:
+        raise ValueError("option law_contact_compensation needs residual_law (--residual-law)")
+    require_non_negative(config, ("law_contact_compensation",))
     for name in ("law_gain_p", "law_gain_d"):
         value = getattr(config, name)
         if value is not None and not config.residual_law:

@@ -10,13 +10,19 @@ computed from o_i alone: eq. (8) already holds the α/β-weighted relative posit
 velocities of agent i's neighbours and target in its slots after its own (p_i, v_i), and
 padding slots are zero. So the controller has exactly the information a learned actor has.
 
+``contact_compensation`` c adds, before the clip, c × the action that cancels the contact
+force of i's observed neighbours, −f̂_i / sensitivity, f̂_i read from the same slots
+(``contact_cancelling``). The law alone pulls neighbours together and the contacts push
+them apart; on the undirected graphs this is most of what the full-information MPC gains
+over the law (``experiments/information_ceiling.py``: without a contact model it keeps 2-9%
+of its margin there).
+
 The default gains come from ``grid_search`` on training starts, not the evaluation ones
 (``experiments/consensus_gains.py``, results in ``results/consensus_gains.md``).
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,6 +31,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
+from mad3pg.env.physics import ContactModel, push_from
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_non_negative
@@ -39,10 +46,13 @@ class ConsensusConfig:
     """K_p, the gain on the weighted relative positions."""
     gain_d: float = 1.0
     """K_d, the gain on the weighted relative velocities."""
+    contact_compensation: float = 0.0
+    """c, the weight of the action that cancels the observed neighbours' contact force (0:
+    the law of the paper's model)."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
-        require_non_negative(self, ("gain_p", "gain_d"))
+        require_non_negative(self, ("gain_p", "gain_d", "contact_compensation"))
 
 
 def slot_sums(obs: torch.Tensor, slot_width: int = 4) -> torch.Tensor:
@@ -54,19 +64,51 @@ def slot_sums(obs: torch.Tensor, slot_width: int = 4) -> torch.Tensor:
 
 
 def consensus_action(
-    obs: torch.Tensor, gain_p: float, gain_d: float, slot_width: int = 4
+    obs: torch.Tensor,
+    gain_p: float,
+    gain_d: float,
+    slot_width: int = 4,
+    offset: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """The law above on observations [E, N, D] -> actions [E, N, 2] (``slot_sums``)."""
+    """The law above on observations [E, N, D] -> actions [E, N, 2] (``slot_sums``), with
+    ``offset`` [E, N, 2] added before the clip."""
     slots = slot_sums(obs, slot_width)
-    return (gain_p * slots[..., :2] + gain_d * slots[..., 2:]).clamp(-1.0, 1.0)
+    action = gain_p * slots[..., :2] + gain_d * slots[..., 2:]
+    return (action if offset is None else action + offset).clamp(-1.0, 1.0)
+
+
+def contact_cancelling(
+    obs: torch.Tensor, neighbour: torch.Tensor, weight: torch.Tensor, model: ContactModel
+) -> torch.Tensor:
+    """The action −f̂_i / sensitivity that cancels the contact force f̂_i of agent i's
+    observed neighbours, their relative positions read from eq. (8)'s slots (α_ij·(p_j − p_i)
+    divided by α_ij). A down link's slot is zero and adds no force.
+
+    obs [E, N, D], neighbour (bool), weight: [N, K] (``SlotLayout``) -> [E, N, 2]"""
+    slot_width = (obs.shape[-1] - 4) // neighbour.shape[1]
+    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., :2]  # [E, N, K, 2]
+    relative = slots / torch.where(neighbour, weight, 1.0)[..., None]
+    return -push_from(relative, neighbour.to(obs.dtype), model) / model.sensitivity
 
 
 class Consensus(FixedController):
-    """The controller behind the learner contract: it acts and never learns."""
+    """The controller behind the learner contract: it acts and never learns. With
+    ``contact_compensation`` it needs the slot layout and the env's contact model (from the
+    spec)."""
 
-    def __init__(self, config: ConsensusConfig | None = None, slot_width: int = 4) -> None:
+    def __init__(
+        self,
+        config: ConsensusConfig | None = None,
+        slot_width: int = 4,
+        layout: SlotLayout | None = None,
+        contact: ContactModel | None = None,
+    ) -> None:
         self.config = config or ConsensusConfig()
         self.slot_width = slot_width
+        compensating = self.config.contact_compensation > 0 and contact is not None
+        if compensating and layout is None:
+            raise ValueError("contact_compensation needs the slot layout")
+        self.layout, self.contact = (layout, contact) if compensating else (None, None)
 
     @classmethod
     def from_spec(
@@ -77,11 +119,19 @@ class Consensus(FixedController):
         device: str | torch.device = "cpu",
         generator: torch.Generator | None = None,
     ) -> Consensus:
-        return cls(config, slot_width=spec.slot_width)
+        from mad3pg.algorithms.set_encoders import SlotLayout  # it builds on this module
+
+        layout = SlotLayout.build(spec.topology, spec.slot_width, spec.link_slots).to(device)
+        return cls(config, spec.slot_width, layout, spec.contact)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
-        return consensus_action(obs, self.config.gain_p, self.config.gain_d, self.slot_width)
+        config, offset = self.config, None
+        if self.contact is not None:
+            cancelling = contact_cancelling(obs, self.layout.neighbour, self.layout.weight,
+                                            self.contact)  # fmt: skip
+            offset = config.contact_compensation * cancelling
+        return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width, offset)
 
 
 def grid_search(
@@ -91,21 +141,25 @@ def grid_search(
     gains_d: Sequence[float],
     episodes: int,
     seed: int,
+    contact_compensations: Sequence[float] = (),
 ) -> list[dict]:
     """Evaluation tracking reward of every (K_p, K_d) on the same ``episodes`` starts drawn
-    from ``seed``, best first."""
+    from ``seed``, best first; with ``contact_compensations``, of every (K_p, K_d, c)."""
+    from mad3pg.algorithms.set_encoders import SlotLayout  # it builds on this module
+
+    layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
     results = []
-    for gain_p, gain_d in itertools.product(gains_p, gains_d):
-        result = evaluate_policy(
-            functools.partial(consensus_action, gain_p=gain_p, gain_d=gain_d),
-            topology,
-            env_config,
-            episodes,
-            seed,
-        )
-        results.append({"gain_p": gain_p, "gain_d": gain_d, **result})
+    searched = contact_compensations or (None,)  # None: the law without, and no such key
+    for gain_p, gain_d, c in itertools.product(gains_p, gains_d, searched):
+        config = ConsensusConfig(gain_p, gain_d, c or 0.0)
+        result = evaluate_policy(Consensus(config, layout=layout, contact=contact).act,
+                                 topology, env_config, episodes, seed)  # fmt: skip
+        compensation = {} if c is None else {"contact_compensation": c}
+        results.append({"gain_p": gain_p, "gain_d": gain_d, **compensation, **result})
     return sorted(results, key=lambda r: -r["tracking_reward"])
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
+    from mad3pg.algorithms.set_encoders import SlotLayout
+
     _contract: type[Learner] = Consensus

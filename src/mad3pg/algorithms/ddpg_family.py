@@ -127,6 +127,9 @@ class DDPGConfig:
     (``ConsensusConfig``). A graph's tuned gains start it from the retuned law."""
     law_gain_d: float | None = None
     """K_d of the law the residual actor starts at, as ``law_gain_p``."""
+    law_contact_compensation: float = 0.0
+    """c, the weight of the residual actor's law's answer to the observed neighbours' contact
+    force (``ConsensusConfig.contact_compensation``; ``residual_law``)."""
     neighbourhood_actor: bool = False
     """The actor step ascends mean_j Q_j with every viewed agent's action from the current
     policy, so a_i follows its own critic and every critic that reads it (under MAD3PG's view,

@@ -50,6 +50,9 @@ class LearnerSpec:
     """The env's ``LinkSlots`` (slot -> entity, per agent) when links vary, else None."""
     critic_view: str | None = None
     """The method's critic view (``mad3pg.algorithms.critic_views``), from the catalogue."""
+    contact: Any = None
+    """The env's ``ContactModel`` (``mad3pg.env.physics``), None without contacts: for the
+    laws that answer the contact force (``contact_compensation``)."""
 
 
 @dataclass(frozen=True)

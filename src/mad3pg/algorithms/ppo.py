@@ -78,6 +78,9 @@ class PPOConfig:
     (``ConsensusConfig``). A graph's tuned gains start it from the retuned law."""
     law_gain_d: float | None = None
     """K_d of the law the residual actor starts at, as ``law_gain_p``."""
+    law_contact_compensation: float = 0.0
+    """c, the weight of the residual actor's law's answer to the observed neighbours' contact
+    force (``ConsensusConfig.contact_compensation``; ``residual_law``)."""
 
     def __post_init__(self) -> None:
         require_field_types(self)

@@ -5,6 +5,8 @@ class, config class and critic view; the class's ``from_spec`` builds it
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
 from mad3pg.algorithms.catalogue import (
@@ -42,8 +44,8 @@ def build(
         raise ValueError(
             f"{name} takes a {method.config_class.__name__}, got {type(config).__name__}"
         )
-    spec = LearnerSpec(spec.topology, tuple(spec.obs_sizes), spec.obs_dim, spec.slot_width,
-                       spec.link_slots, method.critic_view)  # fmt: skip
+    spec = dataclasses.replace(spec, obs_sizes=tuple(spec.obs_sizes),
+                               critic_view=method.critic_view)  # fmt: skip
     shared = getattr(config, "share_params", False)  # a config option, not every learner's
     learner = method.shared_learner_class if shared else method.learner_class
     return learner.from_spec(spec, config, device=device, generator=generator)

@@ -25,7 +25,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action
+from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action, contact_cancelling
+from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import observation_slots
 from mad3pg.topology import Topology
 
@@ -102,14 +103,22 @@ class SharedActor(nn.Module):
     ``law_gains`` (K_p, K_d): a residual on the consensus law (``consensus.py``),
     a_i = clip(u_i + tanh(W_2 ReLU(W_1 h_i)), −1, 1), u_i the law's clipped action read from
     the same slots. With W_2 started at zero (``start_at_law``) the untrained actor is the law,
-    so learning starts from the best distributed controller we know instead of from noise."""
+    so learning starts from the best distributed controller we know instead of from noise.
+    ``law_contacts`` (c, the env's contact model): the law with ``contact_compensation`` c."""
 
-    def __init__(self, width: int, hidden: int, law_gains: tuple[float, float] | None = None):
+    def __init__(
+        self,
+        width: int,
+        hidden: int,
+        law_gains: tuple[float, float] | None = None,
+        law_contacts: tuple[float, ContactModel] | None = None,
+    ):
         super().__init__()
         self.encoder = SetEncoder(width, hidden)
         self.hidden = nn.Linear(hidden, hidden)
         self.out = nn.Linear(hidden, ACTION_SIZE)
         self.law_gains = law_gains
+        self.law_contacts = law_contacts if law_gains is not None else None
 
     def start_at_law(self) -> SharedActor:
         with torch.no_grad():
@@ -122,7 +131,11 @@ class SharedActor(nn.Module):
         pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
         if self.law_gains is None:
             return torch.tanh(pre), pre
-        law = consensus_action(obs, *self.law_gains, slot_width=layout.width)
+        offset = None
+        if self.law_contacts is not None:
+            weight, contact = self.law_contacts
+            offset = weight * contact_cancelling(obs, layout.neighbour, layout.weight, contact)
+        law = consensus_action(obs, *self.law_gains, slot_width=layout.width, offset=offset)
         return (law + torch.tanh(pre)).clamp(-1.0, 1.0), pre
 
     def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
@@ -158,14 +171,22 @@ def residual_gains(config) -> tuple[float, float] | None:
     return gain_p, law.gain_d if config.law_gain_d is None else config.law_gain_d
 
 
+def residual_contacts(config, contact: ContactModel | None) -> tuple[float, ContactModel] | None:
+    """(c, the env's contact model) of a residual actor whose law answers the contact force
+    (a learner config's ``law_contact_compensation`` c > 0), or None."""
+    weight = getattr(config, "law_contact_compensation", 0.0)
+    return (weight, contact) if config.residual_law and weight > 0 and contact else None
+
+
 def shared_actor(
     width: int,
     hidden: int,
     law_gains: tuple[float, float] | None,
     generator: torch.Generator | None,
     init="torch",
+    law_contacts: tuple[float, ContactModel] | None = None,
 ) -> SharedActor:
     """The shared actor drawn from ``generator``; with ``law_gains``, a residual on the
-    consensus law at those gains, started at the law."""
-    actor = initialised(SharedActor(width, hidden, law_gains), generator, init)
+    consensus law at those gains (and ``law_contacts``), started at the law."""
+    actor = initialised(SharedActor(width, hidden, law_gains, law_contacts), generator, init)
     return actor.start_at_law() if law_gains is not None else actor

@@ -37,10 +37,12 @@ from mad3pg.algorithms.set_encoders import (
     SetEncoder,
     SlotLayout,
     initialised,
+    residual_contacts,
     residual_gains,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
+from mad3pg.env.physics import ContactModel
 from mad3pg.topology import Topology
 
 
@@ -83,7 +85,8 @@ class SharedDDPG:
 
     def __init__(self, topology: Topology, view: str, config: DDPGConfig, *,
                  slot_width: int = 4, link_slots=None, device="cpu",
-                 generator: torch.Generator | None = None) -> None:  # fmt: skip
+                 generator: torch.Generator | None = None,
+                 contact: ContactModel | None = None) -> None:  # fmt: skip
         if config.other_actions != "buffer":
             raise ValueError("share_params takes the other agents' actions from the buffer only")
         self.config, self.device = config, torch.device(device)
@@ -99,7 +102,8 @@ class SharedDDPG:
             self.link_where = critic_link_slots(index, valid, link_slots).to(self.device)
         hidden, width = config.hidden, slot_width
         # weights drawn on the CPU from the run's generator, then moved
-        self.actor = shared_actor(width, hidden, residual_gains(config), generator, config.init)
+        self.actor = shared_actor(width, hidden, residual_gains(config), generator, config.init,
+                                  residual_contacts(config, contact))  # fmt: skip
         self.critic = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                    generator, config.init)  # fmt: skip
         self.critic2 = None
@@ -133,7 +137,8 @@ class SharedDDPG:
         if spec.critic_view is None:
             raise ValueError("the DDPG family needs a critic view")
         return cls(spec.topology, spec.critic_view, config, slot_width=spec.slot_width,
-                   link_slots=spec.link_slots, device=device, generator=generator)  # fmt: skip
+                   link_slots=spec.link_slots, device=device, generator=generator,
+                   contact=spec.contact)  # fmt: skip
 
     @property
     def updates(self) -> int:

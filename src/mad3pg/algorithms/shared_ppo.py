@@ -24,10 +24,12 @@ from mad3pg.algorithms.set_encoders import (
     SetEncoder,
     SlotLayout,
     initialised,
+    residual_contacts,
     residual_gains,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
+from mad3pg.env.physics import ContactModel
 from mad3pg.topology import Topology
 
 
@@ -52,12 +54,13 @@ class SharedPPO:
     )  # fmt: skip
 
     def __init__(self, topology: Topology, config: PPOConfig, *, slot_width: int = 4,
-                 link_slots=None, device="cpu",
-                 generator: torch.Generator | None = None) -> None:  # fmt: skip
+                 link_slots=None, device="cpu", generator: torch.Generator | None = None,
+                 contact: ContactModel | None = None) -> None:  # fmt: skip
         self.config, self.device = config, torch.device(device)
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
-        self.actor = shared_actor(slot_width, config.hidden, residual_gains(config), generator)
+        self.actor = shared_actor(slot_width, config.hidden, residual_gains(config), generator,
+                                  law_contacts=residual_contacts(config, contact))  # fmt: skip
         self.critic = initialised(SharedValue(slot_width, config.hidden), generator, "torch")
         self.actor.to(self.device)
         self.critic.to(self.device)
@@ -71,7 +74,7 @@ class SharedPPO:
     def from_spec(cls, spec: LearnerSpec, config: PPOConfig, *, device="cpu",
                   generator: torch.Generator | None = None) -> SharedPPO:  # fmt: skip
         return cls(spec.topology, config, slot_width=spec.slot_width, link_slots=spec.link_slots,
-                   device=device, generator=generator)  # fmt: skip
+                   device=device, generator=generator, contact=spec.contact)  # fmt: skip
 
     def exploration(self, progress: float) -> float:
         return 1.0

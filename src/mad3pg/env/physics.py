@@ -59,6 +59,41 @@ def contact_force(
     return force.index_add_(0, pairs.second, pair_force, alpha=-1.0)
 
 
+@dataclass(frozen=True)
+class ContactModel:
+    """What it takes to predict the contact force from the trackers' positions (the env's
+    ``tracker_size``, ``contact_force``, ``contact_margin``) and to answer it with an action
+    (``sensitivity``, force per unit action)."""
+
+    size: float
+    strength: float
+    margin: float
+    sensitivity: float
+
+    @classmethod
+    def of(cls, config) -> ContactModel | None:
+        """A ``TrackingConfig``'s contact model, or None when it has no contacts."""
+        if not config.contacts:
+            return None
+        return cls(config.tracker_size, config.contact_force, config.contact_margin,
+                   config.sensitivity)  # fmt: skip
+
+
+def push_from(relative: torch.Tensor, mask: torch.Tensor, model: ContactModel) -> torch.Tensor:
+    """The contact force on a tracker from the trackers at ``relative`` positions p_j − p_i
+    where ``mask`` is 1, ``contact_force``'s formula read from the tracker's side:
+    Σ_j −(p_j − p_i)/d · strength · margin·log(1 + exp((2·size − d)/margin)).
+
+    relative  # [..., K, 2], mask  # [..., K]  ->  force  # [..., 2]
+    """
+    dist = torch.linalg.vector_norm(relative, dim=-1).clamp_min(1e-12)  # [..., K]
+    penetration = model.margin * torch.nn.functional.softplus(
+        (2 * model.size - dist) / model.margin
+    )
+    scale = penetration * model.strength / dist * mask
+    return -(relative * scale[..., None]).sum(dim=-2)
+
+
 def integrate(
     pos: torch.Tensor,
     vel: torch.Tensor,

@@ -9,6 +9,7 @@ import torch
 
 from mad3pg.algorithms import registry
 from mad3pg.algorithms.learner import Learner, LearnerSpec
+from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import bind_policy
 from mad3pg.options import check_device
@@ -22,7 +23,7 @@ def build_learner(config: TrainConfig) -> Learner:
     """The run's learner with its initial weights (drawn from ``config.seed``)."""
     layout = config.task.layout
     spec = LearnerSpec(config.graph, layout.obs_sizes, layout.obs_dim, layout.slot_width,
-                       layout.link_slots)  # fmt: skip
+                       layout.link_slots, contact=ContactModel.of(config.task.config))  # fmt: skip
     return registry.build(
         config.algo,
         spec,
