@@ -9,9 +9,10 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
 ``jobs`` at a time, runs already begun first, then in the order of ``priority``):
 
 - the yardsticks on every graph: a random policy (evaluated, nothing trained), the consensus
-  law (its default gains), the law with gains tuned for the graph (``tuned_gains``) and the
-  MPC (their own short budgets; the MPC's evaluation at N ≥ 50 on the first 200 evaluation
-  starts, since a plan there costs seconds per step);
+  law (its default gains), the law with gains tuned for the graph (``tuned_gains``), the law
+  that also answers its observed neighbours' contact force with (K_p, K_d, c) tuned for the
+  graph (``consensus-contacts``) and the MPC (their own short budgets; the MPC's evaluation
+  at N ≥ 50 on the first 200 evaluation starts, since a plan there costs seconds per step);
 - shared MAD3PG (``--share-params --preset tuned``) and shared PPO (``--share-params``, its
   defaults), seeds 0-2, with ``episodes(run)``: 25,000 (the paper's) up to N = 20, and
   10,000 from N = 50 (PPO: 5,000), where a transition holds 50-100 agents' experience;
@@ -21,7 +22,8 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
   at the law; settings in ``METHODS``), seeds 0-2, and residual PPO started at the law
   retuned for the graph (``--law-gain-p/-d``), with PPO's usual and with less exploration
-  noise, seed 0 on grid-5x10;
+  noise, seed 0 on grid-5x10, and the quiet one (seeds 0-2 on the undirected graphs) also
+  started at the law that answers the contacts (seed 0);
 - the per-agent MAD3PG and PPO where N ≤ 20, read from the committed records of
   ``results/scaling`` and ``results/reproduction`` (not run again);
 - probes of shared MAD3PG's trouble on the undirected graphs, seed 0 on a few graphs each:
@@ -523,7 +525,10 @@ def report() -> str:
         "The per-agent rows are the committed runs of `results/scaling.md` and the "
         "reproduction (faithful defaults, and `--preset tuned` where it ran). The tuned law: "
         "the law's two gains chosen on 200 training starts for the graph (its wall time leaves "
-        "the search out; the gains are in its record's `gains.json`); the linear local law: "
+        "the search out; the gains are in its record's `gains.json`); the law answering the "
+        "observed contacts: `--contact-compensation c` (the action that cancels the contact "
+        "force of the neighbours an agent observes) with (K_p, K_d, c) chosen the same way, "
+        f"c over {TUNING_CONTACT_COMPENSATIONS}; the linear local law: "
         "seven gains found by a cross-entropy search on training starts "
         "([linear_laws.md](linear_laws.md); its wall time is the search's). Wall times are of "
         "runs that shared the 2 cores with one or two others.",
