@@ -80,6 +80,13 @@ def test_contact_compensation_cancels_the_observed_neighbours_push_alone():
     assert law.act(obs)[0, 0, 0] > consensus_action(obs, 0.2, 0.0)[0, 0, 0] + 0.1
     plain = Consensus.from_spec(spec, ConsensusConfig(0.2, 0.0))
     assert torch.equal(plain.act(obs), consensus_action(obs, 0.2, 0.0))
+    flagged = TrackingEnv(top, target="static", link_flags=True)  # slots of width 5, all up
+    flagged.reset(seed=0)
+    flagged.pos[0], flagged.vel[0] = env.pos[0], 0.0
+    links = LearnerSpec(top, tuple(flagged.obs_sizes), flagged.obs_dim, 5,
+                        flagged.links.slots, contact=ContactModel.of(flagged.config))  # fmt: skip
+    with_flags = Consensus.from_spec(links, ConsensusConfig(0.2, 0.0, contact_compensation=1.0))
+    torch.testing.assert_close(with_flags.act(flagged.observe()), law.act(obs))
     no_contacts = LearnerSpec(top, tuple(env.obs_sizes), env.obs_dim, contact=None)
     blind = Consensus.from_spec(no_contacts, ConsensusConfig(0.2, 0.0, contact_compensation=1.0))
     assert torch.equal(blind.act(obs), consensus_action(obs, 0.2, 0.0))  # an env without them

@@ -14,8 +14,8 @@ padding slots are zero. So the controller has exactly the information a learned 
 force of i's observed neighbours, −f̂_i / sensitivity, f̂_i read from the same slots
 (``contact_cancelling``). The law alone pulls neighbours together and the contacts push
 them apart; on the undirected graphs this is most of what the full-information MPC gains
-over the law (``experiments/information_ceiling.py``: without a contact model it keeps 2-9%
-of its margin there).
+over the law (``experiments/information_ceiling.py``: on grid-4x5, without a contact model
+it keeps 9% of its margin).
 
 The default gains come from ``grid_search`` on training starts, not the evaluation ones
 (``experiments/consensus_gains.py``, results in ``results/consensus_gains.md``).
@@ -78,15 +78,18 @@ def consensus_action(
 
 
 def contact_cancelling(
-    obs: torch.Tensor, neighbour: torch.Tensor, weight: torch.Tensor, model: ContactModel
+    obs: torch.Tensor,
+    neighbour: torch.Tensor,
+    weight: torch.Tensor,
+    model: ContactModel,
+    slot_width: int = 4,
 ) -> torch.Tensor:
     """The action −f̂_i / sensitivity that cancels the contact force f̂_i of agent i's
     observed neighbours, their relative positions read from eq. (8)'s slots (α_ij·(p_j − p_i)
     divided by α_ij). A down link's slot is zero and adds no force.
 
     obs [E, N, D], neighbour (bool), weight: [N, K] (``SlotLayout``) -> [E, N, 2]"""
-    slot_width = (obs.shape[-1] - 4) // neighbour.shape[1]
-    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., :2]  # [E, N, K, 2]
+    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., : neighbour.shape[1], :2]
     relative = slots / torch.where(neighbour, weight, 1.0)[..., None]
     return -push_from(relative, neighbour.to(obs.dtype), model) / model.sensitivity
 
@@ -128,8 +131,9 @@ class Consensus(FixedController):
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
         config, offset = self.config, None
         if self.contact is not None:
-            cancelling = contact_cancelling(obs, self.layout.neighbour, self.layout.weight,
-                                            self.contact)  # fmt: skip
+            layout = self.layout
+            cancelling = contact_cancelling(obs, layout.neighbour, layout.weight, self.contact,
+                                            layout.width)  # fmt: skip
             offset = config.contact_compensation * cancelling
         return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width, offset)
 

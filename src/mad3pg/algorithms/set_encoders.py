@@ -134,7 +134,8 @@ class SharedActor(nn.Module):
         offset = None
         if self.law_contacts is not None:
             weight, contact = self.law_contacts
-            offset = weight * contact_cancelling(obs, layout.neighbour, layout.weight, contact)
+            offset = weight * contact_cancelling(obs, layout.neighbour, layout.weight, contact,
+                                                 layout.width)  # fmt: skip
         law = consensus_action(obs, *self.law_gains, slot_width=layout.width, offset=offset)
         return (law + torch.tanh(pre)).clamp(-1.0, 1.0), pre
 
