@@ -32,7 +32,7 @@ import torch
 
 from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
 from mad3pg.env.physics import ContactModel, push_from
-from mad3pg.env.tracking import TrackingConfig
+from mad3pg.env.tracking import SlotLayout, TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_non_negative
 from mad3pg.topology import Topology
@@ -108,10 +108,11 @@ class Consensus(FixedController):
     ) -> None:
         self.config = config or ConsensusConfig()
         self.slot_width = slot_width
-        compensating = self.config.contact_compensation > 0 and contact is not None
-        if compensating and layout is None:
-            raise ValueError("contact_compensation needs the slot layout")
-        self.layout, self.contact = (layout, contact) if compensating else (None, None)
+        self.compensation: tuple[SlotLayout, ContactModel] | None = None
+        if self.config.contact_compensation > 0 and contact is not None:
+            if layout is None:
+                raise ValueError("contact_compensation needs the slot layout")
+            self.compensation = layout, contact
 
     @classmethod
     def from_spec(
@@ -122,17 +123,16 @@ class Consensus(FixedController):
         device: str | torch.device = "cpu",
         generator: torch.Generator | None = None,
     ) -> Consensus:
-        from mad3pg.algorithms.set_encoders import SlotLayout  # it builds on this module
-
-        layout = SlotLayout.build(spec.topology, spec.slot_width, spec.link_slots).to(device)
+        layout = SlotLayout.build(spec.topology, spec.slot_width, spec.link_slots)
+        layout = layout.to(torch.device(device))
         return cls(config, spec.slot_width, layout, spec.contact)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
         config, offset = self.config, None
-        if self.contact is not None:
-            layout = self.layout
-            cancelling = contact_cancelling(obs, layout.neighbour, layout.weight, self.contact,
+        if self.compensation is not None:
+            layout, contact = self.compensation
+            cancelling = contact_cancelling(obs, layout.neighbour, layout.weight, contact,
                                             layout.width)  # fmt: skip
             offset = config.contact_compensation * cancelling
         return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width, offset)
@@ -149,8 +149,6 @@ def grid_search(
 ) -> list[dict]:
     """Evaluation tracking reward of every (K_p, K_d) on the same ``episodes`` starts drawn
     from ``seed``, best first; with ``contact_compensations``, of every (K_p, K_d, c)."""
-    from mad3pg.algorithms.set_encoders import SlotLayout  # it builds on this module
-
     layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
     results = []
     searched = contact_compensations or (None,)  # None: the law without, and no such key
@@ -164,6 +162,4 @@ def grid_search(
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)
-    from mad3pg.algorithms.set_encoders import SlotLayout
-
     _contract: type[Learner] = Consensus

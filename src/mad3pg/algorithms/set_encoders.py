@@ -1,7 +1,7 @@
 """Set encoders: eq. (8) observations read as sets, so one network serves any graph.
 
 An agent's observation is a self part X_i and K slots of width w (4, or 5 with a link flag):
-its neighbours' α_ij·X̃_j, its target slot β_i·X̃_T, and padding. ``SlotLayout`` reads which
+its neighbours' α_ij·X̃_j, its target slot β_i·X̃_T, and padding. ``SlotLayout`` (env) reads which
 slot is which from the graph; ``SetEncoder`` maps an observation to a fixed width whatever
 the slots,
 
@@ -18,7 +18,6 @@ The shared learners (``shared_ddpg.py``, ``shared_ppo.py``) build on them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TypeVar
 
 import torch
@@ -27,45 +26,9 @@ from torch.nn import functional as F
 
 from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action, contact_cancelling
 from mad3pg.env.physics import ContactModel
-from mad3pg.env.tracking import observation_slots
-from mad3pg.topology import Topology
+from mad3pg.env.tracking import SlotLayout
 
 ACTION_SIZE = 2
-
-
-@dataclass(frozen=True)
-class SlotLayout:
-    """Which of each agent's K observation slots holds a neighbour, the target or padding,
-    and its weight α_ij or β_i (graph 0's when links vary).  Tensors [N, K]."""
-
-    neighbour: torch.Tensor  # bool
-    target: torch.Tensor  # bool
-    weight: torch.Tensor  # float
-    width: int  # w: 4, or 5 with link flags
-
-    @classmethod
-    def build(cls, topology: Topology, slot_width: int = 4, link_slots=None) -> SlotLayout:
-        n = topology.num_agents
-        if link_slots is not None:  # the union of the graphs in use
-            index = link_slots.index.cpu()
-            real = torch.arange(index.shape[1])[None, :] < torch.tensor(link_slots.counts)[:, None]
-        else:
-            rows = [[j for j, _ in row] for row in observation_slots(topology)]
-            index = torch.full((n, max(1, max(map(len, rows)))), -1, dtype=torch.long)
-            for i, row in enumerate(rows):
-                index[i, : len(row)] = torch.tensor(row, dtype=torch.long)
-            real = index >= 0
-        target = real & (index == n)
-        neighbour = real & ~target
-        alpha, beta = topology.adjacency(), topology.target_links()
-        agent = torch.arange(n)[:, None].expand_as(index)
-        weight = torch.where(neighbour, alpha[agent, index.clamp(0, n - 1)], 0.0)
-        weight = torch.where(target, beta[:, None].expand_as(index), weight)
-        return cls(neighbour, target, weight.float(), slot_width)
-
-    def to(self, device: torch.device) -> SlotLayout:
-        return SlotLayout(self.neighbour.to(device), self.target.to(device),
-                          self.weight.to(device), self.width)  # fmt: skip
 
 
 class SetEncoder(nn.Module):

@@ -637,3 +637,38 @@ class TrackingEnv:
         if actions.is_complex() or actions.dtype == torch.bool:
             raise ValueError(f"actions must be real numbers, got {actions.dtype}")
         return actions
+
+
+@dataclass(frozen=True)
+class SlotLayout:
+    """Which of each agent's K observation slots holds a neighbour, the target or padding,
+    and its weight α_ij or β_i (graph 0's when links vary).  Tensors [N, K]."""
+
+    neighbour: torch.Tensor  # bool
+    target: torch.Tensor  # bool
+    weight: torch.Tensor  # float
+    width: int  # w: 4, or 5 with link flags
+
+    @classmethod
+    def build(cls, topology: Topology, slot_width: int = 4, link_slots=None) -> SlotLayout:
+        n = topology.num_agents
+        if link_slots is not None:  # the union of the graphs in use
+            index = link_slots.index.cpu()
+            real = torch.arange(index.shape[1])[None, :] < torch.tensor(link_slots.counts)[:, None]
+        else:
+            rows = [[j for j, _ in row] for row in observation_slots(topology)]
+            index = torch.full((n, max(1, max(map(len, rows)))), -1, dtype=torch.long)
+            for i, row in enumerate(rows):
+                index[i, : len(row)] = torch.tensor(row, dtype=torch.long)
+            real = index >= 0
+        target = real & (index == n)
+        neighbour = real & ~target
+        alpha, beta = topology.adjacency(), topology.target_links()
+        agent = torch.arange(n)[:, None].expand_as(index)
+        weight = torch.where(neighbour, alpha[agent, index.clamp(0, n - 1)], 0.0)
+        weight = torch.where(target, beta[:, None].expand_as(index), weight)
+        return cls(neighbour, target, weight.float(), slot_width)
+
+    def to(self, device: torch.device) -> SlotLayout:
+        return SlotLayout(self.neighbour.to(device), self.target.to(device),
+                          self.weight.to(device), self.width)  # fmt: skip
