@@ -77,21 +77,31 @@ def consensus_action(
     return (action if offset is None else action + offset).clamp(-1.0, 1.0)
 
 
-def contact_cancelling(
-    obs: torch.Tensor,
-    neighbour: torch.Tensor,
-    weight: torch.Tensor,
-    model: ContactModel,
-    slot_width: int = 4,
-) -> torch.Tensor:
+def contact_cancelling(obs: torch.Tensor, layout: SlotLayout, model: ContactModel) -> torch.Tensor:
     """The action −f̂_i / sensitivity that cancels the contact force f̂_i of agent i's
     observed neighbours, their relative positions read from eq. (8)'s slots (α_ij·(p_j − p_i)
-    divided by α_ij). A down link's slot is zero and adds no force.
-
-    obs [E, N, D], neighbour (bool), weight: [N, K] (``SlotLayout``) -> [E, N, 2]"""
-    slots = obs[..., 4:].unflatten(-1, (-1, slot_width))[..., : neighbour.shape[1], :2]
-    relative = slots / torch.where(neighbour, weight, 1.0)[..., None]
+    divided by α_ij). A down link's slot is zero and adds no force.  obs [E, N, D] -> [E, N, 2]
+    """
+    neighbour = layout.neighbour
+    slots = obs[..., 4:].unflatten(-1, (-1, layout.width))[..., : neighbour.shape[1], :2]
+    relative = slots / torch.where(neighbour, layout.weight, 1.0)[..., None]
     return -push_from(relative, neighbour.to(obs.dtype), model) / model.sensitivity
+
+
+def compensated_action(
+    obs: torch.Tensor,
+    gain_p: float,
+    gain_d: float,
+    layout: SlotLayout,
+    compensation: tuple[float, ContactModel] | None,
+) -> torch.Tensor:
+    """The law on ``layout``'s slots; with ``compensation`` (c, the env's contact model),
+    plus c × ``contact_cancelling`` before the clip.  obs [E, N, D] -> [E, N, 2]"""
+    offset = None
+    if compensation is not None:
+        weight, model = compensation
+        offset = weight * contact_cancelling(obs, layout, model)
+    return consensus_action(obs, gain_p, gain_d, layout.width, offset)
 
 
 class Consensus(FixedController):
@@ -108,11 +118,12 @@ class Consensus(FixedController):
     ) -> None:
         self.config = config or ConsensusConfig()
         self.slot_width = slot_width
-        self.compensation: tuple[SlotLayout, ContactModel] | None = None
+        self.layout = layout
+        self.compensation: tuple[float, ContactModel] | None = None
         if self.config.contact_compensation > 0 and contact is not None:
             if layout is None:
                 raise ValueError("contact_compensation needs the slot layout")
-            self.compensation = layout, contact
+            self.compensation = self.config.contact_compensation, contact
 
     @classmethod
     def from_spec(
@@ -129,13 +140,11 @@ class Consensus(FixedController):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
-        config, offset = self.config, None
-        if self.compensation is not None:
-            layout, contact = self.compensation
-            cancelling = contact_cancelling(obs, layout.neighbour, layout.weight, contact,
-                                            layout.width)  # fmt: skip
-            offset = config.contact_compensation * cancelling
-        return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width, offset)
+        config = self.config
+        if self.compensation is None or self.layout is None:
+            return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width)
+        return compensated_action(obs, config.gain_p, config.gain_d, self.layout,
+                                  self.compensation)  # fmt: skip
 
 
 def grid_search(

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mad3pg.algorithms.consensus import ConsensusConfig, consensus_action, contact_cancelling
+from mad3pg.algorithms.consensus import ConsensusConfig, compensated_action
 from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import SlotLayout
 
@@ -94,12 +94,7 @@ class SharedActor(nn.Module):
         pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
         if self.law_gains is None:
             return torch.tanh(pre), pre
-        offset = None
-        if self.law_contacts is not None:
-            weight, contact = self.law_contacts
-            offset = weight * contact_cancelling(obs, layout.neighbour, layout.weight, contact,
-                                                 layout.width)  # fmt: skip
-        law = consensus_action(obs, *self.law_gains, slot_width=layout.width, offset=offset)
+        law = compensated_action(obs, *self.law_gains, layout, self.law_contacts)
         return (law + torch.tanh(pre)).clamp(-1.0, 1.0), pre
 
     def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
@@ -138,7 +133,7 @@ def residual_gains(config) -> tuple[float, float] | None:
 def residual_contacts(config, contact: ContactModel | None) -> tuple[float, ContactModel] | None:
     """(c, the env's contact model) of a residual actor whose law answers the contact force
     (a learner config's ``law_contact_compensation`` c > 0), or None."""
-    weight = getattr(config, "law_contact_compensation", 0.0)
+    weight = config.law_contact_compensation
     return (weight, contact) if config.residual_law and weight > 0 and contact else None
 
 
