@@ -88,6 +88,10 @@ LARGE_UPDATE_EVERY = 40
 # PPO's episodes from N = LARGE: every shared PPO curve up to N = 20 came within 5% of its
 # best by episode 3,000 (the report's budget table); 10,000 at N = 50 were hours of CPU
 LARGE_PPO_EPISODES = 5_000
+# the contact-law residual's episodes at N = 100 (an episode costs twice N = 50's): on
+# grid-5x10 and geometric-50 its periodic evaluation at episode 1,000 was within 0.3% of its
+# best one (at 5,000 and at 1,000): it learns little past its start, and that little early
+CONTACT_RESIDUAL_EPISODES_AT_100 = 2_000
 PPO_CHECKPOINT_EVERY = 1_000  # episodes; the DDPG family's keep the default 5,000 (replay)
 
 
@@ -127,6 +131,7 @@ class Method:
     seeds: tuple[int, ...] = (0,)
     cost: float = 1.0  # relative, for the order of the runs
     graphs: tuple[str, ...] = GRAPHS
+    episodes_at_100: int | None = None  # a shorter budget at N = 100 than ``episodes`` gives
 
 
 METHODS_CONSENSUS = ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0")
@@ -235,7 +240,7 @@ METHODS["shared-ppo-quiet"] = Method(
 # the same, started at the law that also answers the contacts (``consensus-contacts``)
 METHODS["residual-ppo-contact-law-quiet"] = Method(
     "residual-ppo-contact-law-quiet", METHODS["residual-ppo-tuned-law-quiet"].options,
-    graphs=UNDIRECTED, cost=1.5,
+    graphs=UNDIRECTED, cost=1.5, episodes_at_100=CONTACT_RESIDUAL_EPISODES_AT_100,
 )  # fmt: skip
 # the residual learners started at a law chosen for the graph: the yardstick whose record
 # holds that law's gains
@@ -328,6 +333,9 @@ def algo(run: Run) -> str | None:
 
 
 def episodes(run: Run) -> int:
+    shorter = METHODS[run.method].episodes_at_100
+    if shorter and AGENTS[run.graph] >= 100:
+        return shorter
     if AGENTS[run.graph] < LARGE:
         return 25_000
     return LARGE_PPO_EPISODES if algo(run) == "ppo" else 10_000
@@ -515,7 +523,9 @@ def report() -> str:
         "episodes pooled; ÷ consensus: the mean over the consensus law's (below 1 is better); "
         "share: (R − R_consensus) / (R_MPC − R_consensus). Shared MAD3PG: "
         "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50 "
-        f"({LARGE_PPO_EPISODES:,} for PPO, whose curves level off by 3,000 episodes), "
+        f"({LARGE_PPO_EPISODES:,} for PPO, whose curves level off by 3,000 episodes; "
+        f"{CONTACT_RESIDUAL_EPISODES_AT_100:,} at N = 100 for the residual on the law answering "
+        "the contacts, whose curves at N = 50 were within 0.3% of their best by episode 1,000), "
         f"where the MAD3PG rows update once per {LARGE_UPDATE_EVERY} transitions instead of "
         "100 (as many updates as 25,000 episodes make; the row '1 update per 100 "
         "transitions' is the first runs, at 100); "

@@ -38,11 +38,22 @@ def test_each_cell_gets_its_budget(study, tmp_path):
         "paper-n3__shared-mad3pg__s1"
     )  # every seed 0 before any seed 1
     assert names[-1].startswith("geometric-100__residual-") and names[-1].endswith("__s2")
+
     assert names.index("grid-4x5__shared-mad3pg-kall__s2") < names.index(
         "paper-n3__residual-ppo__s1"
     )
     # the learners' seeds before the probes'
     assert names.index("geometric-100__shared-ppo__s2") < names.index("tree-10__residual-ppo__s0")
+
+
+def test_the_contact_law_residual_alone_is_shorter_at_n_100(study):
+    def budget(graph: str, method: str) -> int:
+        return study.episodes(study.Run(graph, method, 0))
+
+    contact = "residual-ppo-contact-law-quiet"
+    assert budget("geometric-100", contact) == budget("grid-10x10", contact) == 2000
+    assert budget("geometric-50", contact) == 5000 and budget("grid-4x5", contact) == 25000
+    assert budget("geometric-100", "residual-ppo-tuned-law-quiet") == 5000
 
 
 def test_the_ddpg_family_updates_more_often_from_n_50(study, tmp_path):
