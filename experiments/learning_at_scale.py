@@ -596,6 +596,12 @@ def seed_means(graph: str, methods: tuple[str, ...]) -> dict[str, float]:
             for m in methods if (found := results_of(graph, m))}  # fmt: skip
 
 
+def start_law(method: str) -> str | None:
+    """The law a residual learner starts at (a yardstick's name); None for the others."""
+    residual = method in METHODS and "--residual-law" in METHODS[method].options
+    return LAW_STARTS.get(method, "consensus") if residual else None
+
+
 def goals_section() -> list[str]:
     """The issue's three goals, each read off the records: the best learned policy per graph
     against the law and the MPC, the transfer from grid-5x10 to grid-10x10, and where the
@@ -609,15 +615,18 @@ def goals_section() -> list[str]:
         "**A learned distributed policy ≥ 10% past the consensus law on every graph (÷ "
         "consensus ≤ 0.90), and ≥ 90% of the law-to-MPC margin somewhere.** Per graph, the RL "
         "policy with the best mean over its seeds (one-seed probes included), and two laws "
-        "beside it: the CEM-trained linear law and the law answering the observed contacts.",
+        "beside it: the CEM-trained linear law and the law answering the observed contacts. "
+        "For a residual policy, how far learning took it past the law it starts at (its mean "
+        "against that law's; the rest of its lead over the consensus law is the start's).",
         "",
         "| graph | best RL policy | seeds | ÷ consensus | share of margin | ≥ 10% past the law "
-        "| linear law ÷ consensus | its share | contact law ÷ consensus | its share |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| past its start law | linear law ÷ consensus | its share | contact law ÷ consensus "
+        "| its share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     shares, passed = {}, []
     for graph in GRAPHS:
-        means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS))
+        means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS, "consensus-tuned"))
         learned = {m: r for m, r in means.items() if m in RL_POLICIES}
         if not learned or "consensus" not in means or "mpc" not in means:
             continue
@@ -626,9 +635,12 @@ def goals_section() -> list[str]:
         shares[graph] = margin_share(reward, law, mpc)
         passed += [graph] if reward / law <= 0.9 else []
         laws = [means.get(m, math.nan) for m in ("linear-law", "consensus-contacts")]
+        start = means.get(start_law(method) or "", math.nan)
+        learned_past = "–" if math.isnan(start) else f"{100 * (1 - reward / start):+.2f}%"
         lines.append(
             f"| {graph} | {LABELS[method]} | {len(results_of(graph, method))} | "
             f"{reward / law:.2f} | {shares[graph]:.2f} | {'yes' if graph in passed else 'no'} | "
+            f"{learned_past} | "
             + " | ".join(f"{ratio_text(r / law)} | {ratio_text(margin_share(r, law, mpc))}"
                          for r in laws) + " |"
         )  # fmt: skip

@@ -287,14 +287,25 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
         record(f"paper-n3__{method}__s0", tracking_reward=reward)
     for method, reward in (("consensus", -0.02), ("mpc", -0.01), ("shared-mad3pg", -0.019)):
         record(f"tree-10__{method}__s0", tracking_reward=reward)
+    for method, reward in (("consensus", -0.02), ("mpc", -0.01), ("consensus-tuned", -0.017),
+                           ("residual-ppo-tuned-law-quiet", -0.0166)):  # fmt: skip
+        record(f"grid-4x5__{method}__s0", tracking_reward=reward)
     lines = study.goals_section()
-    # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6
+    # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6;
+    # started at the consensus law, so all its 12% is learned
     assert (
-        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | – | – | – | – |"
-        in (lines)
+        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | +12.00% | – | – "
+        "| – | – |" in lines
     )
-    assert "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – |" in lines
-    assert any("on 1 of 2 graphs (paper-n3)" in line and "0.60 (paper-n3" in line for line in lines)
+    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – | – |"
+    assert tree in lines
+    # started at the tuned law: 1 − 0.0166 / 0.017 = 2.35% learned of its 17%
+    quiet = study.LABELS["residual-ppo-tuned-law-quiet"]
+    assert f"| grid-4x5 | {quiet} | 1 | 0.83 | 0.34 | yes | +2.35% | – | – | – | – |" in lines
+    assert any(
+        "on 2 of 3 graphs (paper-n3, grid-4x5)" in line and "0.60 (paper-n3" in line
+        for line in lines
+    )
     assert not any("grid-5x10" in line for line in lines)  # no transfer measured: no table
 
     cached = study.RECORDS.parent / "transfer" / "grid-5x10__shared-ppo__s0__on__grid-10x10.json"
