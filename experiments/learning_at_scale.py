@@ -20,7 +20,7 @@ The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one
   100, so that it makes as many updates (of 1024 agent-transitions) as at N ≤ 20
   (``update_options``; its first runs at 100, ``shared-mad3pg-u100``, kept as their own row);
 - the same two with ``--residual-law`` (a learned correction to the consensus law, started
-  at the law; settings in ``METHODS``), seeds 0-2, and residual PPO started at the law
+  at the law; settings in ``METHODS``), seed 0, and residual PPO started at the law
   retuned for the graph (``--law-gain-p/-d``), with PPO's usual and with less exploration
   noise, seed 0 on grid-5x10, and the quiet one (seeds 0-2 on the undirected graphs) also
   started at the law that answers the contacts (seed 0);
@@ -164,12 +164,13 @@ METHODS = {
             "--critic-layer-norm --learning-starts 6400 --critic-warmup 2000 --actor-reg 0.01 "
             "--twin-critics --policy-delay 2 --target-noise 0.2".split()
         ),
-        seeds=(0, 1, 2),
     ),
+    # one seed each: on the undirected graphs the quiet residual on the retuned law (below,
+    # 3 seeds) supersedes them, and on the directed ones they kept the law to within 0.1%
+    # (paper-n3, A1); their seeds 1-2 were 36 runs of up to 2 hours each (grid-4x5's PPO)
     "residual-ppo": Method(
         "residual-ppo",
         tuple("--algo ppo --share-params --residual-law --log-std-init -1.6".split()),
-        seeds=(0, 1, 2),
         cost=1.5,
     ),
 }
@@ -248,9 +249,7 @@ LAW_STARTS = {"residual-ppo-tuned-law": "consensus-tuned",
               "residual-ppo-tuned-law-quiet": "consensus-tuned",
               "residual-ppo-contact-law-quiet": "consensus-contacts"}  # fmt: skip
 # the issue's learners and the best one found (the quiet residual): their seeds come before
-# the probes'. The probes' seeds 1-2 come last: the residuals on the default law kept the law
-# to within 0.1% on paper-n3 and A1 (seed 0), and the quiet residual supersedes them on the
-# undirected graphs
+# the probes', whose seeds 1-2 (the neighbourhood actor's) come last
 CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,

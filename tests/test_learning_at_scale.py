@@ -37,11 +37,11 @@ def test_each_cell_gets_its_budget(study, tmp_path):
     assert names[0] == "paper-n3__random__s0" and names.index("grid-10x10__mpc__s0") < names.index(
         "paper-n3__shared-mad3pg__s1"
     )  # every seed 0 before any seed 1
-    assert names[-1].startswith("geometric-100__residual-") and names[-1].endswith("__s2")
-
+    assert names[-1] == "geometric-100__shared-mad3pg-neighbourhood__s2"  # a probe's seed 2
     assert names.index("grid-4x5__shared-mad3pg-kall__s2") < names.index(
-        "paper-n3__residual-ppo__s1"
+        "paper-n3__shared-mad3pg-neighbourhood__s1"
     )
+    assert "paper-n3__residual-ppo__s0" in names and "paper-n3__residual-ppo__s1" not in names
     # the learners' seeds before the probes'
     assert names.index("geometric-100__shared-ppo__s2") < names.index("tree-10__residual-ppo__s0")
 
