@@ -82,3 +82,26 @@ def test_freed_memory_benchmark_measures_each_call_and_reports_the_ratio(monkeyp
     text = module.report(rows, runs, "a machine")
     assert "| grid-10x10 | 100 | act | 4.0 | 2.0 | 0.50× | 4 | 2 |" in text
     assert "10.0 s default, 8.0 s kept (0.80×)" in text
+
+
+def test_shared_runs_quick_run_writes_its_table(tmp_path):
+    out = tmp_path / "shared.md"
+    command = [sys.executable, str(ROOT / "benchmarks" / "shared_runs.py"), "--quick"]
+    subprocess.run([*command, "--out", str(out)], check=True, capture_output=True)
+    table = out.read_text()
+    assert "| per-agent | paper-n3 | 20 |" in table and "| shared | grid-10x10 | 20 |" in table
+    assert "| paper-n3 | 3 |" in table and (tmp_path / "shared.json").exists()
+
+
+def test_shared_runs_counts_an_updates_flops_as_the_hand_count_does():
+    """The per-agent count against ``train_throughput.update_flops``'s hand count of the
+    matmuls (element-wise work is not counted by either). The shared learner reads 1024
+    agent-transitions, the per-agent one 1024 × N."""
+    module = load_script("benchmarks/shared_runs.py")
+    hand = load_script("benchmarks/train_throughput.py")
+    n3, grid = module.update_flops("paper-n3"), module.update_flops("grid-4x5")
+    # paper-n3: D = 8 (self and 1 neighbour or the target); critics read V = 2 agents' o, a
+    by_hand = hand.update_flops(3, 8, 2, 2 * (8 + 2)) / 1e9
+    assert n3["per_agent"]["gflop"] == pytest.approx(by_hand, rel=1e-3)
+    assert (n3["shared"]["joint_batch"], grid["shared"]["joint_batch"]) == (342, 52)  # ⌈1024 / N⌉
+    assert grid["shared"]["gflop"] < 0.5 * grid["per_agent"]["gflop"]
