@@ -45,6 +45,7 @@ bench: $(DEV)
 	$(BIN)/python benchmarks/critic_hops.py
 	$(BIN)/python benchmarks/freed_memory.py
 	$(BIN)/python benchmarks/env_memory.py
+	$(BIN)/python benchmarks/shared_runs.py
 
 # mutmut over the modules of [tool.mutmut] (pyproject.toml), then its summary in
 # benchmarks/results/mutation.md. Hours on 2 cores; stopped, it resumes where it left off.
