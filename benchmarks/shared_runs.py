@@ -116,6 +116,9 @@ def main() -> None:
         )
     lines += [
         "",
+        "(scaled): wall × 25,000 / episodes, which multiplies the fixed costs too (the final "
+        "1000-episode evaluation, the episodes before the first update): an upper bound.",
+        "",
         "## One update's FLOPs",
         "",
         "`torch.utils.flop_counter.FlopCounterMode` over one update (critic and actor steps, "
