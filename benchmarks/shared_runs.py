@@ -8,7 +8,7 @@ process, with the per-agent MAD3PG run on ``paper-n3`` measured in the same invo
 the baseline. It also counts one update's FLOPs (``torch.utils.flop_counter``) for both
 learners at N = 3, 20 and 100: the cause of what the clocks show.
 
-    python benchmarks/shared_runs.py                       # ~25 minutes
+    python benchmarks/shared_runs.py                       # ~45 minutes (AMD EPYC)
     python benchmarks/shared_runs.py --grid-episodes 5000  # grid-10x10 shortened (scaled)
     python benchmarks/shared_runs.py --quick               # smoke run (seconds)
 """
@@ -64,6 +64,14 @@ def update_flops(graph: str) -> dict:
     return result
 
 
+def met_text(seconds: float, goal: float | None, scaled: bool) -> str:
+    """Whether a run's 25,000-episode time meets its goal; a scaled time is an upper bound,
+    so over the goal it settles nothing."""
+    if goal is None:
+        return "–"
+    return "yes" if seconds <= goal else "unknown (an upper bound)" if scaled else "no"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=PAPER_EPISODES, help="paper-n3 runs")
@@ -111,7 +119,7 @@ def main() -> None:
         lines.append(
             f"| {label} | {graph} | {episodes:,} | {r['wall']:.1f} | {full:,.0f}{scaled} | "
             f"{ratio} | {f'≤ {goal:,.0f} s' if goal else '–'} | "
-            f"{('yes' if full <= goal else 'no') if goal else '–'} | "
+            f"{met_text(full, goal, bool(scaled))} | "
             f"{r['tracking_reward']:.4f} |"
         )
     lines += [

@@ -105,3 +105,9 @@ def test_shared_runs_counts_an_updates_flops_as_the_hand_count_does():
     assert n3["per_agent"]["gflop"] == pytest.approx(by_hand, rel=1e-3)
     assert (n3["shared"]["joint_batch"], grid["shared"]["joint_batch"]) == (342, 52)  # ⌈1024 / N⌉
     assert grid["shared"]["gflop"] < 0.5 * grid["per_agent"]["gflop"]
+
+
+def test_a_scaled_time_over_its_goal_settles_nothing():
+    met = load_script("benchmarks/shared_runs.py").met_text
+    assert (met(80.0, 90.0, True), met(95.0, 90.0, False)) == ("yes", "no")
+    assert met(2373.0, 900.0, True) == "unknown (an upper bound)" and met(1.0, None, False) == "–"
