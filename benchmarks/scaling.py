@@ -140,14 +140,25 @@ def measure(name: str, device: torch.device, budget: float) -> dict:
 def time_shared(env, buffer, obs, device, budget: float) -> tuple[float, float]:
     """Seconds per update and per act of a fresh shared-parameter MAD3PG (one actor, one
     critic): a batch of BATCH agent-transitions, BATCH / N joint ones with all their agents."""
-    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
-    learner = SharedDDPG.from_spec(spec, DDPGConfig(share_params=True), device=device,
-                                   generator=torch.Generator().manual_seed(0))  # fmt: skip
-    joint = DDPGConfig(share_params=True).replay.joint_batch(env.num_agents)
+    learner, joint = shared_learner(env, device)
     generator = torch.Generator(device).manual_seed(1)
     update = timed(lambda: learner.update(buffer.sample(joint, generator)), device, budget)
     act = timed(lambda: learner.act(obs, 0.1, generator), device, budget / 4)
     return update, act
+
+
+def learner_spec(env) -> LearnerSpec:
+    """The spec a MAD3PG learner (critic view: self and graph neighbours) is built from."""
+    return LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+
+
+def shared_learner(env, device="cpu") -> tuple[SharedDDPG, int]:
+    """A fresh default shared-parameter MAD3PG and its joint batch: BATCH agent-transitions
+    as BATCH / N joint ones."""
+    config = DDPGConfig(share_params=True)
+    learner = SharedDDPG.from_spec(learner_spec(env), config, device=device,
+                                   generator=torch.Generator().manual_seed(0))  # fmt: skip
+    return learner, config.replay.joint_batch(env.num_agents)
 
 
 def fill_replay(env, buffer, generator, steps: int) -> torch.Tensor:

@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from env_throughput import machine  # noqa: E402
-from scaling import NUM_ENVS, fill_replay  # noqa: E402
+from scaling import NUM_ENVS, fill_replay, learner_spec, shared_learner  # noqa: E402
 from train_throughput import isolated  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "shared_runs.md"
@@ -39,8 +39,6 @@ def update_flops(graph: str) -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily
-    from mad3pg.algorithms.learner import LearnerSpec
-    from mad3pg.algorithms.shared_ddpg import SharedDDPG
     from mad3pg.buffers import ReplayBuffer
     from mad3pg.env.tracking import TrackingEnv
 
@@ -49,13 +47,11 @@ def update_flops(graph: str) -> dict:
     buffer = ReplayBuffer(20 * NUM_ENVS, n, (n + 1, 4), decode=env.observe_states)
     generator = torch.Generator().manual_seed(1)
     fill_replay(env, buffer, generator, steps=20)
-    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
-    per_agent = DDPGFamily.from_spec(spec, DDPGConfig(), generator=torch.Generator().manual_seed(0))
-    shared_config = DDPGConfig(share_params=True)
-    shared = SharedDDPG.from_spec(spec, shared_config, generator=torch.Generator().manual_seed(0))
+    config = DDPGConfig()
+    per_agent = DDPGFamily.from_spec(learner_spec(env), config,
+                                     generator=torch.Generator().manual_seed(0))  # fmt: skip
     result = {"graph": graph, "n": n}
-    batches = {"per_agent": (per_agent, shared_config.replay.batch_size),
-               "shared": (shared, shared_config.replay.joint_batch(n))}  # fmt: skip
+    batches = {"per_agent": (per_agent, config.replay.batch_size), "shared": shared_learner(env)}
     for name, (learner, joint) in batches.items():
         batch = buffer.sample(joint, generator)
         with FlopCounterMode(display=False) as counter:

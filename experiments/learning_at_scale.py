@@ -625,7 +625,7 @@ def goals_section() -> list[str]:
     ]
     shares, passed = {}, []
     for graph in GRAPHS:
-        means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS, "consensus-tuned"))
+        means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS, *dict.fromkeys(LAW_STARTS.values())))
         learned = {m: r for m, r in means.items() if m in RL_POLICIES}
         if not learned or "consensus" not in means or "mpc" not in means:
             continue
