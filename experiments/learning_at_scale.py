@@ -48,6 +48,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from mad3pg.algorithms.consensus import (
+    TUNING_CONTACT_COMPENSATIONS,
+    TUNING_GAINS_D,
+    TUNING_GAINS_P,
+)
 from mad3pg.files import read_table
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training.records import write_policy_file
@@ -95,33 +100,25 @@ CONTACT_RESIDUAL_EPISODES_AT_100 = 2_000
 PPO_CHECKPOINT_EVERY = 1_000  # episodes; the DDPG family's keep the default 5,000 (replay)
 
 
-# the grid ``tuned_gains`` searches: around the paper-n3 optimum (4, 1), and down to the low
-# gains the grids prefer (several neighbours per agent: the sums are larger)
-TUNING_GAINS_P = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
-TUNING_GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
 TUNING_STARTS = 200  # training starts (seed 0), not the evaluation ones
-# c of the law that answers its observed neighbours' contact force (``consensus-contacts``)
-TUNING_CONTACT_COMPENSATIONS = (0.0, 0.5, 1.0)
 
 
 def tuned_gains(graph: str, contacts: bool = False) -> dict:
-    """The best (K_p, K_d) of the consensus law on ``graph`` over the tuning grid, on
+    """The best (K_p, K_d) of the consensus law on ``graph`` over the tuning grid
+    (``TUNING_GAINS_P`` × ``TUNING_GAINS_D``, ``mad3pg tune-law``'s defaults), on
     ``TUNING_STARTS`` training starts, with the grid's results; with ``contacts``, the best
-    (K_p, K_d, c) of the law with ``contact_compensation`` c."""
+    (K_p, K_d, c) of the law with ``contact_compensation`` c over
+    ``TUNING_CONTACT_COMPENSATIONS``."""
     import torch
 
-    from mad3pg.algorithms.consensus import grid_search
+    from mad3pg.algorithms.consensus import tune_gains
     from mad3pg.env.tracking import TrackingConfig
     from mad3pg.topology import resolve_topology
 
     torch.set_num_threads(1)
     searched = TUNING_CONTACT_COMPENSATIONS if contacts else ()
-    results = grid_search(resolve_topology(graph), TrackingConfig(), TUNING_GAINS_P,
-                          TUNING_GAINS_D, TUNING_STARTS, seed=0,
-                          contact_compensations=searched)  # fmt: skip
-    keys = ("gain_p", "gain_d", *["contact_compensation"] * contacts, "tracking_reward")
-    grid = [{k: r[k] for k in keys} for r in results]
-    return {**{k: grid[0][k] for k in keys[:-1]}, "grid": grid}
+    return tune_gains(resolve_topology(graph), TrackingConfig(), TUNING_STARTS, 0,
+                      TUNING_GAINS_P, TUNING_GAINS_D, searched)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -140,3 +140,43 @@ def test_sweep_jobs_0_on_the_command_line_is_refused(tmp_path, capsys):
     assert main(["sweep", str(sweep), "--jobs", "0", "--out", str(out)]) == 2
     assert "--jobs must be a positive integer, got 0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _printed_config(capsys, options: list[str]) -> dict:
+    capsys.readouterr()
+    assert main(["train", *options, "--print-config"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_tune_law_writes_the_best_gains_and_train_options_that_use_them(tmp_path, capsys):
+    """K_p = 0.25 is far too soft on paper-n3, so the search keeps K_p = 4; the options it
+    writes run the law and start a residual learner at it, on the task it was tuned for."""
+    out = tmp_path / "gains.json"
+    search = ["tune-law", "--topology", "paper-n3", "--starts", "10", "--gains-p", "0.25", "4",
+              "--gains-d", "1", "--target", "static", "--out", str(out)]  # fmt: skip
+    assert main(search) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    found = json.loads(out.read_text())
+    assert (found["gain_p"], found["gain_d"], len(found["grid"])) == (4.0, 1.0, 2)
+    assert found["tracking_reward"] == found["grid"][0]["tracking_reward"]
+    law = _printed_config(capsys, found["train_options"]["law"])
+    assert law["algo"] == "consensus" and law["env"]["target"] == "static"
+    assert (law["learner"]["gain_p"], law["learner"]["gain_d"]) == (4.0, 1.0)
+    residual = _printed_config(capsys, found["train_options"]["residual"])
+    assert residual["learner"]["residual_law"] and residual["learner"]["share_params"]
+    assert (residual["learner"]["law_gain_p"], residual["env"]["target"]) == (4.0, "static")
+
+
+def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_path, capsys):
+    out = tmp_path / "gains.json"
+    out.write_text("{}")
+    base = ["tune-law", "--topology", "paper-n3", "--starts", "10"]
+    assert main([*base, "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err and out.read_text() == "{}"
+    fresh = tmp_path / "fresh.json"
+    refused = ((["--gains-p", "-1"], "--gains-p must be non-negative, got -1.0"),
+               (["--contact-compensations", "nan"], "--contact-compensations"),
+               (["--starts", "0"], "--starts must be a positive integer, got 0"))  # fmt: skip
+    for bad, named in refused:
+        assert main([*base, *bad, "--out", str(fresh)]) == 2
+        assert named in capsys.readouterr().err and not fresh.exists()

@@ -2,7 +2,13 @@
 
 import torch
 
-from mad3pg.algorithms.consensus import Consensus, ConsensusConfig, consensus_action, grid_search
+from mad3pg.algorithms.consensus import (
+    Consensus,
+    ConsensusConfig,
+    consensus_action,
+    grid_search,
+    tune_gains,
+)
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv
 from mad3pg.evaluation import evaluate_policy, random_policy
 from mad3pg.topology import Topology, resolve_topology
@@ -52,6 +58,23 @@ def test_grid_search_ranks_the_gains():
     rewards = [r["tracking_reward"] for r in results]
     assert rewards == sorted(rewards, reverse=True) and len(results) == 4
     assert (results[0]["gain_p"], results[0]["gain_d"]) == (4.0, 1.0)
+
+
+def test_tune_gains_keeps_the_best_of_its_grid_and_the_whole_grid():
+    """K_p = 0.25 is far too soft on paper-n3 (results/consensus_gains.md); the best entry's
+    score is the law's own evaluation on the same starts, and c joins the keys only when
+    searched."""
+    graph, config = resolve_topology("paper-n3"), TrackingConfig()
+    found = tune_gains(graph, config, 10, seed=0, gains_p=(0.25, 4.0), gains_d=(1.0,))
+    assert (found["gain_p"], found["gain_d"]) == (4.0, 1.0) and "contact_compensation" not in found
+    assert [set(entry) for entry in found["grid"]] == [{"gain_p", "gain_d", "tracking_reward"}] * 2
+    law = evaluate_policy(Consensus(ConsensusConfig(4.0, 1.0)).act, graph, config, 10, 0)
+    assert found["grid"][0]["tracking_reward"] == law["tracking_reward"]
+    assert found["grid"][0]["tracking_reward"] > found["grid"][1]["tracking_reward"]
+    seen = []
+    with_c = tune_gains(graph, config, 10, 0, (4.0,), (1.0,), (0.0, 1.0), seen.append)
+    assert with_c["contact_compensation"] in (0.0, 1.0) and len(with_c["grid"]) == 2 == len(seen)
+    assert {entry["contact_compensation"] for entry in with_c["grid"]} == {0.0, 1.0}
 
 
 def test_contact_compensation_cancels_the_observed_neighbours_push_alone():

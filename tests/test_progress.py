@@ -109,6 +109,16 @@ def test_a_run_prints_plain_lines_when_not_on_a_terminal():
     assert len(lines) == quiet
 
 
+def test_a_search_counts_its_own_units_and_no_empty_postfix():
+    clock, lines = Clock(), []
+    bar = RunProgress(6, 0, "tune-law grid-4x5", None, every=20, clock=clock, log=lines.append,
+                      unit="law", noun="law")  # fmt: skip
+    with bar:
+        clock.now += 30
+        bar.update(3)
+    assert lines == ["tune-law grid-4x5: law 3/6; elapsed 30 s, about 30 s left"]
+
+
 @pytest.mark.slow  # two short runs in worker processes, about 20 s (mostly their start)
 def test_a_grid_logs_each_running_runs_episodes_while_it_runs(tmp_path):
     options = {"algo": "ppo", "episodes": 100, "num_envs": 10, "eval_every": 0,

@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "mad3pg.reproduce.commands",
         "rerun the paper's Tables 3 and 4 and draw Figures 3-7",
     ),
+    "tune-law": (
+        "mad3pg.training.law_tuning",
+        "choose the consensus law's gains for a graph (a grid search on training starts)",
+    ),
     "sweep": ("mad3pg.sweep", "train a grid over any train options from a YAML file"),
     "plot": (
         "mad3pg.reproduce.commands",
@@ -49,8 +53,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         subparser = commands.add_parser(name, help=help_text)
         if command in (None, name):
             module = importlib.import_module(module_name)
-            getattr(module, f"{name}_arguments")(subparser)
-            subparser.set_defaults(handler=getattr(module, f"{name}_command"))
+            function = name.replace("-", "_")
+            getattr(module, f"{function}_arguments")(subparser)
+            subparser.set_defaults(handler=getattr(module, f"{function}_command"))
     return parser
 
 

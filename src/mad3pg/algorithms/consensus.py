@@ -24,7 +24,7 @@ The default gains come from ``grid_search`` on training starts, not the evaluati
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -147,6 +147,14 @@ class Consensus(FixedController):
                                   self.compensation)  # fmt: skip
 
 
+# the grid ``tune_gains`` searches by default (``mad3pg tune-law``, learning_at_scale.py):
+# around the paper-n3 optimum (4, 1), and down to the low gains the grids prefer (several
+# neighbours per agent: the sums are larger)
+TUNING_GAINS_P = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+TUNING_GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
+TUNING_CONTACT_COMPENSATIONS = (0.0, 0.5, 1.0)
+
+
 def grid_search(
     topology: Topology,
     env_config: TrackingConfig,
@@ -155,9 +163,11 @@ def grid_search(
     episodes: int,
     seed: int,
     contact_compensations: Sequence[float] = (),
+    on_result: Callable[[dict], object] | None = None,
 ) -> list[dict]:
     """Evaluation tracking reward of every (K_p, K_d) on the same ``episodes`` starts drawn
-    from ``seed``, best first; with ``contact_compensations``, of every (K_p, K_d, c)."""
+    from ``seed``, best first; with ``contact_compensations``, of every (K_p, K_d, c).
+    ``on_result`` is called with each result as it comes (progress)."""
     layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
     results = []
     searched = contact_compensations or (None,)  # None: the law without, and no such key
@@ -167,7 +177,31 @@ def grid_search(
                                  topology, env_config, episodes, seed)  # fmt: skip
         compensation = {} if c is None else {"contact_compensation": c}
         results.append({"gain_p": gain_p, "gain_d": gain_d, **compensation, **result})
+        if on_result is not None:
+            on_result(results[-1])
     return sorted(results, key=lambda r: -r["tracking_reward"])
+
+
+def tune_gains(
+    topology: Topology,
+    env_config: TrackingConfig,
+    episodes: int = 200,
+    seed: int = 0,
+    gains_p: Sequence[float] = TUNING_GAINS_P,
+    gains_d: Sequence[float] = TUNING_GAINS_D,
+    contact_compensations: Sequence[float] = (),
+    on_result: Callable[[dict], object] | None = None,
+) -> dict:
+    """The law's best gains on ``topology`` by ``grid_search``: ``gain_p``, ``gain_d`` (and
+    ``contact_compensation`` when searched) with the whole ``grid``, best first, each entry
+    its gains and ``tracking_reward``. Tune on training starts (``seed`` 0), not the
+    evaluation ones (``TrainConfig.eval_seed``), so that the law's score stays held-out."""
+    results = grid_search(topology, env_config, gains_p, gains_d, episodes, seed,
+                          contact_compensations, on_result)  # fmt: skip
+    keys = ("gain_p", "gain_d", *["contact_compensation"] * bool(contact_compensations),
+            "tracking_reward")  # fmt: skip
+    grid = [{k: r[k] for k in keys} for r in results]
+    return {**{k: grid[0][k] for k in keys[:-1]}, "grid": grid}
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)

@@ -251,18 +251,19 @@ class Progress:
 
 
 class RunProgress:
-    """One run's progress (``train``): a tqdm bar on a terminal, else a plain line at least
-    every ``every`` seconds (CI logs), or nothing."""
+    """One run's progress (``train``; ``tune-law``'s search): a tqdm bar on a terminal, else
+    a plain line at least every ``every`` seconds (CI logs), or nothing."""
 
     def __init__(self, total: int, initial: int, desc: str, show: bool | None,
                  every: float = STATUS_SECONDS, clock: Callable[[], float] = time.monotonic,
-                 log: Callable[[str], object] = print) -> None:  # fmt: skip
+                 log: Callable[[str], object] = print, unit: str = "ep",
+                 noun: str = "episode") -> None:  # fmt: skip
         on_terminal = sys.stderr.isatty()  # where tqdm draws
-        self.bar = tqdm(total=total, initial=initial, unit="ep", desc=desc,
+        self.bar = tqdm(total=total, initial=initial, unit=unit, desc=desc,
                         disable=not (on_terminal if show is None else show))  # fmt: skip
         self.plain = show is None and not on_terminal
         self.total, self.initial, self.desc, self.every = total, initial, desc, every
-        self.clock, self.log = clock, log
+        self.clock, self.log, self.noun = clock, log, noun
         self.started = self.last_line = clock()
 
     def update(self, episode: int, **postfix: object) -> None:
@@ -278,7 +279,8 @@ class RunProgress:
         rate = (episode - self.initial) / elapsed if elapsed > 0 else 0.0
         left = f"about {duration((self.total - episode) / rate)} left" if rate else ""
         shown = ", ".join(f"{key} {value}" for key, value in postfix.items())
-        return (f"{self.desc}: episode {episode}/{self.total}, {shown}; "
+        shown = f", {shown}" if shown else ""
+        return (f"{self.desc}: {self.noun} {episode}/{self.total}{shown}; "
                 f"elapsed {duration(elapsed)}" + (f", {left}" if left else ""))  # fmt: skip
 
     def __enter__(self) -> RunProgress:
