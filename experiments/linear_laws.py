@@ -21,6 +21,12 @@ there for a local law to take, or does it need information a local policy lacks?
 gains of ``TRANSFER_SOURCES`` are then run on every graph: one gain vector serves any N and
 degree, so a law found on 10 or 50 agents runs on 100.
 
+``--contacts`` adds an eighth gain, c × the action that cancels the contact force of the
+neighbours o_i shows (``consensus.contact_cancelling``, what ``--contact-compensation`` adds to
+the law), started at c = 1: on the undirected graphs the contacts are most of the margin to
+the MPC, and the law tuned with c takes 65-83% of it (``learning_at_scale.md``). Its default
+output is ``results/linear_laws_contacts.md``.
+
 Each finished search goes to ``FILE.json`` at once; a rerun with the same settings goes on
 from it (``learning_at_scale.py`` reads it for its table).
 """
@@ -37,7 +43,9 @@ from pathlib import Path
 
 import torch
 
+from mad3pg.algorithms.consensus import contact_cancelling
 from mad3pg.algorithms.set_encoders import SlotLayout
+from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.topology import Topology, resolve_topology
@@ -49,11 +57,14 @@ TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # as in learning_at_scale
 GAINS = ("S_p", "S_v", "T_p", "T_v", "v_i", "S_p/d", "S_v/d")
 LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
 FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
+CONTACT_GAIN, CONTACT_START, CONTACT_STD = "c", 1.0, 0.5  # --contacts' eighth gain
 EVAL_SEED, EVAL_STARTS = 1_000_000, 1000
 
 
 def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The law above for ``gains`` [7] on ``layout``'s slots: obs [E, N, D] -> actions."""
+    """The law above for ``gains`` [7] on ``layout``'s slots: obs [E, N, D] -> actions; with
+    an eighth gain c, plus c × ``contact_cancelling`` before the clip."""
+    contact = ContactModel.of(TrackingConfig()) if len(gains) > len(GAINS) else None
     neighbour = layout.neighbour.float()[..., None]  # [N, K, 1]
     target = layout.target.float()[..., None]
     degree = neighbour.sum(dim=-2).clamp_min(1.0)  # [N, 1]
@@ -65,6 +76,8 @@ def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tenso
         u = g[0] * summed[..., :2] + g[1] * summed[..., 2:] + g[2] * aimed[..., :2]
         u = u + g[3] * aimed[..., 2:] + g[4] * obs[..., 2:4]
         u = u + (g[5] * summed[..., :2] + g[6] * summed[..., 2:]) / degree
+        if contact is not None:
+            u = u + g[7] * contact_cancelling(obs, layout, contact)
         return u.clamp(-1.0, 1.0)
 
     return act
@@ -111,9 +124,11 @@ def search(graph: str, args: argparse.Namespace) -> dict:
     """The search on ``graph``'s training starts, then its law, best and last mean on the
     evaluation starts."""
     started = time.perf_counter()
-    law = torch.tensor(LAW)
+    law, std = torch.tensor(LAW), torch.tensor(FIRST_STD)
+    start = torch.cat([law, torch.tensor([CONTACT_START])]) if args.contacts else law
+    std = torch.cat([std, torch.tensor([CONTACT_STD])]) if args.contacts else std
     best, best_train, mean, history = cross_entropy_search(
-        lambda gains: reward(gains, graph, args.starts, 0), law, torch.tensor(FIRST_STD),
+        lambda gains: reward(gains, graph, args.starts, 0), start, std,
         args.iterations, args.population, args.elites, torch.Generator().manual_seed(args.seed),
     )  # fmt: skip
     evaluated = {name: reward(gains, graph, EVAL_STARTS, EVAL_SEED)
@@ -124,6 +139,10 @@ def search(graph: str, args: argparse.Namespace) -> dict:
             "wall_seconds": time.perf_counter() - started}  # fmt: skip
 
 
+def gain_names(settings: dict) -> tuple[str, ...]:
+    return (*GAINS, CONTACT_GAIN) if settings.get("contacts") else GAINS
+
+
 def report(saved: dict) -> str:
     settings = saved["settings"]
     lines = [
@@ -131,13 +150,14 @@ def report(saved: dict) -> str:
         "",
         f"`python experiments/linear_laws.py --iterations {settings['iterations']} "
         f"--population {settings['population']} --elites {settings['elites']} --starts "
-        f"{settings['starts']} --seed {settings['seed']}` on "
+        f"{settings['starts']} --seed {settings['seed']}"
+        f"{' --contacts' if settings.get('contacts') else ''}` on "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread. "
         "The family and the search: the script's docstring. Tracking reward on the 1000 "
         "evaluation starts (the search saw only training starts); ÷ law below 1 is better.",
         "",
         "| graph | consensus law | best linear law | ÷ law | last mean | ÷ law | best gains "
-        f"({', '.join(GAINS)}) | search s |",
+        f"({', '.join(gain_names(settings))}) | search s |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in saved["searches"].values():
@@ -183,8 +203,17 @@ def main() -> None:
     parser.add_argument("--elites", type=int, default=6)
     parser.add_argument("--starts", type=int, default=100, help="training starts per score")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=ROOT / "results" / "linear_laws.md")
+    parser.add_argument(
+        "--contacts",
+        action="store_true",
+        help="add the gain c on the observed contact force's cancelling action",
+    )
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default: results/linear_laws.md (with --contacts, "
+                        "results/linear_laws_contacts.md)")  # fmt: skip
     args = parser.parse_args()
+    name = "linear_laws_contacts.md" if args.contacts else "linear_laws.md"
+    args.out = args.out or ROOT / "results" / name
     if not 0 < args.elites <= args.population:
         parser.error(f"--elites must be in 1..--population, got {args.elites}")
     try:  # every graph before the first search, so a typo fails at once
@@ -195,6 +224,7 @@ def main() -> None:
     settings = {
         k: getattr(args, k) for k in ("iterations", "population", "elites", "starts", "seed")
     }
+    settings |= {"contacts": True} if args.contacts else {}  # the first searches' files lack it
     path = args.out.with_suffix(".json")  # the searches so far: a rerun goes on from them
     saved = json.loads(path.read_text()) if path.exists() else {"settings": settings}
     if saved["settings"] != settings:

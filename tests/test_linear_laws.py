@@ -49,6 +49,27 @@ def test_the_law_is_the_family_at_its_gains_and_the_other_terms_read_their_slots
         torch.testing.assert_close(normalised[:, i], torch.as_tensor(by_hand).expand(4, 2))
 
 
+def test_the_eighth_gain_is_the_law_answering_the_contacts(laws):
+    """(K_p, K_d, K_p, K_d, 0, 0, 0, c) is the consensus law with contact compensation c, on
+    trackers packed close enough to touch."""
+    from mad3pg.algorithms.consensus import Consensus, ConsensusConfig
+    from mad3pg.env.physics import ContactModel
+    from mad3pg.env.tracking import TrackingConfig
+
+    env = TrackingEnv("grid-2x3", num_envs=4)
+    env.reset(seed=3)
+    packed = torch.randn(4, env.num_agents, 2, generator=torch.Generator().manual_seed(0))
+    env.pos[:, :-1] = 0.04 * packed
+    obs = env.observe()
+    layout = SlotLayout.build(env.topology)
+    contact = ContactModel.of(TrackingConfig())
+    gains = torch.tensor([2.0, 0.25, 2.0, 0.25, 0.0, 0.0, 0.0, 0.5])
+    law = Consensus(ConsensusConfig(2.0, 0.25, 0.5), layout=layout, contact=contact).act(obs)
+    torch.testing.assert_close(laws.linear_law(gains, layout)(obs), law)
+    plain = laws.linear_law(gains[:7], layout)(obs)
+    assert not torch.allclose(plain, law)  # the contacts are there to answer
+
+
 def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start(laws):
     peak = torch.tensor([1.0, -2.0, 0.5])
 
