@@ -80,7 +80,10 @@ TRANSFER_METHODS = (
     "shared-ppo",
     "residual-ppo-tuned-law-quiet",  # the law's gains tuned for the source travel with it
 )
-LINEAR_LAWS = ROOT / "results" / "linear_laws.json"  # a learned row beside the learners
+# learned rows beside the learners: the CEM-trained linear laws (``linear_laws.py``), plain
+# and with the gain on the observed contacts (``--contacts``)
+LINEAR_LAWS = {"linear-law": ROOT / "results" / "linear_laws.json",
+               "linear-law-contacts": ROOT / "results" / "linear_laws_contacts.json"}  # fmt: skip
 HOPS_BENCHMARK = ROOT / "benchmarks" / "results" / "critic_hops.json"  # its ms/update
 NEXT_SHOWN = 12  # of the runs still to do, the report names the next ones
 LARGE = 50  # from this N on: fewer episodes, and the MPC on 200 starts
@@ -458,8 +461,9 @@ def results_of(graph: str, method: str) -> list[dict]:
     if method in METHODS:
         runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
         return [e for r in runs if (e := finished(r.name))]
-    if method == "linear-law":  # experiments/linear_laws.py's search on this graph
-        searches = json.loads(LINEAR_LAWS.read_text())["searches"] if LINEAR_LAWS.exists() else {}
+    if method in LINEAR_LAWS:  # experiments/linear_laws.py's search on this graph
+        path = LINEAR_LAWS[method]
+        searches = json.loads(path.read_text())["searches"] if path.exists() else {}
         if graph not in searches:
             return []
         found = searches[graph]
@@ -469,7 +473,8 @@ def results_of(graph: str, method: str) -> list[dict]:
 
 
 # -- the report -------------------------------------------------------------------------------
-ROWS = ("random", "consensus", "consensus-tuned", "consensus-contacts", "linear-law", "mpc",
+ROWS = ("random", "consensus", "consensus-tuned", "consensus-contacts", "linear-law",
+        "linear-law-contacts", "mpc",
         "shared-mad3pg", "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
         "shared-ppo-neighbourhood", "shared-ppo-quiet", "residual-mad3pg", "residual-ppo",
@@ -480,6 +485,8 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-contacts": "consensus law answering the observed contacts, tuned for the "
           "graph",
           "linear-law": "linear local law, CEM-trained (`linear_laws.py`)",
+          "linear-law-contacts": "linear local law answering the observed contacts, "
+          "CEM-trained (`linear_laws.py --contacts`)",
           "mpc": "MPC (full information)",
           "shared-mad3pg": "MAD3PG, shared (tuned)",
           "shared-mad3pg-u100": "MAD3PG, shared (tuned), 1 update per 100 transitions",
@@ -536,7 +543,9 @@ def report() -> str:
         "force of the neighbours an agent observes) with (K_p, K_d, c) chosen the same way, "
         f"c over {TUNING_CONTACT_COMPENSATIONS}; the linear local law: "
         "seven gains found by a cross-entropy search on training starts "
-        "([linear_laws.md](linear_laws.md); its wall time is the search's). Wall times are of "
+        "([linear_laws.md](linear_laws.md); its wall time is the search's), and answering "
+        "the observed contacts: an eighth gain c on that action "
+        "([linear_laws_contacts.md](linear_laws_contacts.md)). Wall times are of "
         "runs that shared the 2 cores with one or two others.",
         "",
         "| graph | N | method | seeds | tracking reward | IQM | ÷ consensus | share of margin "
@@ -581,7 +590,8 @@ def report() -> str:
 
 
 RL_POLICIES = (*LEARNERS, "mad3pg-tuned", "mad3pg", "ppo")  # learned by RL, shared or not
-YARDSTICKS = ("consensus", "mpc", "linear-law", "consensus-contacts")  # the goals' measures
+LAW_COLUMNS = ("linear-law", "consensus-contacts", "linear-law-contacts")  # the goals' laws
+YARDSTICKS = ("consensus", "mpc", *LAW_COLUMNS)  # the goals' measures
 KAPPA_NAMES = {"shared-mad3pg-k0": "0", "shared-mad3pg": "1", "shared-mad3pg-k2": "2",
                "shared-mad3pg-k4": "4", "shared-mad3pg-kall": "all"}  # fmt: skip
 
@@ -610,17 +620,18 @@ def goals_section() -> list[str]:
         "",
         "**A learned distributed policy ≥ 10% past the consensus law on every graph (÷ "
         "consensus ≤ 0.90), and ≥ 90% of the law-to-MPC margin somewhere.** Per graph, the RL "
-        "policy with the best mean over its seeds (one-seed probes included), and two laws "
-        "beside it: the CEM-trained linear law and the law answering the observed contacts. "
+        "policy with the best mean over its seeds (one-seed probes included), and three laws "
+        "beside it: the CEM-trained linear law, the law answering the observed contacts, and "
+        "the CEM-trained linear law with a gain on the observed contacts. "
         "For a residual policy, how far learning took it past the law it starts at (its mean "
         "against that law's; the rest of its lead over the consensus law is the start's).",
         "",
         "| graph | best RL policy | seeds | ÷ consensus | share of margin | ≥ 10% past the law "
         "| past its start law | linear law ÷ consensus | its share | contact law ÷ consensus "
-        "| its share |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| its share | linear contact law ÷ consensus | its share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    shares, passed = {}, []
+    shares, passed, law_shares = {}, [], {}
     for graph in GRAPHS:
         means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS, *dict.fromkeys(LAW_STARTS.values())))
         learned = {m: r for m, r in means.items() if m in RL_POLICIES}
@@ -630,7 +641,9 @@ def goals_section() -> list[str]:
         law, mpc = means["consensus"], means["mpc"]
         shares[graph] = margin_share(reward, law, mpc)
         passed += [graph] if reward / law <= 0.9 else []
-        laws = [means.get(m, math.nan) for m in ("linear-law", "consensus-contacts")]
+        laws = [means.get(m, math.nan) for m in LAW_COLUMNS]
+        if "linear-law-contacts" in means:
+            law_shares[graph] = margin_share(means["linear-law-contacts"], law, mpc)
         start = means.get(start_law(method) or "", math.nan)
         learned_past = "–" if math.isnan(start) else f"{100 * (1 - reward / start):+.2f}%"
         lines.append(
@@ -645,6 +658,10 @@ def goals_section() -> list[str]:
         lines += ["", f"≥ 10% past the law on {len(passed)} of {len(shares)} graphs "
                   f"({', '.join(passed) or 'none'}); the largest share of the margin an RL "
                   f"policy takes: {shares[top]:.2f} ({top}; the goal 0.90)."]  # fmt: skip
+    if law_shares:
+        top = max(law_shares, key=law_shares.get)
+        lines += ["", f"The largest share the CEM-trained linear law answering the contacts "
+                  f"takes: {law_shares[top]:.2f} ({top})."]  # fmt: skip
     lines += transfer_goal_lines() + kappa_goal_lines()
     return [*lines, ""]
 

@@ -20,7 +20,10 @@ def study(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclass looks itself up there
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "RECORDS", tmp_path / "records")
-    monkeypatch.setattr(module, "LINEAR_LAWS", tmp_path / "linear_laws.json")
+    monkeypatch.setattr(module, "LINEAR_LAWS", {
+        "linear-law": tmp_path / "linear_laws.json",
+        "linear-law-contacts": tmp_path / "linear_laws_contacts.json",
+    })  # fmt: skip
     monkeypatch.setattr(module, "HOPS_BENCHMARK", tmp_path / "critic_hops.json")
     return module
 
@@ -101,7 +104,7 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
     )
     assert f"Runs still to do: {to_do}; next: {next_up}" in report
     assert "| linear local law" not in report  # no search on record
-    study.LINEAR_LAWS.write_text(
+    study.LINEAR_LAWS["linear-law"].write_text(
         json.dumps({"searches": {"paper-n3": {"best_eval": -0.0045, "wall_seconds": 60}}})
     )
     row = "| linear local law, CEM-trained (`linear_laws.py`) | 1 | -0.0045 (n=1) | – |"
@@ -290,18 +293,24 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     for method, reward in (("consensus", -0.02), ("mpc", -0.01), ("consensus-tuned", -0.017),
                            ("residual-ppo-tuned-law-quiet", -0.0166)):  # fmt: skip
         record(f"grid-4x5__{method}__s0", tracking_reward=reward)
+    study.LINEAR_LAWS["linear-law-contacts"].write_text(
+        json.dumps({"searches": {"tree-10": {"best_eval": -0.012, "wall_seconds": 60}}})
+    )
     lines = study.goals_section()
     # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6;
     # started at the consensus law, so all its 12% is learned
     assert (
         "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | +12.00% | – | – "
-        "| – | – |" in lines
+        "| – | – | – | – |" in lines
     )
-    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – | – |"
-    assert tree in lines
+    # the contact linear law: −0.012 ÷ −0.02 = 0.60, (−0.012 + 0.02) / 0.01 = 0.80 of the margin
+    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – | – | 0.60 "
+    assert f"{tree}| 0.80 |" in lines
+    assert any("answering the contacts takes: 0.80 (tree-10)" in line for line in lines)
     # started at the tuned law: 1 − 0.0166 / 0.017 = 2.35% learned of its 17%
     quiet = study.LABELS["residual-ppo-tuned-law-quiet"]
-    assert f"| grid-4x5 | {quiet} | 1 | 0.83 | 0.34 | yes | +2.35% | – | – | – | – |" in lines
+    no_laws = "| – | – | – | – | – | – |"
+    assert f"| grid-4x5 | {quiet} | 1 | 0.83 | 0.34 | yes | +2.35% {no_laws}" in lines
     assert any(
         "on 2 of 3 graphs (paper-n3, grid-4x5)" in line and "0.60 (paper-n3" in line
         for line in lines
