@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 from pathlib import Path
 
 import torch
@@ -21,6 +20,7 @@ from mad3pg.algorithms.consensus import (
 )
 from mad3pg.env.target import TARGET_MOTIONS
 from mad3pg.env.tracking import TrackingConfig
+from mad3pg.files import atomic_write_text, json_text
 from mad3pg.flags import add_dataclass_flags, add_shared_flags
 from mad3pg.topology import resolve_topology
 from mad3pg.training.commands import TOPOLOGY_HELP
@@ -82,7 +82,7 @@ def tune_law_command(args: argparse.Namespace) -> int:
               "env": env_options, **found, "tracking_reward": found["grid"][0]["tracking_reward"],
               "train_options": train_options(args.topology, env_options, found)}  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out, json_text(result, str(out)))  # strict JSON, never half-written
     print(summary(result, out))
     return 0
 
