@@ -43,7 +43,7 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.algorithms.consensus import contact_cancelling
+from mad3pg.algorithms.consensus import LINEAR_GAINS, linear_local_action
 from mad3pg.algorithms.set_encoders import SlotLayout
 from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import TrackingConfig
@@ -54,7 +54,7 @@ ROOT = Path(__file__).parents[1]
 GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x10",
           "geometric-50", "grid-10x10", "geometric-100")  # learning_at_scale's graphs  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # as in learning_at_scale
-GAINS = ("S_p", "S_v", "T_p", "T_v", "v_i", "S_p/d", "S_v/d")
+GAINS = LINEAR_GAINS
 LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
 FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
 CONTACT_GAIN, CONTACT_START, CONTACT_STD = "c", 1.0, 0.5  # --contacts' eighth gain
@@ -62,25 +62,12 @@ EVAL_SEED, EVAL_STARTS = 1_000_000, 1000
 
 
 def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The law above for ``gains`` [7] on ``layout``'s slots: obs [E, N, D] -> actions; with
-    an eighth gain c, plus c × ``contact_cancelling`` before the clip."""
+    """The law above for ``gains`` [7] on ``layout``'s slots (``consensus.linear_local_action``):
+    obs [E, N, D] -> actions; with an eighth gain c, plus c × ``contact_cancelling`` before
+    the clip."""
     contact = ContactModel.of(TrackingConfig()) if len(gains) > len(GAINS) else None
-    neighbour = layout.neighbour.float()[..., None]  # [N, K, 1]
-    target = layout.target.float()[..., None]
-    degree = neighbour.sum(dim=-2).clamp_min(1.0)  # [N, 1]
     g = gains.tolist()
-
-    def act(obs: torch.Tensor) -> torch.Tensor:
-        slots = obs[..., 4:].unflatten(-1, (-1, layout.width))[..., : layout.weight.shape[1], :4]
-        summed, aimed = (slots * neighbour).sum(dim=-2), (slots * target).sum(dim=-2)
-        u = g[0] * summed[..., :2] + g[1] * summed[..., 2:] + g[2] * aimed[..., :2]
-        u = u + g[3] * aimed[..., 2:] + g[4] * obs[..., 2:4]
-        u = u + (g[5] * summed[..., :2] + g[6] * summed[..., 2:]) / degree
-        if contact is not None:
-            u = u + g[7] * contact_cancelling(obs, layout, contact)
-        return u.clamp(-1.0, 1.0)
-
-    return act
+    return lambda obs: linear_local_action(obs, g, layout, contact)
 
 
 def cross_entropy_search(

@@ -322,3 +322,43 @@ def test_a_residual_actor_starts_at_the_law_that_answers_the_contacts(tiny):
     assert not torch.allclose(action, consensus_action(obs, 1.5, 0.125))
     with pytest.raises(ValueError, match="option law_contact_compensation needs residual_law"):
         config_from_options({**tiny, "law_contact_compensation": 1.0})
+
+
+@pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
+def test_a_residual_actor_starts_at_the_linear_law_it_is_given(tiny):
+    """--law-linear-gains: the untrained residual actor is the linear local law at those
+    gains, its eighth on the observed contacts (here where trackers touch); the consensus
+    law's gains are that law's first four, so (1.5, 0.125, 1.5, 0.125, 0, 0, 0, 1) is the law
+    answering the contacts. A wrong count, a second law or no --residual-law is refused."""
+    from mad3pg.algorithms.consensus import (
+        Consensus,
+        ConsensusConfig,
+        consensus_action,
+        linear_local_action,
+    )
+    from mad3pg.algorithms.learner import LearnerSpec
+    from mad3pg.env.physics import ContactModel
+    from mad3pg.training.policy import build_learner
+
+    env = TrackingEnv("grid-4x5", num_envs=6)
+    obs = env.reset(seed=3)
+    for _ in range(30):  # until some trackers touch
+        obs = env.step(consensus_action(obs, 4.0, 1.0))[0]
+    layout, contact = SlotLayout.build(env.topology), ContactModel.of(env.config)
+    linear = (2.7, 0.24, 1.9, 1.4, 0.36, -0.54, 0.23, 0.78)
+    options = {"residual_law": True, "law_linear_gains": linear, "topology": "grid-4x5"}
+    action = build_learner(config_from_options({**tiny, **options})).act(obs)
+    assert torch.equal(action, linear_local_action(obs, linear, layout, contact))
+    assert not torch.allclose(action, linear_local_action(obs, linear[:7], layout))
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, contact=contact)
+    law = Consensus.from_spec(spec, ConsensusConfig(1.5, 0.125, contact_compensation=1.0))
+    as_linear = (1.5, 0.125, 1.5, 0.125, 0.0, 0.0, 0.0, 1.0)
+    torch.testing.assert_close(linear_local_action(obs, as_linear, layout, contact), law.act(obs))
+    refused = (
+        ({"law_linear_gains": linear}, "option law_linear_gains needs residual_law"),
+        ({**options, "law_linear_gains": linear[:6]}, "takes 7 gains, or 8 with c, got 6"),
+        ({**options, "law_gain_p": 2.0}, "law_linear_gains replaces law_gain_p"),
+    )
+    for given, message in refused:
+        with pytest.raises(ValueError, match=message):
+            config_from_options({**tiny, **given})

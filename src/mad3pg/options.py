@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterable
 
 
@@ -82,7 +83,8 @@ def require_shared(config: object, name: str) -> None:
 
 
 def require_residual_gains(config: object) -> None:
-    """The residual actor's law gains: non-negative, and only with ``residual_law``."""
+    """The residual actor's law gains: non-negative, and only with ``residual_law``; a linear
+    law's 7 or 8 finite gains instead of the consensus law's."""
     if config.law_contact_compensation and not config.residual_law:
         raise ValueError("option law_contact_compensation needs residual_law (--residual-law)")
     require_non_negative(config, ("law_contact_compensation",))
@@ -92,6 +94,19 @@ def require_residual_gains(config: object) -> None:
             raise ValueError(f"option {name} needs residual_law (--residual-law)")
         if value is not None and not value >= 0:
             raise ValueError(f"option {name} must be non-negative or None, got {value!r}")
+    linear = config.law_linear_gains
+    if linear is None:
+        return
+    if not config.residual_law:
+        raise ValueError("option law_linear_gains needs residual_law (--residual-law)")
+    if len(linear) not in (7, 8):
+        raise ValueError(f"option law_linear_gains takes 7 gains, or 8 with c, got {len(linear)}")
+    if not all(math.isfinite(g) for g in linear):
+        raise ValueError(f"option law_linear_gains must be finite, got {linear!r}")
+    given = [name for name in ("law_gain_p", "law_gain_d") if getattr(config, name) is not None]
+    given += ["law_contact_compensation"] * bool(config.law_contact_compensation)
+    if given:
+        raise ValueError(f"option law_linear_gains replaces {', '.join(given)}: give one law")
 
 
 def require_positive_or_none(config: object, names: Iterable[str]) -> None:

@@ -104,6 +104,43 @@ def compensated_action(
     return consensus_action(obs, gain_p, gain_d, layout.width, offset)
 
 
+# the gains of the linear local law (``linear_local_action``), in order; an eighth is c
+LINEAR_GAINS = ("S_p", "S_v", "T_p", "T_v", "v_i", "S_p/d", "S_v/d")
+
+
+def linear_local_action(
+    obs: torch.Tensor,
+    gains: Sequence[float],
+    layout: SlotLayout,
+    contact: ContactModel | None = None,
+) -> torch.Tensor:
+    """The wider family of laws linear in what o_i holds (``experiments/linear_laws.py``
+    searches it),
+
+        u_i = clip(g_1 S_p + g_2 S_v + g_3 T_p + g_4 T_v + g_5 v_i + (g_6 S_p + g_7 S_v) / d_i
+                   [+ g_8 · contact_cancelling], −1, 1),
+
+    S_p, S_v the α-weighted sums of the neighbour slots' relative positions and velocities,
+    T_p, T_v the target slot's (β-weighted), v_i the agent's own velocity, d_i its number of
+    neighbour slots; an eighth gain (with the env's ``contact`` model) weighs the action that
+    cancels the observed neighbours' contact force. (K_p, K_d, K_p, K_d, 0, 0, 0, c) is the
+    consensus law with ``contact_compensation`` c.  obs [E, N, D] -> [E, N, 2]"""
+    neighbour = layout.neighbour.to(obs.dtype)[..., None]  # [N, K, 1]
+    target = layout.target.to(obs.dtype)[..., None]
+    degree = neighbour.sum(dim=-2).clamp_min(1.0)  # [N, 1]
+    g = list(gains)
+    slots = obs[..., 4:].unflatten(-1, (-1, layout.width))[..., : layout.weight.shape[1], :4]
+    summed, aimed = (slots * neighbour).sum(dim=-2), (slots * target).sum(dim=-2)
+    u = g[0] * summed[..., :2] + g[1] * summed[..., 2:] + g[2] * aimed[..., :2]
+    u = u + g[3] * aimed[..., 2:] + g[4] * obs[..., 2:4]
+    u = u + (g[5] * summed[..., :2] + g[6] * summed[..., 2:]) / degree
+    if len(g) > len(LINEAR_GAINS):
+        if contact is None:
+            raise ValueError("the eighth gain (c) needs the env's contact model")
+        u = u + g[7] * contact_cancelling(obs, layout, contact)
+    return u.clamp(-1.0, 1.0)
+
+
 class Consensus(FixedController):
     """The controller behind the learner contract: it acts and never learns. With
     ``contact_compensation`` it needs the slot layout and the env's contact model (from the

@@ -81,6 +81,11 @@ class PPOConfig:
     law_contact_compensation: float = 0.0
     """c, the weight of the residual actor's law's answer to the observed neighbours' contact
     force (``ConsensusConfig.contact_compensation``; ``residual_law``)."""
+    law_linear_gains: tuple[float, ...] | None = None
+    """Start the residual actor at the linear local law with these gains instead of the
+    consensus law (``consensus.linear_local_action``: S_p, S_v, T_p, T_v, v_i, S_p/d, S_v/d,
+    and an eighth, c, on the observed contacts), such as those ``experiments/linear_laws.py``
+    finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
 
     def __post_init__(self) -> None:
         require_field_types(self)

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mad3pg.algorithms.consensus import ConsensusConfig, compensated_action
+from mad3pg.algorithms.consensus import ConsensusConfig, compensated_action, linear_local_action
 from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import SlotLayout
 
@@ -67,7 +67,9 @@ class SharedActor(nn.Module):
     a_i = clip(u_i + tanh(W_2 ReLU(W_1 h_i)), −1, 1), u_i the law's clipped action read from
     the same slots. With W_2 started at zero (``start_at_law``) the untrained actor is the law,
     so learning starts from the best distributed controller we know instead of from noise.
-    ``law_contacts`` (c, the env's contact model): the law with ``contact_compensation`` c."""
+    ``law_contacts`` (c, the env's contact model): the law with ``contact_compensation`` c.
+    ``law_linear`` (gains, the env's contact model): a residual on the linear local law
+    (``consensus.linear_local_action``) instead."""
 
     def __init__(
         self,
@@ -75,13 +77,19 @@ class SharedActor(nn.Module):
         hidden: int,
         law_gains: tuple[float, float] | None = None,
         law_contacts: tuple[float, ContactModel] | None = None,
+        law_linear: tuple[tuple[float, ...], ContactModel | None] | None = None,
     ):
         super().__init__()
         self.encoder = SetEncoder(width, hidden)
         self.hidden = nn.Linear(hidden, hidden)
         self.out = nn.Linear(hidden, ACTION_SIZE)
-        self.law_gains = law_gains
-        self.law_contacts = law_contacts if law_gains is not None else None
+        self.law_gains = law_gains if law_linear is None else None
+        self.law_contacts = law_contacts if self.law_gains is not None else None
+        self.law_linear = law_linear
+
+    @property
+    def residual(self) -> bool:
+        return self.law_gains is not None or self.law_linear is not None
 
     def start_at_law(self) -> SharedActor:
         with torch.no_grad():
@@ -92,9 +100,13 @@ class SharedActor(nn.Module):
     def forward_with_preactivation(self, obs: torch.Tensor, layout: SlotLayout):
         """obs [..., N, D] -> (actions, the tanh's input), each [..., N, 2]"""
         pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
-        if self.law_gains is None:
+        if self.law_linear is not None:
+            gains, contact = self.law_linear
+            law = linear_local_action(obs, gains, layout, contact)
+        elif self.law_gains is not None:
+            law = compensated_action(obs, *self.law_gains, layout, self.law_contacts)
+        else:
             return torch.tanh(pre), pre
-        law = compensated_action(obs, *self.law_gains, layout, self.law_contacts)
         return (law + torch.tanh(pre)).clamp(-1.0, 1.0), pre
 
     def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
@@ -137,6 +149,13 @@ def residual_contacts(config, contact: ContactModel | None) -> tuple[float, Cont
     return (weight, contact) if config.residual_law and weight > 0 and contact else None
 
 
+def residual_linear(config, contact: ContactModel | None):
+    """(gains, the env's contact model) of a residual actor started at a linear local law (a
+    learner config's ``law_linear_gains``), or None."""
+    gains = config.law_linear_gains
+    return (tuple(gains), contact) if config.residual_law and gains is not None else None
+
+
 def shared_actor(
     width: int,
     hidden: int,
@@ -144,8 +163,11 @@ def shared_actor(
     generator: torch.Generator | None,
     init="torch",
     law_contacts: tuple[float, ContactModel] | None = None,
+    law_linear: tuple[tuple[float, ...], ContactModel | None] | None = None,
 ) -> SharedActor:
     """The shared actor drawn from ``generator``; with ``law_gains``, a residual on the
-    consensus law at those gains (and ``law_contacts``), started at the law."""
-    actor = initialised(SharedActor(width, hidden, law_gains, law_contacts), generator, init)
-    return actor.start_at_law() if law_gains is not None else actor
+    consensus law at those gains (and ``law_contacts``), or with ``law_linear`` on that linear
+    local law, started at the law."""
+    actor = SharedActor(width, hidden, law_gains, law_contacts, law_linear)
+    actor = initialised(actor, generator, init)
+    return actor.start_at_law() if actor.residual else actor

@@ -39,6 +39,7 @@ from mad3pg.algorithms.set_encoders import (
     initialised,
     residual_contacts,
     residual_gains,
+    residual_linear,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
@@ -103,7 +104,8 @@ class SharedDDPG:
         hidden, width = config.hidden, slot_width
         # weights drawn on the CPU from the run's generator, then moved
         self.actor = shared_actor(width, hidden, residual_gains(config), generator, config.init,
-                                  residual_contacts(config, contact))  # fmt: skip
+                                  residual_contacts(config, contact),
+                                  residual_linear(config, contact))  # fmt: skip
         self.critic = initialised(SharedCritic(width, hidden, config.critic_layer_norm),
                                    generator, config.init)  # fmt: skip
         self.critic2 = None

@@ -26,6 +26,7 @@ from mad3pg.algorithms.set_encoders import (
     initialised,
     residual_contacts,
     residual_gains,
+    residual_linear,
     shared_actor,
 )
 from mad3pg.buffers import Transitions
@@ -60,7 +61,8 @@ class SharedPPO:
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
         self.actor = shared_actor(slot_width, config.hidden, residual_gains(config), generator,
-                                  law_contacts=residual_contacts(config, contact))  # fmt: skip
+                                  law_contacts=residual_contacts(config, contact),
+                                  law_linear=residual_linear(config, contact))  # fmt: skip
         self.critic = initialised(SharedValue(slot_width, config.hidden), generator, "torch")
         self.actor.to(self.device)
         self.critic.to(self.device)
