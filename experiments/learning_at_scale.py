@@ -132,6 +132,7 @@ class Method:
     cost: float = 1.0  # relative, for the order of the runs
     graphs: tuple[str, ...] = GRAPHS
     episodes_at_100: int | None = None  # a shorter budget at N = 100 than ``episodes`` gives
+    episodes_from_large: int | None = None  # and from N = LARGE
 
 
 METHODS_CONSENSUS = ("--algo", "consensus", "--episodes", "1000", "--eval-every", "0")
@@ -243,11 +244,19 @@ METHODS["residual-ppo-contact-law-quiet"] = Method(
     "residual-ppo-contact-law-quiet", METHODS["residual-ppo-tuned-law-quiet"].options,
     graphs=UNDIRECTED, cost=1.5, episodes_at_100=CONTACT_RESIDUAL_EPISODES_AT_100,
 )  # fmt: skip
+# the same, started at the linear local law answering the contacts that ``linear_laws.py
+# --contacts`` found for the graph (``--law-linear-gains``); the budget of the contact-law
+# residual at N = 100, from N = LARGE on: that one's curves told where this one's learning is
+METHODS["residual-ppo-linear-contact-law-quiet"] = Method(
+    "residual-ppo-linear-contact-law-quiet", METHODS["residual-ppo-tuned-law-quiet"].options,
+    graphs=UNDIRECTED, cost=1.5, episodes_from_large=CONTACT_RESIDUAL_EPISODES_AT_100,
+)  # fmt: skip
 # the residual learners started at a law chosen for the graph: the yardstick whose record
-# holds that law's gains
+# holds that law's gains (a yardstick run), or whose search found them (a linear law)
 LAW_STARTS = {"residual-ppo-tuned-law": "consensus-tuned",
               "residual-ppo-tuned-law-quiet": "consensus-tuned",
               "residual-ppo-contact-law-quiet": "consensus-contacts"}  # fmt: skip
+LINEAR_STARTS = {"residual-ppo-linear-contact-law-quiet": "linear-law-contacts"}
 # the issue's learners and the best one found (the quiet residual): their seeds come before
 # the probes', whose seeds 1-2 (the neighbourhood actor's) come last
 CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
@@ -255,7 +264,8 @@ CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
             "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
-            "shared-ppo-neighbourhood", "shared-ppo-quiet", *LAW_STARTS)  # fmt: skip
+            "shared-ppo-neighbourhood", "shared-ppo-quiet", *LAW_STARTS,
+            *LINEAR_STARTS)  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -332,9 +342,11 @@ def algo(run: Run) -> str | None:
 
 
 def episodes(run: Run) -> int:
-    shorter = METHODS[run.method].episodes_at_100
-    if shorter and AGENTS[run.graph] >= 100:
-        return shorter
+    method = METHODS[run.method]
+    if method.episodes_at_100 and AGENTS[run.graph] >= 100:
+        return method.episodes_at_100
+    if method.episodes_from_large and AGENTS[run.graph] >= LARGE:
+        return method.episodes_from_large
     if AGENTS[run.graph] < LARGE:
         return 25_000
     return LARGE_PPO_EPISODES if algo(run) == "ppo" else 10_000
@@ -357,6 +369,15 @@ def tuned_law_gains(graph: str, law: str = "consensus-tuned") -> dict:
     return json.loads(path.read_text())
 
 
+def linear_law_gains(graph: str, law: str) -> list[float]:
+    """The best gains ``linear_laws.py``'s search for ``law`` found on ``graph``."""
+    path = LINEAR_LAWS[law]
+    searches = json.loads(path.read_text())["searches"] if path.exists() else {}
+    if graph not in searches:
+        raise RuntimeError(f"{path} has no search on {graph}: run linear_laws.py for it first")
+    return searches[graph]["best_gains"]
+
+
 def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str]:
     method = METHODS[run.method]
     reward = [] if "--reward" in method.options else ["--reward", "private"]  # POSG
@@ -370,6 +391,9 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
         command += ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
         if "contact_compensation" in gains:
             command += ["--contact-compensation", str(gains["contact_compensation"])]
+    if run.method in LINEAR_STARTS:
+        gains = linear_law_gains(run.graph, LINEAR_STARTS[run.method])
+        command += ["--law-linear-gains", ",".join(str(g) for g in gains)]
     if run.method in LAW_STARTS:
         tuned = tuned_law_gains(run.graph, LAW_STARTS[run.method])
         command += ["--law-gain-p", str(tuned["gain_p"]), "--law-gain-d", str(tuned["gain_d"])]
@@ -479,7 +503,8 @@ ROWS = ("random", "consensus", "consensus-tuned", "consensus-contacts", "linear-
         "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3", "shared-ppo",
         "shared-ppo-neighbourhood", "shared-ppo-quiet", "residual-mad3pg", "residual-ppo",
         "residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet",
-        "residual-ppo-contact-law-quiet", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "residual-ppo-contact-law-quiet", "residual-ppo-linear-contact-law-quiet",
+        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "consensus-contacts": "consensus law answering the observed contacts, tuned for the "
@@ -504,6 +529,8 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "no entropy bonus",
           "residual-ppo-contact-law-quiet": "PPO, shared, residual on the tuned law answering "
           "the contacts, σ 0.1, no entropy bonus",
+          "residual-ppo-linear-contact-law-quiet": "PPO, shared, residual on the CEM-trained "
+          "linear law answering the contacts, σ 0.1, no entropy bonus",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})
@@ -528,7 +555,8 @@ def report() -> str:
         "`--share-params --preset tuned`, 25,000 episodes up to N = 20 and 10,000 from N = 50 "
         f"({LARGE_PPO_EPISODES:,} for PPO, whose curves level off by 3,000 episodes; "
         f"{CONTACT_RESIDUAL_EPISODES_AT_100:,} at N = 100 for the residual on the law answering "
-        "the contacts, whose curves at N = 50 were within 0.3% of their best by episode 1,000), "
+        "the contacts, whose curves at N = 50 were within 0.3% of their best by episode 1,000, "
+        "and from N = 50 for the residual on the CEM-trained law answering them), "
         f"where the MAD3PG rows update once per {LARGE_UPDATE_EVERY} transitions instead of "
         "100 (as many updates as 25,000 episodes make; the row '1 update per 100 "
         "transitions' is the first runs, at 100); "
@@ -605,7 +633,8 @@ def seed_means(graph: str, methods: tuple[str, ...]) -> dict[str, float]:
 def start_law(method: str) -> str | None:
     """The law a residual learner starts at (a yardstick's name); None for the others."""
     residual = method in METHODS and "--residual-law" in METHODS[method].options
-    return LAW_STARTS.get(method, "consensus") if residual else None
+    start = LAW_STARTS.get(method) or LINEAR_STARTS.get(method, "consensus")
+    return start if residual else None
 
 
 def goals_section() -> list[str]:

@@ -330,3 +330,20 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     # best K = 4; K = 2 is within 5% of it (−0.0078 ≥ 1.05 × −0.0076), K = 1 is not
     kappa = "- chain-20: best at K = 4; within 5% of it from K = 2 (K measured: 0, 1, 2, 4)."
     assert kappa in lines
+
+
+def test_the_residual_on_the_linear_law_starts_at_its_searched_gains(study, tmp_path):
+    """The residual on the CEM-trained contact law reads its gains from linear_laws.py's
+    search on the graph, trains the short budget from N = 50 on, and is refused without one."""
+    run = study.Run("geometric-50", "residual-ppo-linear-contact-law-quiet", 0)
+    with pytest.raises(RuntimeError, match="no search on geometric-50"):
+        study.train_command(run, tmp_path / "x")
+    gains = [2.5, 0.25, 2.0, 2.0, 0.25, -2.0, 0.0, 0.75]
+    study.LINEAR_LAWS["linear-law-contacts"].write_text(
+        json.dumps({"searches": {"geometric-50": {"best_gains": gains}}})
+    )
+    command = study.train_command(run, tmp_path / "x")
+    assert command[command.index("--law-linear-gains") + 1] == "2.5,0.25,2.0,2.0,0.25,-2.0,0.0,0.75"
+    assert command[command.index("--episodes") + 1] == "2000" and "--law-gain-p" not in command
+    assert study.start_law(run.method) == "linear-law-contacts"
+    assert study.episodes(study.Run("grid-4x5", run.method, 0)) == 25_000
