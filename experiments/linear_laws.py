@@ -48,6 +48,7 @@ from mad3pg.algorithms.set_encoders import SlotLayout
 from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import TrackingConfig
 from mad3pg.evaluation import evaluate_policy
+from mad3pg.reproduce.statistics import paired_margin_share
 from mad3pg.topology import Topology, resolve_topology
 
 ROOT = Path(__file__).parents[1]
@@ -59,6 +60,7 @@ LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
 FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
 CONTACT_GAIN, CONTACT_START, CONTACT_STD = "c", 1.0, 0.5  # --contacts' eighth gain
 EVAL_SEED, EVAL_STARTS = 1_000_000, 1000
+STUDY_RECORDS = ROOT / "results" / "learning_at_scale" / "runs"  # the law's and MPC's records
 
 
 def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -126,6 +128,21 @@ def search(graph: str, args: argparse.Namespace) -> dict:
             "wall_seconds": time.perf_counter() - started}  # fmt: skip
 
 
+def margin_on_mpc_starts(gains: torch.Tensor, graph: str) -> dict | None:
+    """The best law's share of the law-to-MPC margin on the starts of the graph's MPC record
+    in ``learning_at_scale``'s records, paired start by start with the law's record, with its
+    95% bootstrap interval over those starts; None without both records."""
+    paths = [STUDY_RECORDS / f"{graph}__{law}__s0" / "eval.json" for law in ("consensus", "mpc")]
+    if not all(path.exists() for path in paths):
+        return None
+    law, mpc = (json.loads(path.read_text())["episode_rewards"] for path in paths)
+    topology, layout = graph_and_slots(graph)
+    found = evaluate_policy(linear_law(gains, layout), topology, TrackingConfig(), len(mpc),
+                            EVAL_SEED)["episode_rewards"]  # fmt: skip
+    share, low, high = paired_margin_share(found, law[: len(mpc)], mpc)
+    return {"starts": len(mpc), "share": share, "low": low, "high": high}
+
+
 def gain_names(settings: dict) -> tuple[str, ...]:
     return (*GAINS, CONTACT_GAIN) if settings.get("contacts") else GAINS
 
@@ -143,16 +160,27 @@ def report(saved: dict) -> str:
         "The family and the search: the script's docstring. Tracking reward on the 1000 "
         "evaluation starts (the search saw only training starts); ÷ law below 1 is better.",
         "",
-        "| graph | consensus law | best linear law | ÷ law | last mean | ÷ law | best gains "
+        "Share of the margin: (R − R_law) / (R_MPC − R_law) of the best law on the starts of "
+        "the graph's MPC record (`learning_at_scale.py`; 1000, 200 from N = 50), start by "
+        "start against the law's record, with its 95% bootstrap interval over those starts.",
+        "",
+        "| graph | consensus law | best linear law | ÷ law | last mean | ÷ law | share of the "
+        "margin to the MPC | best gains "
         f"({', '.join(gain_names(settings))}) | search s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in saved["searches"].values():
         gains = ", ".join(f"{g:.2f}" for g in r["best_gains"])
+        margin = saved.get("margin", {}).get(r["graph"])
+        share = "–" if margin is None else (
+            f"{margin['share']:.3f} ({margin['low']:.3f}-{margin['high']:.3f}; "
+            f"{margin['starts']} starts)"
+        )  # fmt: skip
         lines.append(
             f"| {r['graph']} | {r['law_eval']:.5f} | {r['best_eval']:.5f} | "
             f"{r['best_eval'] / r['law_eval']:.3f} | {r['mean_eval']:.5f} | "
-            f"{r['mean_eval'] / r['law_eval']:.3f} | {gains} | {r['wall_seconds']:,.0f} |"
+            f"{r['mean_eval'] / r['law_eval']:.3f} | {share} | {gains} | "
+            f"{r['wall_seconds']:,.0f} |"
         )
     targets = list(saved["searches"])
     sources = [
@@ -226,6 +254,13 @@ def main() -> None:
             path.write_text(json.dumps(saved, indent=1) + "\n")
             print(f"{graph}: law {result['law_eval']:.5f}, best {result['best_eval']:.5f} "
                   f"({result['wall_seconds']:.0f} s)", flush=True)  # fmt: skip
+    saved.setdefault("margin", {})
+    for graph, found in saved["searches"].items():
+        if graph not in saved["margin"]:
+            margin = margin_on_mpc_starts(torch.tensor(found["best_gains"]), graph)
+            if margin is not None:
+                saved["margin"][graph] = margin
+                path.write_text(json.dumps(saved, indent=1) + "\n")
     for source in (s for s in TRANSFER_SOURCES if s in saved["searches"]):
         gains = torch.tensor(saved["searches"][source]["best_gains"])
         for target in args.graphs:

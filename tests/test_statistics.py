@@ -20,6 +20,7 @@ from mad3pg.reproduce.statistics import (
     interquartile_mean,
     iqm_interval,
     margin_share,
+    paired_margin_share,
     performance_profile,
     probability_of_improvement,
     ratio_to_consensus,
@@ -175,3 +176,16 @@ def test_the_committed_marl_eval_file_passes_the_data_check():
     data = json.loads(committed.read_text())
     assert {"mad3pg_tracking_table3", "mad3pg_tracking_table4"} <= set(data)
     assert marl_eval_problems(data) == []
+
+
+def test_a_paired_margin_share_and_its_interval_by_hand():
+    """Halfway between the law and the MPC on every start: 0.5, and every resample too. Two
+    starts, one at the law and one at the MPC: the share of the means is 0.5 and a resample
+    of both starts at one of them gives 0 or 1, so the 95% interval spans [0, 1]."""
+    law, mpc = [-0.03, -0.02, -0.025], [-0.01, -0.012, -0.015]
+    halfway = [(a + b) / 2 for a, b in zip(law, mpc)]
+    assert paired_margin_share(halfway, law, mpc, resamples=200) == pytest.approx((0.5,) * 3)
+    share, low, high = paired_margin_share([-0.02, -0.01], [-0.02, -0.02], [-0.01, -0.01])
+    assert (share, low, high) == (pytest.approx(0.5), 0.0, 1.0)
+    with pytest.raises(ValueError, match="at least one start"):
+        paired_margin_share([], [], [])

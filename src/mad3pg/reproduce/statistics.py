@@ -88,6 +88,31 @@ def margin_share(reward: float, consensus: float, mpc: float) -> float:
     return (reward - consensus) / margin if margin else math.nan
 
 
+def paired_margin_share(
+    reward: Sequence[float],
+    consensus: Sequence[float],
+    mpc: Sequence[float],
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """(share, lower, upper): ``margin_share`` of the means of per-start rewards, the three
+    scored on the same starts, and its percentile interval over ``resamples`` bootstrap
+    samples of the starts (one index draw ``[resamples, starts]`` from
+    ``numpy.random.default_rng(seed)``), so that a share near a goal can be read with the
+    noise of the starts it was measured on."""
+    rows = np.asarray([reward, consensus, mpc], dtype=float)  # [3, starts]
+    if rows.shape[1] == 0:
+        raise ValueError("paired_margin_share needs at least one start")
+    index = np.random.default_rng(seed).integers(0, rows.shape[1], (resamples, rows.shape[1]))
+    means = rows[:, index].mean(axis=-1)  # [3, resamples]
+    boot = (means[0] - means[1]) / (means[2] - means[1])
+    tail = (1 - confidence) / 2
+    low, high = np.quantile(boot, [tail, 1 - tail])
+    share = margin_share(*rows.mean(axis=1).tolist())
+    return share, float(low), float(high)
+
+
 def ratio_text(value: float) -> str:
     """A ratio or share for a table: two decimals, or – when it is unknown (NaN)."""
     return "–" if math.isnan(value) else f"{value:.2f}"
