@@ -122,9 +122,10 @@ def linear_local_action(
 
     S_p, S_v the α-weighted sums of the neighbour slots' relative positions and velocities,
     T_p, T_v the target slot's (β-weighted), v_i the agent's own velocity, d_i its number of
-    neighbour slots; an eighth gain (with the env's ``contact`` model) weighs the action that
-    cancels the observed neighbours' contact force. (K_p, K_d, K_p, K_d, 0, 0, 0, c) is the
-    consensus law with ``contact_compensation`` c.  obs [E, N, D] -> [E, N, 2]"""
+    neighbour slots; an eighth gain weighs the action that cancels the observed neighbours'
+    contact force under the env's ``contact`` model (None, an env without contacts:
+    nothing). (K_p, K_d, K_p, K_d, 0, 0, 0, c) is the consensus law with
+    ``contact_compensation`` c.  obs [E, N, D] -> [E, N, 2]"""
     neighbour = layout.neighbour.to(obs.dtype)[..., None]  # [N, K, 1]
     target = layout.target.to(obs.dtype)[..., None]
     degree = neighbour.sum(dim=-2).clamp_min(1.0)  # [N, 1]
@@ -134,9 +135,7 @@ def linear_local_action(
     u = g[0] * summed[..., :2] + g[1] * summed[..., 2:] + g[2] * aimed[..., :2]
     u = u + g[3] * aimed[..., 2:] + g[4] * obs[..., 2:4]
     u = u + (g[5] * summed[..., :2] + g[6] * summed[..., 2:]) / degree
-    if len(g) > len(LINEAR_GAINS):
-        if contact is None:
-            raise ValueError("the eighth gain (c) needs the env's contact model")
+    if len(g) > len(LINEAR_GAINS) and contact is not None:  # no contact force: none to cancel
         u = u + g[7] * contact_cancelling(obs, layout, contact)
     return u.clamp(-1.0, 1.0)
 
