@@ -392,8 +392,8 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
         if "contact_compensation" in gains:
             command += ["--contact-compensation", str(gains["contact_compensation"])]
     if run.method in LINEAR_STARTS:
-        gains = linear_law_gains(run.graph, LINEAR_STARTS[run.method])
-        command += ["--law-linear-gains", ",".join(str(g) for g in gains)]
+        linear = linear_law_gains(run.graph, LINEAR_STARTS[run.method])
+        command += ["--law-linear-gains", ",".join(str(g) for g in linear)]
     if run.method in LAW_STARTS:
         tuned = tuned_law_gains(run.graph, LAW_STARTS[run.method])
         command += ["--law-gain-p", str(tuned["gain_p"]), "--law-gain-d", str(tuned["gain_d"])]
