@@ -100,3 +100,25 @@ def test_a_rerun_goes_on_from_its_searches_and_refuses_other_settings(tmp_path):
     other = subprocess.run([*command, "--starts", "3"], capture_output=True, text=True)
     assert other.returncode == 2 and "holds searches with other settings" in other.stderr
     assert "| paper-n3 | " in out.read_text()
+
+
+def test_the_margin_is_paired_on_the_mpc_records_own_starts(laws, tmp_path, monkeypatch):
+    """The law itself, against its own record on the MPC's 5 starts and an MPC 0.001 better on
+    each: share 0 on every resample. Were the starts not the records' own, it would not be."""
+    from mad3pg.algorithms.consensus import Consensus
+    from mad3pg.env.tracking import TrackingConfig
+    from mad3pg.evaluation import evaluate_policy
+    from mad3pg.topology import resolve_topology
+
+    monkeypatch.setattr(laws, "STUDY_RECORDS", tmp_path)
+    assert laws.margin_on_mpc_starts(torch.tensor(laws.LAW), "paper-n3") is None  # no records
+    law = evaluate_policy(Consensus().act, resolve_topology("paper-n3"), TrackingConfig(), 8,
+                          laws.EVAL_SEED)["episode_rewards"]  # fmt: skip
+    for name, rewards in (("consensus", law), ("mpc", [r + 0.001 for r in law[:5]])):
+        (tmp_path / f"paper-n3__{name}__s0").mkdir()
+        (tmp_path / f"paper-n3__{name}__s0" / "eval.json").write_text(
+            json.dumps({"episode_rewards": rewards})
+        )
+    margin = laws.margin_on_mpc_starts(torch.tensor(laws.LAW), "paper-n3")
+    assert margin["starts"] == 5
+    assert (margin["share"], margin["low"], margin["high"]) == pytest.approx((0.0,) * 3, abs=1e-4)
