@@ -38,6 +38,9 @@ nav:
       - Tuned DDPG family: ../results/ddpg_tuned.md
       - Consensus gains: ../results/consensus_gains.md
       - Linear local laws: ../results/linear_laws.md
+      - "Linear local laws answering the contacts": ../results/linear_laws_contacts.md
+      - What the margin to the MPC is made of: ../results/information_ceiling.md
+      - Exploration noise: ../results/exploration_noise.md
       - Learning at scale: ../results/scaling.md
       - Robustness: ../results/robustness/robustness.md
       - "Benchmarks: env throughput": ../benchmarks/results/env_throughput.md
@@ -48,6 +51,7 @@ nav:
       - "Benchmarks: shared learners": ../benchmarks/results/scaling_shared.md
       - "Benchmarks: K-hop critics": ../benchmarks/results/critic_hops.md
       - "Benchmarks: freed memory reused": ../benchmarks/results/freed_memory.md
+      - "Benchmarks: whole shared runs": ../benchmarks/results/shared_runs.md
       - Mutation testing: ../benchmarks/results/mutation.md
       - Shared learners at scale: ../results/learning_at_scale.md
 plugins:
