@@ -83,8 +83,8 @@ class SharedActor(nn.Module):
         self.encoder = SetEncoder(width, hidden)
         self.hidden = nn.Linear(hidden, hidden)
         self.out = nn.Linear(hidden, ACTION_SIZE)
-        self.law_gains = law_gains if law_linear is None else None
-        self.law_contacts = law_contacts if self.law_gains is not None else None
+        self.law_gains = law_gains
+        self.law_contacts = law_contacts if law_gains is not None else None
         self.law_linear = law_linear
 
     @property
@@ -134,8 +134,9 @@ def initialised(net: Net, generator: torch.Generator | None, init: str) -> Net:
 
 def residual_gains(config) -> tuple[float, float] | None:
     """The (K_p, K_d) a residual actor starts at (a learner config's ``residual_law`` with
-    ``law_gain_p``/``law_gain_d``, the law's own where None), or None for a plain actor."""
-    if not config.residual_law:
+    ``law_gain_p``/``law_gain_d``, the law's own where None), or None for a plain actor or one
+    started at a linear law (``law_linear_gains``, ``residual_linear``)."""
+    if not config.residual_law or config.law_linear_gains is not None:
         return None
     law = ConsensusConfig()
     gain_p = law.gain_p if config.law_gain_p is None else config.law_gain_p
