@@ -369,12 +369,18 @@ def tuned_law_gains(graph: str, law: str = "consensus-tuned") -> dict:
     return json.loads(path.read_text())
 
 
+def linear_searches(law: str) -> dict[str, dict]:
+    """``linear_laws.py``'s searches for ``law`` by graph (none before its first)."""
+    path = LINEAR_LAWS[law]
+    return json.loads(path.read_text())["searches"] if path.exists() else {}
+
+
 def linear_law_gains(graph: str, law: str) -> list[float]:
     """The best gains ``linear_laws.py``'s search for ``law`` found on ``graph``."""
-    path = LINEAR_LAWS[law]
-    searches = json.loads(path.read_text())["searches"] if path.exists() else {}
+    searches = linear_searches(law)
     if graph not in searches:
-        raise RuntimeError(f"{path} has no search on {graph}: run linear_laws.py for it first")
+        raise RuntimeError(f"{LINEAR_LAWS[law]} has no search on {graph}: run linear_laws.py "
+                           "for it first")  # fmt: skip
     return searches[graph]["best_gains"]
 
 
@@ -486,8 +492,7 @@ def results_of(graph: str, method: str) -> list[dict]:
         runs = [r for r in study() if (r.graph, r.method) == (graph, method)]
         return [e for r in runs if (e := finished(r.name))]
     if method in LINEAR_LAWS:  # experiments/linear_laws.py's search on this graph
-        path = LINEAR_LAWS[method]
-        searches = json.loads(path.read_text())["searches"] if path.exists() else {}
+        searches = linear_searches(method)
         if graph not in searches:
             return []
         found = searches[graph]
