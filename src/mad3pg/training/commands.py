@@ -80,13 +80,18 @@ def _config_flags(parser: argparse.ArgumentParser) -> None:
                                                "algorithms its help names)"), learners)  # fmt: skip
 
 
+def set_threads(threads: int | None) -> None:
+    """A command's ``--threads``: torch's CPU threads fixed at that count (None: as they are)."""
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"--threads must be a positive integer, got {threads}")
+        torch.set_num_threads(threads)
+
+
 def train_command(args: argparse.Namespace) -> int:
     from mad3pg.training import train
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"--threads must be a positive integer, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     config = _resolved_config(args)
     if args.print_config:
         print(json.dumps(config.to_dict(), indent=2))

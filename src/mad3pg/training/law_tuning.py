@@ -10,8 +10,6 @@ import argparse
 import itertools
 from pathlib import Path
 
-import torch
-
 from mad3pg.algorithms.consensus import (
     TUNING_CONTACT_COMPENSATIONS,
     TUNING_GAINS_D,
@@ -23,7 +21,7 @@ from mad3pg.env.tracking import TrackingConfig
 from mad3pg.files import atomic_write_text, json_text
 from mad3pg.flags import add_dataclass_flags, add_shared_flags
 from mad3pg.topology import resolve_topology
-from mad3pg.training.commands import TOPOLOGY_HELP
+from mad3pg.training.commands import TOPOLOGY_HELP, set_threads
 from mad3pg.training.progress import RunProgress
 
 # the residual PPO the study found best at N = 20-100 (learning_at_scale.py's quiet residual)
@@ -70,8 +68,7 @@ def tune_law_command(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{_file_name(args.topology)}__tuned-law.json")
     if out.exists() and not args.overwrite:
         raise ValueError(f"{out} exists; choose another --out or pass --overwrite")
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     total = len(args.gains_p) * len(args.gains_d) * max(len(searched), 1)
     ticks = itertools.count(1)
     with RunProgress(total, 0, f"tune-law {args.topology}", args.progress,
@@ -103,8 +100,6 @@ def _check_search(args: argparse.Namespace, searched: tuple[float, ...]) -> None
         negative = [v for v in values if not v >= 0]  # NaN too
         if negative:
             raise ValueError(f"{flag} must be non-negative, got {negative[0]}")
-    if args.threads is not None and args.threads < 1:
-        raise ValueError(f"--threads must be a positive integer, got {args.threads}")
 
 
 def _file_name(topology: str) -> str:
