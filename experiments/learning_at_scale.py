@@ -644,6 +644,22 @@ def start_law(method: str) -> str | None:
     return start if residual else None
 
 
+def paired_share(graph: str, method: str) -> tuple[float, float, float] | None:
+    """``method``'s share of the law-to-MPC margin on the starts of the graph's MPC record,
+    start by start against the law's record (each start's reward the mean over the method's
+    seeds), with its 95% bootstrap interval over those starts; None where a record lacks the
+    per-start rewards. The interval is the starts' noise only, not the seeds'."""
+    from mad3pg.reproduce.statistics import paired_margin_share
+
+    records = [results_of(graph, m) for m in (method, "consensus", "mpc")]
+    if not all(records) or not all("episode_rewards" in e for r in records for e in r):
+        return None
+    starts = len(records[2][0]["episode_rewards"])
+    per_start = [[sum(e["episode_rewards"][i] for e in r) / len(r) for i in range(starts)]
+                 for r in records]  # fmt: skip
+    return paired_margin_share(*per_start)
+
+
 def goals_section() -> list[str]:
     """The issue's three goals, each read off the records: the best learned policy per graph
     against the law and the MPC, the transfer from grid-5x10 to grid-10x10, and where the
@@ -660,14 +676,16 @@ def goals_section() -> list[str]:
         "beside it: the CEM-trained linear law, the law answering the observed contacts, and "
         "the CEM-trained linear law with a gain on the observed contacts. "
         "For a residual policy, how far learning took it past the law it starts at (its mean "
-        "against that law's; the rest of its lead over the consensus law is the start's).",
+        "against that law's; the rest of its lead over the consensus law is the start's). "
+        "Paired: its share on the MPC record's own starts (200 from N = 50), start by start "
+        "against the law's, with a 95% bootstrap interval over those starts.",
         "",
-        "| graph | best RL policy | seeds | ÷ consensus | share of margin | ≥ 10% past the law "
-        "| past its start law | linear law ÷ consensus | its share | contact law ÷ consensus "
+        "| graph | best RL policy | seeds | ÷ consensus | share of margin | paired share (95%) "
+        "| ≥ 10% past the law | past its start law | linear law ÷ consensus | its share | contact law ÷ consensus "
         "| its share | linear contact law ÷ consensus | its share |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    shares, passed, law_shares = {}, [], {}
+    shares, passed, law_shares, paired = {}, [], {}, {}
     for graph in GRAPHS:
         means = seed_means(graph, (*RL_POLICIES, *YARDSTICKS, *dict.fromkeys(LAW_STARTS.values())))
         learned = {m: r for m, r in means.items() if m in RL_POLICIES}
@@ -682,9 +700,13 @@ def goals_section() -> list[str]:
             law_shares[graph] = margin_share(means["linear-law-contacts"], law, mpc)
         start = means.get(start_law(method) or "", math.nan)
         learned_past = "–" if math.isnan(start) else f"{100 * (1 - reward / start):+.2f}%"
+        if found := paired_share(graph, method):
+            paired[graph] = found
+        paired_text = "–" if graph not in paired else "{:.2f} ({:.2f} to {:.2f})".format(*found)
         lines.append(
             f"| {graph} | {LABELS[method]} | {len(results_of(graph, method))} | "
-            f"{reward / law:.2f} | {shares[graph]:.2f} | {'yes' if graph in passed else 'no'} | "
+            f"{reward / law:.2f} | {shares[graph]:.2f} | {paired_text} | "
+            f"{'yes' if graph in passed else 'no'} | "
             f"{learned_past} | "
             + " | ".join(f"{ratio_text(r / law)} | {ratio_text(margin_share(r, law, mpc))}"
                          for r in laws) + " |"
@@ -694,6 +716,10 @@ def goals_section() -> list[str]:
         lines += ["", f"≥ 10% past the law on {len(passed)} of {len(shares)} graphs "
                   f"({', '.join(passed) or 'none'}); the largest share of the margin an RL "
                   f"policy takes: {shares[top]:.2f} ({top}; the goal 0.90)."]  # fmt: skip
+    if paired:
+        top = max(paired, key=lambda graph: paired[graph][0])
+        lines += ["", "Paired on the MPC's starts, the largest: {:.2f} ({:.2f} to {:.2f}; {})."
+                  .format(*paired[top], top)]  # fmt: skip
     if law_shares:
         top = max(law_shares, key=law_shares.get)
         lines += ["", f"The largest share the CEM-trained linear law answering the contacts "

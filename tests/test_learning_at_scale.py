@@ -300,17 +300,17 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6;
     # started at the consensus law, so all its 12% is learned
     assert (
-        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | yes | +12.00% | – | – "
+        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | – | yes | +12.00% | – | – "
         "| – | – | – | – |" in lines
     )
     # the contact linear law: −0.012 ÷ −0.02 = 0.60, (−0.012 + 0.02) / 0.01 = 0.80 of the margin
-    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | no | – | – | – | – | – | 0.60 "
+    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | – | no | – | – | – | – | – | 0.60 "
     assert f"{tree}| 0.80 |" in lines
     assert any("answering the contacts takes: 0.80 (tree-10)" in line for line in lines)
     # started at the tuned law: 1 − 0.0166 / 0.017 = 2.35% learned of its 17%
     quiet = study.LABELS["residual-ppo-tuned-law-quiet"]
     no_laws = "| – | – | – | – | – | – |"
-    assert f"| grid-4x5 | {quiet} | 1 | 0.83 | 0.34 | yes | +2.35% {no_laws}" in lines
+    assert f"| grid-4x5 | {quiet} | 1 | 0.83 | 0.34 | – | yes | +2.35% {no_laws}" in lines
     assert any(
         "on 2 of 3 graphs (paper-n3, grid-4x5)" in line and "0.60 (paper-n3" in line
         for line in lines
@@ -330,6 +330,29 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     # best K = 4; K = 2 is within 5% of it (−0.0078 ≥ 1.05 × −0.0076), K = 1 is not
     kappa = "- chain-20: best at K = 4; within 5% of it from K = 2 (K measured: 0, 1, 2, 4)."
     assert kappa in lines
+
+
+def test_the_paired_share_is_scored_on_the_mpcs_starts_with_each_start_averaged_over_seeds(
+    study, monkeypatch
+):
+    monkeypatch.setattr(study, "PER_AGENT", {})
+    episodes = {"consensus__s0": [-0.03, -0.02, -0.02, -5.0], "mpc__s0": [-0.01] * 3,
+                "shared-ppo__s0": [-0.02, -0.01, -0.015, -9.0],
+                "shared-ppo__s1": [-0.02, -0.01, -0.005, -9.0]}  # fmt: skip
+    for name, rewards in episodes.items():
+        (study.RECORDS / f"grid-5x10__{name}").mkdir(parents=True)
+        record = {"tracking_reward": sum(rewards) / len(rewards), "episode_rewards": rewards}
+        (study.RECORDS / f"grid-5x10__{name}" / "eval.json").write_text(json.dumps(record))
+    # on the MPC's 3 starts: PPO's per-start means −0.02, −0.01, −0.01 (sum −0.04), the law's
+    # sum −0.07, the MPC's −0.03: (−0.04 + 0.07) / (−0.03 + 0.07) = 0.75
+    share, low, high = study.paired_share("grid-5x10", "shared-ppo")
+    assert share == pytest.approx(0.75)
+    assert low <= share <= high
+    assert study.paired_share("grid-5x10", "shared-mad3pg") is None  # no record
+    row = next(line for line in study.goals_section() if line.startswith("| grid-5x10 |"))
+    # unpaired, over all 4 starts: seeds −9.045/4 and −9.035/4 against the law's −5.07/4
+    assert row.startswith("| grid-5x10 | PPO, shared | 2 | 1.78 |")
+    assert f"| {share:.2f} ({low:.2f} to {high:.2f}) |" in row
 
 
 def test_the_residual_on_the_linear_law_starts_at_its_searched_gains(study, tmp_path):
