@@ -681,7 +681,8 @@ def goals_section() -> list[str]:
         "against the law's, with a 95% bootstrap interval over those starts.",
         "",
         "| graph | best RL policy | seeds | ÷ consensus | share of margin | paired share (95%) "
-        "| ≥ 10% past the law | past its start law | linear law ÷ consensus | its share | contact law ÷ consensus "
+        "| ≥ 10% past the law | past its start law | linear law ÷ consensus | its share "
+        "| contact law ÷ consensus "
         "| its share | linear contact law ÷ consensus | its share |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]

@@ -13,8 +13,10 @@ neighbour slots: the target apart from the neighbours, damping or feed-forward o
 degree-normalised term, so one gain vector serves every degree. The law is g = (4, 1, 4, 1, 0,
 0, 0). Every candidate is a distributed policy with the same information as a learned actor.
 
-The search: the cross-entropy method from the law, ``population`` candidates per iteration on
-the same ``starts`` training starts (seed 0), the best ``elites`` refit a diagonal Gaussian;
+The search (``consensus.search_linear_gains``, what ``mad3pg tune-law --family linear`` runs):
+the cross-entropy method from the law, ``population`` candidates per iteration on the same
+``starts`` training starts (``--seed``, 0, which also seeds the draws), the best ``elites``
+refit a diagonal Gaussian;
 the best candidate seen and the last mean are then evaluated on the runs' 1000 evaluation
 starts (seed 1,000,000). The question it answers: is the gap between the law and the MPC
 there for a local law to take, or does it need information a local policy lacks? The best
@@ -43,7 +45,12 @@ from pathlib import Path
 
 import torch
 
-from mad3pg.algorithms.consensus import LINEAR_GAINS, linear_local_action
+from mad3pg.algorithms.consensus import (
+    LINEAR_GAINS,
+    LINEAR_START,
+    linear_local_action,
+    search_linear_gains,
+)
 from mad3pg.algorithms.set_encoders import SlotLayout
 from mad3pg.env.physics import ContactModel
 from mad3pg.env.tracking import TrackingConfig
@@ -56,9 +63,7 @@ GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x
           "geometric-50", "grid-10x10", "geometric-100")  # learning_at_scale's graphs  # fmt: skip
 TRANSFER_SOURCES = ("tree-10", "grid-5x10")  # as in learning_at_scale
 GAINS = LINEAR_GAINS
-LAW = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
-FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)  # about the scale of each gain
-CONTACT_GAIN, CONTACT_START, CONTACT_STD = "c", 1.0, 0.5  # --contacts' eighth gain
+CONTACT_GAIN = "c"  # --contacts' eighth gain
 EVAL_SEED, EVAL_STARTS = 1_000_000, 1000
 STUDY_RECORDS = ROOT / "results" / "learning_at_scale" / "runs"  # the law's and MPC's records
 
@@ -70,29 +75,6 @@ def linear_law(gains: torch.Tensor, layout: SlotLayout) -> Callable[[torch.Tenso
     contact = ContactModel.of(TrackingConfig()) if len(gains) > len(GAINS) else None
     g = gains.tolist()
     return lambda obs: linear_local_action(obs, g, layout, contact)
-
-
-def cross_entropy_search(
-    score: Callable[[torch.Tensor], float],
-    start: torch.Tensor,
-    std: torch.Tensor,
-    iterations: int,
-    population: int,
-    elites: int,
-    generator: torch.Generator,
-) -> tuple[torch.Tensor, float, torch.Tensor, list]:
-    """Maximise ``score`` from ``start``: -> (best candidate, its score, last mean, history of
-    (iteration, best score so far))."""
-    mean, best, best_score, history = start.clone(), start.clone(), score(start), []
-    for iteration in range(iterations):
-        candidates = mean + std * torch.randn(population, len(start), generator=generator)
-        scores = torch.tensor([score(c) for c in candidates])
-        chosen = candidates[scores.argsort(descending=True)[:elites]]
-        mean, std = chosen.mean(dim=0), chosen.std(dim=0) + 0.02  # a floor keeps it searching
-        if scores.max() > best_score:
-            best_score, best = scores.max().item(), candidates[scores.argmax()].clone()
-        history.append((iteration, best_score))
-    return best, best_score, mean, history
 
 
 @functools.cache
@@ -113,16 +95,15 @@ def search(graph: str, args: argparse.Namespace) -> dict:
     """The search on ``graph``'s training starts, then its law, best and last mean on the
     evaluation starts."""
     started = time.perf_counter()
-    law, std = torch.tensor(LAW), torch.tensor(FIRST_STD)
-    start = torch.cat([law, torch.tensor([CONTACT_START])]) if args.contacts else law
-    std = torch.cat([std, torch.tensor([CONTACT_STD])]) if args.contacts else std
-    best, best_train, mean, history = cross_entropy_search(
-        lambda gains: reward(gains, graph, args.starts, 0), start, std,
-        args.iterations, args.population, args.elites, torch.Generator().manual_seed(args.seed),
-    )  # fmt: skip
+    topology, _ = graph_and_slots(graph)
+    search = (args.contacts, args.iterations, args.population, args.elites)
+    found = search_linear_gains(topology, TrackingConfig(), args.starts, args.seed, *search)
+    law = torch.tensor(LINEAR_START)
+    best, mean = torch.tensor(found["linear_gains"]), torch.tensor(found["mean_gains"])
+    best_train, history = found["tracking_reward"], found["history"]
     evaluated = {name: reward(gains, graph, EVAL_STARTS, EVAL_SEED)
                  for name, gains in (("law", law), ("best", best), ("mean", mean))}  # fmt: skip
-    return {"graph": graph, "law_train": reward(law, graph, args.starts, 0),
+    return {"graph": graph, "law_train": reward(law, graph, args.starts, args.seed),
             "best_train": best_train, "best_gains": best.tolist(), "mean_gains": mean.tolist(),
             "history": history, **{f"{name}_eval": value for name, value in evaluated.items()},
             "wall_seconds": time.perf_counter() - started}  # fmt: skip
@@ -229,8 +210,8 @@ def main() -> None:
     args = parser.parse_args()
     name = "linear_laws_contacts.md" if args.contacts else "linear_laws.md"
     args.out = args.out or ROOT / "results" / name
-    if not 0 < args.elites <= args.population:
-        parser.error(f"--elites must be in 1..--population, got {args.elites}")
+    if not 2 <= args.elites <= args.population:
+        parser.error(f"--elites must be in 2..--population, got {args.elites}")
     try:  # every graph before the first search, so a typo fails at once
         for graph in args.graphs:
             resolve_topology(graph)

@@ -167,6 +167,23 @@ def test_tune_law_writes_the_best_gains_and_train_options_that_use_them(tmp_path
     assert (residual["learner"]["law_gain_p"], residual["env"]["target"]) == (4.0, "static")
 
 
+def test_tune_law_linear_writes_the_searched_gains_and_options_that_run_them(tmp_path, capsys):
+    """The law it prints runs those exact gains; the residual starts at them."""
+    out = tmp_path / "linear.json"
+    search = ["tune-law", "--topology", "paper-n3", "--family", "linear", "--contact-gain",
+              "--starts", "4", "--iterations", "1", "--population", "3", "--elites", "2",
+              "--out", str(out)]  # fmt: skip
+    assert main(search) == 0
+    found = json.loads(out.read_text())
+    assert found["family"] == "linear" and len(found["linear_gains"]) == 8
+    assert found["gain_names"][-1] == "c" and found["search"]["population"] == 3
+    law = _printed_config(capsys, found["train_options"]["law"])
+    assert law["algo"] == "consensus" and law["learner"]["linear_gains"] == found["linear_gains"]
+    residual = _printed_config(capsys, found["train_options"]["residual"])
+    assert residual["learner"]["law_linear_gains"] == found["linear_gains"]
+    assert residual["learner"]["residual_law"]
+
+
 def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_path, capsys):
     out = tmp_path / "gains.json"
     out.write_text("{}")
@@ -174,9 +191,18 @@ def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_
     assert main([*base, "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err and out.read_text() == "{}"
     fresh = tmp_path / "fresh.json"
-    refused = ((["--gains-p", "-1"], "--gains-p must be non-negative, got -1.0"),
-               (["--contact-compensations", "nan"], "--contact-compensations"),
-               (["--starts", "0"], "--starts must be a positive integer, got 0"))  # fmt: skip
+    refused = (
+        (["--gains-p", "-1"], "--gains-p must be non-negative, got -1.0"),
+        (["--contact-compensations", "nan"], "--contact-compensations"),
+        (["--starts", "0"], "--starts must be a positive integer, got 0"),
+        (["--contact-gain"], "--contact-gain not for --family consensus"),
+        (["--family", "linear", "--gains-p", "1"], "--gains-p not for --family linear"),
+        (
+            ["--family", "linear", "--population", "2", "--elites", "3"],
+            "--elites must be in 2..--population (2), got 3",
+        ),
+        (["--family", "linear", "--iterations", "0"], "--iterations must be positive"),
+    )
     for bad, named in refused:
         assert main([*base, *bad, "--out", str(fresh)]) == 2
         assert named in capsys.readouterr().err and not fresh.exists()

@@ -1,15 +1,19 @@
 """The consensus-tracking controller: the formula on a hand-built world, and it tracks."""
 
+import pytest
 import torch
 
 from mad3pg.algorithms.consensus import (
     Consensus,
     ConsensusConfig,
     consensus_action,
+    cross_entropy_search,
     grid_search,
+    linear_local_action,
+    search_linear_gains,
     tune_gains,
 )
-from mad3pg.env.tracking import TrackingConfig, TrackingEnv
+from mad3pg.env.tracking import SlotLayout, TrackingConfig, TrackingEnv
 from mad3pg.evaluation import evaluate_policy, random_policy
 from mad3pg.topology import Topology, resolve_topology
 
@@ -123,3 +127,63 @@ def test_contact_compensation_takes_a_share_of_the_margin_on_a_grid():
                           seed=0, contact_compensations=[0.0, 1.0])  # fmt: skip
     assert [r["contact_compensation"] for r in results] == [1.0, 0.0]
     assert results[0]["tracking_reward"] > results[1]["tracking_reward"] * 0.95  # 5% less cost
+
+
+def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start():
+    peak = torch.tensor([1.0, -2.0, 0.5])
+
+    def score(x):
+        return -float((x - peak).square().sum())
+
+    start = torch.zeros(3)
+    best, best_score, mean, history = cross_entropy_search(
+        score, start, torch.ones(3), 20, 32, 8, torch.Generator().manual_seed(0)
+    )
+    assert best_score == score(best) and best_score > -0.05
+    assert torch.allclose(mean, peak, atol=0.2)
+    assert [s for _, s in history] == sorted(s for _, s in history)  # the best so far only climbs
+    assert history[0][1] >= score(start)
+
+
+def test_the_linear_search_scores_its_best_on_its_starts_and_its_draws_follow_the_seed():
+    topology = resolve_topology("paper-n3")
+    found = search_linear_gains(topology, TrackingConfig(), 4, 0, iterations=2, population=4,
+                                elites=2)  # fmt: skip
+    layout = SlotLayout.build(topology)
+    gains = found["linear_gains"]
+    again = evaluate_policy(lambda obs: linear_local_action(obs, gains, layout), topology,
+                            TrackingConfig(), 4, 0)["tracking_reward"]  # fmt: skip
+    assert len(gains) == 7 and found["tracking_reward"] == again
+    assert [i for i, _ in found["history"]] == [0, 1]
+    with_c = search_linear_gains(topology, TrackingConfig(), 4, 0, True, 1, 4, 2)
+    assert len(with_c["linear_gains"]) == 8 and len(with_c["mean_gains"]) == 8
+    other = search_linear_gains(topology, TrackingConfig(), 4, 1, iterations=2, population=4,
+                                elites=2)  # fmt: skip
+    assert other["mean_gains"] != found["mean_gains"]
+    with pytest.raises(ValueError, match="elites must be in 2..population"):
+        search_linear_gains(topology, TrackingConfig(), 4, 0, population=4, elites=1)
+
+
+def test_the_linear_gains_of_the_law_act_as_the_law_and_stand_alone():
+    """(K_p, K_d, K_p, K_d, 0, 0, 0, c) is the law with contact_compensation c; linear gains
+    beside the law's own are refused by name, as are a wrong count and a non-finite gain."""
+    from mad3pg.env.physics import ContactModel
+
+    env = TrackingEnv(resolve_topology("grid-4x5"), num_envs=3)
+    env.reset(seed=1)
+    env.pos[:, :-1] *= 0.1  # packed: contacts to answer
+    obs, layout = env.observe(), SlotLayout.build(env.topology)
+    contact = ContactModel.of(env.config)
+    law = Consensus(ConsensusConfig(2.0, 0.5, 1.0), layout=layout, contact=contact).act(obs)
+    linear = ConsensusConfig(linear_gains=(2.0, 0.5, 2.0, 0.5, 0.0, 0.0, 0.0, 1.0))
+    torch.testing.assert_close(Consensus(linear, layout=layout, contact=contact).act(obs), law)
+    for bad, named in (({"gain_p": 2.0}, "replaces gain_p"), ({"contact_compensation": 1.0},
+                       "replaces contact_compensation")):  # fmt: skip
+        with pytest.raises(ValueError, match=named):
+            ConsensusConfig(**bad, linear_gains=(1.0,) * 7)
+    with pytest.raises(ValueError, match="takes 7 gains, or 8 with c, got 6"):
+        ConsensusConfig(linear_gains=(1.0,) * 6)
+    with pytest.raises(ValueError, match="must be finite"):
+        ConsensusConfig(linear_gains=(1.0,) * 6 + (float("inf"),))
+    with pytest.raises(ValueError, match="needs the slot layout"):
+        Consensus(linear)

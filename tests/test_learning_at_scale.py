@@ -300,11 +300,13 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     # the better RL policy of the two, 0.88 of the law and (−0.0044 + 0.005) / 0.001 = 0.6;
     # started at the consensus law, so all its 12% is learned
     assert (
-        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | – | yes | +12.00% | – | – "
-        "| – | – | – | – |" in lines
+        "| paper-n3 | PPO, shared, residual on the law | 1 | 0.88 | 0.60 | – | yes | +12.00% "
+        "| – | – | – | – | – | – |" in lines
     )
     # the contact linear law: −0.012 ÷ −0.02 = 0.60, (−0.012 + 0.02) / 0.01 = 0.80 of the margin
-    tree = "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | – | no | – | – | – | – | – | 0.60 "
+    tree = (
+        "| tree-10 | MAD3PG, shared (tuned) | 1 | 0.95 | 0.10 | – | no | – | – | – | – | – | 0.60 "
+    )
     assert f"{tree}| 0.80 |" in lines
     assert any("answering the contacts takes: 0.80 (tree-10)" in line for line in lines)
     # started at the tuned law: 1 − 0.0166 / 0.017 = 2.35% learned of its 17%

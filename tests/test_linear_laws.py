@@ -36,7 +36,7 @@ def test_the_law_is_the_family_at_its_gains_and_the_other_terms_read_their_slots
             torch.rand(4, env.num_agents, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
         )[0]
     layout = SlotLayout.build(env.topology)
-    law = laws.linear_law(torch.tensor(laws.LAW), layout)(obs)
+    law = laws.linear_law(torch.tensor(laws.LINEAR_START), layout)(obs)
     torch.testing.assert_close(law, consensus_action(obs, 4.0, 1.0))
     # own velocity alone, small enough not to clip: u_i = 0.1 v_i
     damping = laws.linear_law(torch.tensor([0, 0, 0, 0, 0.1, 0, 0.0]), layout)(obs)
@@ -70,27 +70,11 @@ def test_the_eighth_gain_is_the_law_answering_the_contacts(laws):
     assert not torch.allclose(plain, law)  # the contacts are there to answer
 
 
-def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start(laws):
-    peak = torch.tensor([1.0, -2.0, 0.5])
-
-    def score(x):
-        return -float((x - peak).square().sum())
-
-    start = torch.zeros(3)
-    best, best_score, mean, history = laws.cross_entropy_search(
-        score, start, torch.ones(3), 20, 32, 8, torch.Generator().manual_seed(0)
-    )
-    assert best_score == score(best) and best_score > -0.05
-    assert torch.allclose(mean, peak, atol=0.2)
-    assert [s for _, s in history] == sorted(s for _, s in history)  # the best so far only climbs
-    assert history[0][1] >= score(start)
-
-
 @pytest.mark.slow
 def test_a_rerun_goes_on_from_its_searches_and_refuses_other_settings(tmp_path):
     out = tmp_path / "laws.md"
     command = [sys.executable, str(ROOT / "experiments" / "linear_laws.py"), "--graphs",
-               "paper-n3", "--iterations", "1", "--population", "2", "--elites", "1",
+               "paper-n3", "--iterations", "1", "--population", "2", "--elites", "2",
                "--out", str(out)]  # fmt: skip
     subprocess.run([*command, "--starts", "2"], check=True, capture_output=True)
     first = json.loads(out.with_suffix(".json").read_text())["searches"]["paper-n3"]
@@ -111,7 +95,9 @@ def test_the_margin_is_paired_on_the_mpc_records_own_starts(laws, tmp_path, monk
     from mad3pg.topology import resolve_topology
 
     monkeypatch.setattr(laws, "STUDY_RECORDS", tmp_path)
-    assert laws.margin_on_mpc_starts(torch.tensor(laws.LAW), "paper-n3") is None  # no records
+    assert (
+        laws.margin_on_mpc_starts(torch.tensor(laws.LINEAR_START), "paper-n3") is None
+    )  # no records
     law = evaluate_policy(Consensus().act, resolve_topology("paper-n3"), TrackingConfig(), 8,
                           laws.EVAL_SEED)["episode_rewards"]  # fmt: skip
     for name, rewards in (("consensus", law), ("mpc", [r + 0.001 for r in law[:5]])):
@@ -119,6 +105,6 @@ def test_the_margin_is_paired_on_the_mpc_records_own_starts(laws, tmp_path, monk
         (tmp_path / f"paper-n3__{name}__s0" / "eval.json").write_text(
             json.dumps({"episode_rewards": rewards})
         )
-    margin = laws.margin_on_mpc_starts(torch.tensor(laws.LAW), "paper-n3")
+    margin = laws.margin_on_mpc_starts(torch.tensor(laws.LINEAR_START), "paper-n3")
     assert margin["starts"] == 5
     assert (margin["share"], margin["low"], margin["high"]) == pytest.approx((0.0,) * 3, abs=1e-4)

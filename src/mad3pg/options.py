@@ -94,19 +94,25 @@ def require_residual_gains(config: object) -> None:
             raise ValueError(f"option {name} needs residual_law (--residual-law)")
         if value is not None and not value >= 0:
             raise ValueError(f"option {name} must be non-negative or None, got {value!r}")
-    linear = config.law_linear_gains
-    if linear is None:
+    if config.law_linear_gains is None:
         return
     if not config.residual_law:
         raise ValueError("option law_linear_gains needs residual_law (--residual-law)")
-    if len(linear) not in (7, 8):
-        raise ValueError(f"option law_linear_gains takes 7 gains, or 8 with c, got {len(linear)}")
-    if not all(math.isfinite(g) for g in linear):
-        raise ValueError(f"option law_linear_gains must be finite, got {linear!r}")
+    require_linear_gains(config, "law_linear_gains")
     given = [name for name in ("law_gain_p", "law_gain_d") if getattr(config, name) is not None]
     given += ["law_contact_compensation"] * bool(config.law_contact_compensation)
     if given:
         raise ValueError(f"option law_linear_gains replaces {', '.join(given)}: give one law")
+
+
+def require_linear_gains(config: object, name: str) -> None:
+    """A linear local law's gains (``consensus.linear_local_action``): 7 finite values, or 8
+    with the weight c of the contact answer."""
+    gains = getattr(config, name)
+    if len(gains) not in (7, 8):
+        raise ValueError(f"option {name} takes 7 gains, or 8 with c, got {len(gains)}")
+    if not all(math.isfinite(g) for g in gains):
+        raise ValueError(f"option {name} must be finite, got {gains!r}")
 
 
 def require_positive_or_none(config: object, names: Iterable[str]) -> None:

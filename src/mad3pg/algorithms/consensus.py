@@ -34,7 +34,7 @@ from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
 from mad3pg.env.physics import ContactModel, push_from
 from mad3pg.env.tracking import SlotLayout, TrackingConfig
 from mad3pg.evaluation import evaluate_policy
-from mad3pg.options import require_field_types, require_non_negative
+from mad3pg.options import require_field_types, require_linear_gains, require_non_negative
 from mad3pg.topology import Topology
 
 
@@ -49,10 +49,21 @@ class ConsensusConfig:
     contact_compensation: float = 0.0
     """c, the weight of the action that cancels the observed neighbours' contact force (0:
     the law of the paper's model)."""
+    linear_gains: tuple[float, ...] | None = None
+    """The linear local law's 7 gains, or 8 with c (``linear_local_action``; ``mad3pg
+    tune-law --family linear`` finds them), in place of the three above."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
         require_non_negative(self, ("gain_p", "gain_d", "contact_compensation"))
+        if self.linear_gains is None:
+            return
+        require_linear_gains(self, "linear_gains")
+        defaults = ConsensusConfig()
+        given = [name for name in ("gain_p", "gain_d", "contact_compensation")
+                 if getattr(self, name) != getattr(defaults, name)]  # fmt: skip
+        if given:
+            raise ValueError(f"option linear_gains replaces {', '.join(given)}: give one law")
 
 
 def slot_sums(obs: torch.Tensor, slot_width: int = 4) -> torch.Tensor:
@@ -142,8 +153,8 @@ def linear_local_action(
 
 class Consensus(FixedController):
     """The controller behind the learner contract: it acts and never learns. With
-    ``contact_compensation`` it needs the slot layout and the env's contact model (from the
-    spec)."""
+    ``contact_compensation`` or ``linear_gains`` it needs the slot layout and the env's
+    contact model (from the spec)."""
 
     def __init__(
         self,
@@ -155,6 +166,9 @@ class Consensus(FixedController):
         self.config = config or ConsensusConfig()
         self.slot_width = slot_width
         self.layout = layout
+        self.contact = contact
+        if self.config.linear_gains is not None and layout is None:
+            raise ValueError("linear_gains needs the slot layout")
         self.compensation: tuple[float, ContactModel] | None = None
         if self.config.contact_compensation > 0 and contact is not None:
             if layout is None:
@@ -177,6 +191,8 @@ class Consensus(FixedController):
     @torch.no_grad()
     def act(self, obs: torch.Tensor, exploration: float = 0.0, generator=None) -> torch.Tensor:
         config = self.config
+        if config.linear_gains is not None and self.layout is not None:  # checked at __init__
+            return linear_local_action(obs, config.linear_gains, self.layout, self.contact)
         if self.compensation is None or self.layout is None:
             return consensus_action(obs, config.gain_p, config.gain_d, self.slot_width)
         return compensated_action(obs, config.gain_p, config.gain_d, self.layout,
@@ -238,6 +254,78 @@ def tune_gains(
             "tracking_reward")  # fmt: skip
     grid = [{k: r[k] for k in keys} for r in results]
     return {**{k: grid[0][k] for k in keys[:-1]}, "grid": grid}
+
+
+# the linear law's search (``search_linear_gains``): from the consensus law, each gain's first
+# spread about its scale; an eighth gain, the contact answer's c, from 1
+LINEAR_START = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
+LINEAR_FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)
+CONTACT_START, CONTACT_FIRST_STD = 1.0, 0.5
+
+
+def cross_entropy_search(
+    score: Callable[[torch.Tensor], float],
+    start: torch.Tensor,
+    std: torch.Tensor,
+    iterations: int,
+    population: int,
+    elites: int,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, float, torch.Tensor, list]:
+    """Maximise ``score`` from ``start`` by the cross-entropy method: each iteration scores
+    ``population`` draws of a diagonal Gaussian and refits it to the best ``elites``. ->
+    (best candidate seen, its score, last mean, history of (iteration, best score so far))."""
+    mean, best, best_score, history = start.clone(), start.clone(), score(start), []
+    for iteration in range(iterations):
+        candidates = mean + std * torch.randn(population, len(start), generator=generator)
+        scores = torch.tensor([score(c) for c in candidates])
+        chosen = candidates[scores.argsort(descending=True)[:elites]]
+        mean, std = chosen.mean(dim=0), chosen.std(dim=0) + 0.02  # a floor keeps it searching
+        if scores.max() > best_score:
+            best_score, best = scores.max().item(), candidates[scores.argmax()].clone()
+        history.append((iteration, best_score))
+    return best, best_score, mean, history
+
+
+def search_linear_gains(
+    topology: Topology,
+    env_config: TrackingConfig,
+    episodes: int = 100,
+    seed: int = 0,
+    contacts: bool = False,
+    iterations: int = 15,
+    population: int = 24,
+    elites: int = 6,
+    on_result: Callable[[float], object] | None = None,
+) -> dict:
+    """The linear local law's gains on ``topology`` (``linear_local_action``; with
+    ``contacts`` the eighth, c) by ``cross_entropy_search`` from the consensus law, every
+    candidate scored on the same ``episodes`` starts drawn from ``seed``, which also seeds
+    the draws. -> ``linear_gains`` (the best seen), ``tracking_reward`` (its score there),
+    ``mean_gains`` (the search's last mean) and ``history``. ``on_result`` is called with
+    each candidate's score (progress). Search on training starts, as for ``tune_gains``."""
+    if not 2 <= elites <= population:  # two or more: a spread to refit
+        raise ValueError(f"elites must be in 2..population ({population}), got {elites}")
+    layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
+
+    def score(gains: torch.Tensor) -> float:
+        law = gains.tolist()
+        policy = lambda obs: linear_local_action(obs, law, layout, contact)  # noqa: E731
+        reward = evaluate_policy(policy, topology, env_config, episodes, seed)["tracking_reward"]
+        if on_result is not None:
+            on_result(reward)
+        return reward
+
+    start, std = torch.tensor(LINEAR_START), torch.tensor(LINEAR_FIRST_STD)
+    if contacts:
+        start = torch.cat([start, torch.tensor([CONTACT_START])])
+        std = torch.cat([std, torch.tensor([CONTACT_FIRST_STD])])
+    generator = torch.Generator().manual_seed(seed)
+    best, best_score, mean, history = cross_entropy_search(
+        score, start, std, iterations, population, elites, generator
+    )
+    return {"linear_gains": best.tolist(), "tracking_reward": best_score,
+            "mean_gains": mean.tolist(), "history": history}  # fmt: skip
 
 
 if TYPE_CHECKING:  # the type checker holds the learner to its kind's contract (learner.py)

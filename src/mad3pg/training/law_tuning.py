@@ -1,8 +1,13 @@
-"""``mad3pg tune-law``: the consensus law's gains for one graph, by grid search on training
-starts (``consensus.tune_gains``), written to a JSON file with the ``train`` options that
-use them: the law itself (``--gain-p``, ``--gain-d``) and a residual learner started at it
-(``--law-gain-p``, ``--law-gain-d``), the study's best learner from N = 20 to 100
-(``results/learning_at_scale.md``)."""
+"""``mad3pg tune-law``: a local law's gains for one graph, found on training starts and
+written to a JSON file with the ``train`` options that use them: the law itself and a
+residual learner started at it, the study's best learner from N = 20 to 100
+(``results/learning_at_scale.md``).
+
+``--family consensus`` (the default) grid-searches the consensus law's (K_p, K_d[, c])
+(``consensus.tune_gains``; the law: ``--gain-p``, ``--gain-d``); ``--family linear`` runs the
+cross-entropy search over the linear local law's 7 gains, 8 with ``--contact-gain``
+(``consensus.search_linear_gains``; the law: ``--linear-gains``), the best distributed policy
+the study found on the undirected graphs (``results/linear_laws_contacts.md``)."""
 
 from __future__ import annotations
 
@@ -11,9 +16,11 @@ import itertools
 from pathlib import Path
 
 from mad3pg.algorithms.consensus import (
+    LINEAR_GAINS,
     TUNING_CONTACT_COMPENSATIONS,
     TUNING_GAINS_D,
     TUNING_GAINS_P,
+    search_linear_gains,
     tune_gains,
 )
 from mad3pg.env.target import TARGET_MOTIONS
@@ -29,26 +36,50 @@ RESIDUAL_OPTIONS = ("--algo", "ppo", "--share-params", "--residual-law", "--log-
                     "-2.3", "--entropy-coef", "0")  # fmt: skip
 
 
+FAMILIES = ("consensus", "linear")
+LINEAR_SEARCH = {"iterations": 15, "population": 24, "elites": 6}  # linear_laws.py's
+
+
 def tune_law_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
-        "Choose the consensus law's gains for a graph (K_p, K_d, and with "
-        "--contact-compensations the weight c of its answer to the observed contact force): "
-        "every combination on the same training starts, the best written to a JSON file with "
-        "the train options that use it."
+        "Choose a local law's gains for a graph on training starts: the consensus law's "
+        "(K_p, K_d, and with --contact-compensations the weight c of its answer to the "
+        "observed contact force), every combination of a grid; or with --family linear the "
+        "linear local law's 7 gains (8 with --contact-gain) by a cross-entropy search. The best "
+        "is written to a JSON file with the train options that use it."
     )
     add = parser.add_argument
     add("--topology", required=True, help=TOPOLOGY_HELP)
-    add("--starts", type=int, default=200, help="episode starts each combination is scored on")
+    add("--family", choices=FAMILIES, default="consensus",
+        help="consensus: grid search of (K_p, K_d[, c]); linear: cross-entropy search of the "
+        "linear local law (train's --linear-gains)")  # fmt: skip
+    add("--starts", type=int, default=None,
+        help="episode starts each candidate is scored on (default: 200 for consensus, 100 "
+        "for linear)")  # fmt: skip
     add("--seed", type=int, default=0,
-        help="episode e starts from (seed, e); keep it off the evaluation seed (1000000) so "
-        "that the tuned law's evaluation stays held-out")  # fmt: skip
-    add("--gains-p", type=float, nargs="+", default=list(TUNING_GAINS_P), metavar="K_P")
-    add("--gains-d", type=float, nargs="+", default=list(TUNING_GAINS_D), metavar="K_D")
-    add("--contact-compensations", type=float, nargs="*", default=None, metavar="C",
+        help="episode e starts from (seed, e), and the linear search's draws; keep it off "
+        "the evaluation seed (1000000) so that the law's evaluation stays held-out")  # fmt: skip
+    consensus = parser.add_argument_group("--family consensus")
+    consensus.add_argument("--gains-p", type=float, nargs="+", default=None, metavar="K_P",
+                           help=f"default: {list(TUNING_GAINS_P)}")  # fmt: skip
+    consensus.add_argument("--gains-d", type=float, nargs="+", default=None, metavar="K_D",
+                           help=f"default: {list(TUNING_GAINS_D)}")  # fmt: skip
+    consensus.add_argument(
+        "--contact-compensations", type=float, nargs="*", default=None, metavar="C",
         help="also search the weight c of the law's answer to the observed contact force "
         f"(train's --contact-compensation) over these; given alone, over "
         f"{list(TUNING_CONTACT_COMPENSATIONS)}")  # fmt: skip
-    add("--out", default=None, help="JSON file (default: runs/TOPOLOGY__tuned-law.json)")
+    linear = parser.add_argument_group("--family linear")
+    linear.add_argument("--contact-gain", action="store_true",
+                        help="an eighth gain c on the action that cancels the observed "
+                        "neighbours' contact force")  # fmt: skip
+    for name, value in LINEAR_SEARCH.items():
+        linear.add_argument(f"--{name}", type=int, default=None, help=f"default: {value}")
+    add(
+        "--out",
+        default=None,
+        help="JSON file (default: runs/TOPOLOGY__tuned-law.json, __linear-law.json for linear)",
+    )
     add("--overwrite", action="store_true", help="replace an existing --out")
     add("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     add("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -63,20 +94,41 @@ def tune_law_command(args: argparse.Namespace) -> int:
     topology = resolve_topology(args.topology)
     env_options = {k: v for k, v in vars(args).items() if k in TrackingConfig.option_names()}
     env_config = TrackingConfig.from_options(**env_options)
+    _check_family(args)
+    linear = args.family == "linear"
+    starts = args.starts if args.starts is not None else 100 if linear else 200
+    if starts < 1:
+        raise ValueError(f"--starts must be a positive integer, got {starts}")
     searched = _compensations(args)
-    _check_search(args, searched)
-    out = Path(args.out or f"runs/{_file_name(args.topology)}__tuned-law.json")
+    grid = (args.gains_p or list(TUNING_GAINS_P), args.gains_d or list(TUNING_GAINS_D))
+    search = {k: v if getattr(args, k) is None else getattr(args, k)
+              for k, v in LINEAR_SEARCH.items()}  # fmt: skip
+    if linear:
+        _check_linear_search(search)
+    else:
+        _check_grid(grid, searched)
+    stem = "linear-law" if linear else "tuned-law"
+    out = Path(args.out or f"runs/{_file_name(args.topology)}__{stem}.json")
     if out.exists() and not args.overwrite:
         raise ValueError(f"{out} exists; choose another --out or pass --overwrite")
     set_threads(args.threads)
-    total = len(args.gains_p) * len(args.gains_d) * max(len(searched), 1)
+    total = 1 + search["iterations"] * search["population"] if linear else (
+        len(grid[0]) * len(grid[1]) * max(len(searched), 1))  # fmt: skip
     ticks = itertools.count(1)
     with RunProgress(total, 0, f"tune-law {args.topology}", args.progress,
                      unit="law", noun="law") as bar:  # fmt: skip
-        found = tune_gains(topology, env_config, args.starts, args.seed, args.gains_p,
-                           args.gains_d, searched, lambda _: bar.update(next(ticks)))  # fmt: skip
-    result = {"topology": args.topology, "starts": args.starts, "seed": args.seed,
-              "env": env_options, **found, "tracking_reward": found["grid"][0]["tracking_reward"],
+        tick = lambda _: bar.update(next(ticks))  # noqa: E731
+        if linear:
+            found = search_linear_gains(topology, env_config, starts, args.seed, args.contact_gain,
+                                        **search, on_result=tick)  # fmt: skip
+            found = {"linear_gains": found.pop("linear_gains"),
+                     "gain_names": [*LINEAR_GAINS, *["c"] * args.contact_gain], "search": search,
+                     **found}  # fmt: skip
+        else:
+            found = tune_gains(topology, env_config, starts, args.seed, *grid, searched, tick)
+            found["tracking_reward"] = found["grid"][0]["tracking_reward"]
+    result = {"topology": args.topology, "family": args.family, "starts": starts,
+              "seed": args.seed, "env": env_options, **found,
               "train_options": train_options(args.topology, env_options, found)}  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json_text(result, str(out)))  # strict JSON, never half-written
@@ -91,15 +143,31 @@ def _compensations(args: argparse.Namespace) -> tuple[float, ...]:
     return tuple(args.contact_compensations) or TUNING_CONTACT_COMPENSATIONS
 
 
-def _check_search(args: argparse.Namespace, searched: tuple[float, ...]) -> None:
-    """Refuse a search that would fail or mean nothing, before it starts."""
-    if args.starts < 1:
-        raise ValueError(f"--starts must be a positive integer, got {args.starts}")
-    for flag, values in (("--gains-p", args.gains_p), ("--gains-d", args.gains_d),
+def _check_family(args: argparse.Namespace) -> None:
+    """Refuse another family's options by name, rather than ignore them."""
+    others = {"consensus": ("contact_gain", *LINEAR_SEARCH),
+              "linear": ("gains_p", "gains_d", "contact_compensations")}[args.family]  # fmt: skip
+    given = [name for name in others if getattr(args, name) not in (None, False)]
+    if given:
+        flags = ", ".join("--" + name.replace("_", "-") for name in given)
+        raise ValueError(f"{flags} not for --family {args.family}")
+
+
+def _check_grid(grid: tuple[list[float], list[float]], searched: tuple[float, ...]) -> None:
+    """Refuse a grid that would fail or mean nothing, before it starts."""
+    for flag, values in (("--gains-p", grid[0]), ("--gains-d", grid[1]),
                          ("--contact-compensations", searched)):  # fmt: skip
         negative = [v for v in values if not v >= 0]  # NaN too
         if negative:
             raise ValueError(f"{flag} must be non-negative, got {negative[0]}")
+
+
+def _check_linear_search(search: dict[str, int]) -> None:
+    if search["iterations"] < 1:
+        raise ValueError(f"--iterations must be positive, got {search['iterations']}")
+    if not 2 <= search["elites"] <= search["population"]:  # two or more: a spread to refit
+        raise ValueError(f"--elites must be in 2..--population ({search['population']}), got "
+                         f"{search['elites']}")  # fmt: skip
 
 
 def _file_name(topology: str) -> str:
@@ -108,13 +176,17 @@ def _file_name(topology: str) -> str:
 
 
 def train_options(topology: str, env_options: dict, gains: dict) -> dict[str, list[str]]:
-    """The ``train`` options that run the tuned law, and that start a residual learner at
+    """The ``train`` options that run the law found, and that start a residual learner at
     it, on the task it was tuned for."""
     task = ["--topology", topology]
     for name, value in env_options.items():
         task += ["--" + name.replace("_", "-"), str(value)]
-    law = ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
-    start = ["--law-gain-p", str(gains["gain_p"]), "--law-gain-d", str(gains["gain_d"])]
+    if "linear_gains" in gains:
+        joined = ",".join(repr(g) for g in gains["linear_gains"])  # repr: the exact floats
+        law, start = ["--linear-gains", joined], ["--law-linear-gains", joined]
+    else:
+        law = ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
+        start = ["--law-gain-p", str(gains["gain_p"]), "--law-gain-d", str(gains["gain_d"])]
     if "contact_compensation" in gains:
         law += ["--contact-compensation", str(gains["contact_compensation"])]
         start += ["--law-contact-compensation", str(gains["contact_compensation"])]
@@ -123,11 +195,16 @@ def train_options(topology: str, env_options: dict, gains: dict) -> dict[str, li
 
 
 def summary(result: dict, out: Path) -> str:
-    gains = f"K_p {result['gain_p']}, K_d {result['gain_d']}"
-    if "contact_compensation" in result:
-        gains += f", c {result['contact_compensation']}"
+    if "linear_gains" in result:
+        gains = "gains " + ", ".join(f"{g:.3g}" for g in result["linear_gains"])
+        searched = f"a cross-entropy search ({result['search']['iterations']} iterations)"
+    else:
+        gains = f"K_p {result['gain_p']}, K_d {result['gain_d']}"
+        if "contact_compensation" in result:
+            gains += f", c {result['contact_compensation']}"
+        searched = f"{len(result['grid'])}"
     return "\n".join([
-        f"best of {len(result['grid'])} on {result['starts']} starts (seed {result['seed']}): "
+        f"best of {searched} on {result['starts']} starts (seed {result['seed']}): "
         f"{gains}, tracking reward {result['tracking_reward']:.5f}",
         f"wrote {out}",
         "the law:             mad3pg train " + " ".join(result["train_options"]["law"]),
