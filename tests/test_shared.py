@@ -255,6 +255,30 @@ def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
     assert "needs --out" in capsys.readouterr().err
 
 
+def test_a_law_runs_on_any_graph_as_the_same_law_there(tmp_path):
+    """A fixed controller has nothing fitted to its graph: a linear law's run folder from
+    tree-10 evaluates on grid-4x5 exactly as those gains do when run there."""
+    from mad3pg.algorithms.consensus import linear_local_action
+    from mad3pg.env.physics import ContactModel
+    from mad3pg.env.tracking import SlotLayout, TrackingConfig
+    from mad3pg.evaluation import evaluate_policy
+    from mad3pg.topology import resolve_topology
+
+    gains = (2.0, 0.5, 3.0, 1.0, -0.1, 0.5, 0.1, 1.0)
+    law = ["--algo", "consensus", "--linear-gains", ",".join(map(str, gains))]
+    run = tmp_path / "law"
+    short = ["--episodes", "2", "--eval-every", "0", "--final-eval-episodes", "4"]
+    assert main(["train", *law, "--topology", "tree-10", *short, "--out", str(run)]) == 0
+    out = tmp_path / "grid.json"
+    assert main(["evaluate", str(run), "--topology", "grid-4x5", "--episodes", "6", "--out",
+                 str(out)]) == 0  # fmt: skip
+    grid, config = resolve_topology("grid-4x5"), TrackingConfig()
+    layout, contact = SlotLayout.build(grid), ContactModel.of(config)
+    there = evaluate_policy(lambda obs: linear_local_action(obs, gains, layout, contact), grid,
+                            config, 6, json.loads(out.read_text())["seed"])  # fmt: skip
+    assert json.loads(out.read_text())["episode_rewards"] == there["episode_rewards"]
+
+
 @pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
 def test_a_residual_actor_starts_at_the_consensus_law_and_learns_away_from_it(tmp_path, tiny):
     """--residual-law: the untrained actor is the law (on a tree, and with link flags), and

@@ -96,10 +96,14 @@ def load_policy(
 def on_graph(config: TrainConfig, topology: str | Topology | None) -> TrainConfig:
     """The run's config with another graph, its other options kept, if its policy can read
     that graph's observations: a shared-parameter policy (``share_params``) reads any graph
-    whose slots have its width; per-agent actors only the layout they were trained on."""
+    whose slots have its width; per-agent actors only the layout they were trained on; a
+    controller that never learns (the consensus law, the MPC) has nothing fitted to a graph
+    and runs on any."""
     if topology is None:
         return config
     other = dataclasses.replace(config, topology=topology)
+    if not registry.get_algorithm(config.algo).learns:
+        return other
     trained, now = config.task.layout, other.task.layout
     name = other.graph.name
     if getattr(config.learner, "share_params", False):
