@@ -260,6 +260,9 @@ LINEAR_STARTS = {"residual-ppo-linear-contact-law-quiet": "linear-law-contacts"}
 # the issue's learners and the best one found (the quiet residual): their seeds come before
 # the probes', whose seeds 1-2 (the neighbourhood actor's) come last
 CORE = ("shared-mad3pg", "shared-ppo", *HOPS, "residual-ppo-tuned-law-quiet")
+# the issue's learners and graphs, 3 seeds each (grid-4x5 is in its K sweep alone)
+ASKED = ("shared-mad3pg", "shared-ppo")
+ASKED_GRAPHS = tuple(g for g in GRAPHS if g != "grid-4x5")
 # trained for episodes(run)
 LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *HOPS,
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
@@ -305,13 +308,21 @@ def study() -> list[Run]:
             if g in method.graphs]  # fmt: skip
 
 
+def asked(run: Run) -> bool:
+    """A cell the issue asks for with 3 seeds: its two learners on its graphs, and the K
+    sweep (shared MAD3PG is its K = 1)."""
+    kappa = run.graph in KAPPA_GRAPHS and run.method in (*HOPS, "shared-mad3pg")
+    return kappa or (run.method in ASKED and run.graph in ASKED_GRAPHS)
+
+
 def priority(run: Run) -> tuple:
-    """Every graph's yardsticks first, then the ``CORE`` learners' seed 0, then their seeds
-    1-2, then the probes (seed 0 first); within each, small graphs first and the K sweep
-    after the main cells of a seed, so an interrupted study has answered as much as it
-    could."""
+    """Every graph's yardsticks first, then the cells the issue asks for (``asked``), seed 0
+    and then seeds 1-2, then the other ``CORE`` cells (the best learner's seeds), then the
+    probes (seed 0 first); within each, small graphs first and the K sweep after the main
+    cells of a seed, so an interrupted study has answered as much as it could."""
     core = run.method in CORE
-    tier = 0 if run.method not in LEARNERS else 1 if core and run.seed == 0 else 2 if core else 3
+    tier = (0 if run.method not in LEARNERS else 1 if asked(run) and run.seed == 0
+            else 2 if asked(run) else 3 if core else 4)  # fmt: skip
     return (tier, run.seed, run.method in HOPS, AGENTS[run.graph], METHODS[run.method].cost)
 
 
@@ -609,9 +620,13 @@ def report() -> str:
     lines += [line for section in sections for line in section()]
     missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
     shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
+    still_asked = sum(asked(r) for r in study() if not finished(r.name))
     lines += [
         "",
-        f"Runs still to do: {len(missing)}" + (f"; next: {shown}." if missing else "."),
+        f"Runs still to do: {len(missing)}"
+        + (f"; next: {shown}." if missing else ".")
+        + f" Of them, {still_asked} are cells the issue asks for (its two learners on its "
+        "graphs and the K sweep, 3 seeds each).",
         "",
     ]
     lines += [

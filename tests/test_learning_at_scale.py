@@ -45,8 +45,15 @@ def test_each_cell_gets_its_budget(study, tmp_path):
         "paper-n3__shared-mad3pg-neighbourhood__s1"
     )
     assert "paper-n3__residual-ppo__s0" in names and "paper-n3__residual-ppo__s1" not in names
-    # the issue's learners' seeds before the probes'
+    # the issue's cells, all seeds, before the rest: its learners on its graphs (grid-4x5 is
+    # in its K sweep alone), then the best learner's seeds, then the probes
+    assert (
+        names.index("grid-4x5__shared-mad3pg-kall__s2")
+        < names.index("grid-4x5__shared-ppo__s0")
+        < names.index("grid-5x10__residual-ppo-tuned-law-quiet__s1")
+    )
     assert names.index("geometric-100__shared-ppo__s2") < names.index("tree-10__residual-ppo__s0")
+    assert names.index("geometric-100__shared-ppo__s0") < names.index("chain-20__shared-ppo__s1")
 
 
 def test_the_contact_law_residual_alone_is_shorter_at_n_100(study):
@@ -103,6 +110,9 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
         "paper-n3__consensus-tuned__s0, paper-n3__consensus-contacts__s0, paper-n5-a1__random__s0, "
     )
     assert f"Runs still to do: {to_do}; next: {next_up}" in report
+    # 2 learners × 8 graphs × 3 seeds, and K ∈ {0, 2, 4, all} × 3 seeds on chain-20 and
+    # grid-4x5, with K = 1 on grid-4x5 (on chain-20 it is among the first 48)
+    assert "Of them, 75 are cells the issue asks for" in report
     assert "| linear local law" not in report  # no search on record
     study.LINEAR_LAWS["linear-law"].write_text(
         json.dumps({"searches": {"paper-n3": {"best_eval": -0.0045, "wall_seconds": 60}}})
