@@ -94,38 +94,34 @@ def tune_law_command(args: argparse.Namespace) -> int:
     topology = resolve_topology(args.topology)
     env_options = {k: v for k, v in vars(args).items() if k in TrackingConfig.option_names()}
     env_config = TrackingConfig.from_options(**env_options)
-    _check_family(args)
     linear = args.family == "linear"
+    # checked before anything runs: another family's options, sizes, negative gains
+    sizes, grid = (_linear_search(args), {}) if linear else ({}, _grid(args))
     starts = args.starts if args.starts is not None else 100 if linear else 200
     if starts < 1:
         raise ValueError(f"--starts must be a positive integer, got {starts}")
-    searched = _compensations(args)
-    grid = (args.gains_p or list(TUNING_GAINS_P), args.gains_d or list(TUNING_GAINS_D))
-    search = {k: v if getattr(args, k) is None else getattr(args, k)
-              for k, v in LINEAR_SEARCH.items()}  # fmt: skip
-    if linear:
-        _check_linear_search(search)
-    else:
-        _check_grid(grid, searched)
     stem = "linear-law" if linear else "tuned-law"
     out = Path(args.out or f"runs/{_file_name(args.topology)}__{stem}.json")
     if out.exists() and not args.overwrite:
         raise ValueError(f"{out} exists; choose another --out or pass --overwrite")
     set_threads(args.threads)
-    total = 1 + search["iterations"] * search["population"] if linear else (
-        len(grid[0]) * len(grid[1]) * max(len(searched), 1))  # fmt: skip
+    if linear:  # the start, then each iteration's population
+        total = 1 + sizes["iterations"] * sizes["population"]
+    else:
+        total = len(grid["gains_p"]) * len(grid["gains_d"]) * max(len(grid["c"]), 1)
     ticks = itertools.count(1)
     with RunProgress(total, 0, f"tune-law {args.topology}", args.progress,
                      unit="law", noun="law") as bar:  # fmt: skip
         tick = lambda _: bar.update(next(ticks))  # noqa: E731
         if linear:
-            found = search_linear_gains(topology, env_config, starts, args.seed, args.contact_gain,
-                                        **search, on_result=tick)  # fmt: skip
-            found = {"linear_gains": found.pop("linear_gains"),
-                     "gain_names": [*LINEAR_GAINS, *["c"] * args.contact_gain], "search": search,
-                     **found}  # fmt: skip
+            found = search_linear_gains(topology, env_config, starts, args.seed,
+                                        args.contact_gain, **sizes, on_result=tick)  # fmt: skip
+            names = [*LINEAR_GAINS, *["c"] * args.contact_gain]
+            found = {"linear_gains": found.pop("linear_gains"), "gain_names": names,
+                     "search": sizes, **found}  # fmt: skip
         else:
-            found = tune_gains(topology, env_config, starts, args.seed, *grid, searched, tick)
+            found = tune_gains(topology, env_config, starts, args.seed, grid["gains_p"],
+                               grid["gains_d"], grid["c"], tick)  # fmt: skip
             found["tracking_reward"] = found["grid"][0]["tracking_reward"]
     result = {"topology": args.topology, "family": args.family, "starts": starts,
               "seed": args.seed, "env": env_options, **found,
@@ -136,38 +132,45 @@ def tune_law_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _compensations(args: argparse.Namespace) -> tuple[float, ...]:
-    """The values of c to search: none (the law of the paper's model), or the flag's."""
-    if args.contact_compensations is None:
-        return ()
-    return tuple(args.contact_compensations) or TUNING_CONTACT_COMPENSATIONS
+def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
+    return ["--" + n.replace("_", "-") for n in names if getattr(args, n) not in (None, False)]
 
 
-def _check_family(args: argparse.Namespace) -> None:
-    """Refuse another family's options by name, rather than ignore them."""
-    others = {"consensus": ("contact_gain", *LINEAR_SEARCH),
-              "linear": ("gains_p", "gains_d", "contact_compensations")}[args.family]  # fmt: skip
-    given = [name for name in others if getattr(args, name) not in (None, False)]
-    if given:
-        flags = ", ".join("--" + name.replace("_", "-") for name in given)
-        raise ValueError(f"{flags} not for --family {args.family}")
-
-
-def _check_grid(grid: tuple[list[float], list[float]], searched: tuple[float, ...]) -> None:
-    """Refuse a grid that would fail or mean nothing, before it starts."""
-    for flag, values in (("--gains-p", grid[0]), ("--gains-d", grid[1]),
-                         ("--contact-compensations", searched)):  # fmt: skip
+def _grid(args: argparse.Namespace) -> dict[str, list[float]]:
+    """The consensus law's grid (``tune_gains``' arguments), its values checked:
+    a grid that would fail or mean nothing is refused before it starts."""
+    if given := _given(args, ("contact_gain", *LINEAR_SEARCH)):
+        raise ValueError(f"{', '.join(given)} not for --family consensus")
+    grid = {"gains_p": args.gains_p or list(TUNING_GAINS_P),
+            "gains_d": args.gains_d or list(TUNING_GAINS_D),
+            "c": list(_compensations(args))}  # fmt: skip
+    for name, values in grid.items():
         negative = [v for v in values if not v >= 0]  # NaN too
         if negative:
+            flag = "--contact-compensations" if name == "c" else "--" + name.replace("_", "-")
             raise ValueError(f"{flag} must be non-negative, got {negative[0]}")
+    return grid
 
 
-def _check_linear_search(search: dict[str, int]) -> None:
+def _linear_search(args: argparse.Namespace) -> dict[str, int]:
+    """The cross-entropy search's sizes, checked."""
+    if given := _given(args, ("gains_p", "gains_d", "contact_compensations")):
+        raise ValueError(f"{', '.join(given)} not for --family linear")
+    search = {k: v if getattr(args, k) is None else getattr(args, k)
+              for k, v in LINEAR_SEARCH.items()}  # fmt: skip
     if search["iterations"] < 1:
         raise ValueError(f"--iterations must be positive, got {search['iterations']}")
     if not 2 <= search["elites"] <= search["population"]:  # two or more: a spread to refit
         raise ValueError(f"--elites must be in 2..--population ({search['population']}), got "
                          f"{search['elites']}")  # fmt: skip
+    return search
+
+
+def _compensations(args: argparse.Namespace) -> tuple[float, ...]:
+    """The values of c to search: none (the law of the paper's model), or the flag's."""
+    if args.contact_compensations is None:
+        return ()
+    return tuple(args.contact_compensations) or TUNING_CONTACT_COMPENSATIONS
 
 
 def _file_name(topology: str) -> str:
