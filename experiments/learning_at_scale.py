@@ -317,9 +317,10 @@ def asked(run: Run) -> bool:
 
 def priority(run: Run) -> tuple:
     """Every graph's yardsticks first, then the cells the issue asks for (``asked``), seed 0
-    and then seeds 1-2, then the other ``CORE`` cells (the best learner's seeds), then the
-    probes (seed 0 first); within each, small graphs first and the K sweep after the main
-    cells of a seed, so an interrupted study has answered as much as it could."""
+    and then seeds 1-2, then the other ``CORE`` cells (the best learner's seeds, shared PPO
+    on grid-4x5), then the probes (seed 0 first); within each, small graphs first and the K
+    sweep after the main cells of a seed, so an interrupted study has answered as much as it
+    could."""
     core = run.method in CORE
     tier = (0 if run.method not in LEARNERS else 1 if asked(run) and run.seed == 0
             else 2 if asked(run) else 3 if core else 4)  # fmt: skip
@@ -410,7 +411,8 @@ def train_command(run: Run, folder: Path, gains: dict | None = None) -> list[str
             command += ["--contact-compensation", str(gains["contact_compensation"])]
     if run.method in LINEAR_STARTS:
         linear = linear_law_gains(run.graph, LINEAR_STARTS[run.method])
-        command += ["--law-linear-gains", ",".join(str(g) for g in linear)]
+        # one token: a list led by a negative gain would read as a flag
+        command += ["--law-linear-gains=" + ",".join(str(g) for g in linear)]
     if run.method in LAW_STARTS:
         tuned = tuned_law_gains(run.graph, LAW_STARTS[run.method])
         command += ["--law-gain-p", str(tuned["gain_p"]), "--law-gain-d", str(tuned["gain_d"])]
@@ -618,17 +620,15 @@ def report() -> str:
     sections = (goals_section, early_stopping_section, transfer_section, best_transfer_section,
                 kappa_section, budget_section)  # fmt: skip
     lines += [line for section in sections for line in section()]
-    missing = [r.name for r in sorted(study(), key=priority) if not finished(r.name)]
-    shown = ", ".join(missing[:NEXT_SHOWN]) + (", …" if len(missing) > NEXT_SHOWN else "")
-    still_asked = sum(asked(r) for r in study() if not finished(r.name))
-    lines += [
-        "",
-        f"Runs still to do: {len(missing)}"
-        + (f"; next: {shown}." if missing else ".")
-        + f" Of them, {still_asked} are cells the issue asks for (its two learners on its "
-        "graphs and the K sweep, 3 seeds each).",
-        "",
-    ]
+    missing = [r for r in sorted(study(), key=priority) if not finished(r.name)]
+    shown = ", ".join(r.name for r in missing[:NEXT_SHOWN])
+    shown += ", …" if len(missing) > NEXT_SHOWN else ""
+    done = "Runs still to do: 0."
+    if missing:
+        done = (f"Runs still to do: {len(missing)}; next: {shown}. Of them, "
+                f"{sum(map(asked, missing))} are cells the issue asks for (its two learners on "
+                "its graphs and the K sweep, 3 seeds each).")  # fmt: skip
+    lines += ["", done, ""]
     lines += [
         "Figures: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph; "
         "[learning_at_scale_curves.png](learning_at_scale_curves.png), each learner's "
@@ -663,13 +663,18 @@ def paired_share(graph: str, method: str) -> tuple[float, float, float] | None:
     """``method``'s share of the law-to-MPC margin on the starts of the graph's MPC record,
     start by start against the law's record (each start's reward the mean over the method's
     seeds), with its 95% bootstrap interval over those starts; None where a record lacks the
-    per-start rewards. The interval is the starts' noise only, not the seeds'."""
+    per-start rewards, holds fewer starts than the MPC's or was scored on other starts. The
+    interval is the starts' noise only, not the seeds'."""
     from mad3pg.reproduce.statistics import paired_margin_share
 
     records = [results_of(graph, m) for m in (method, "consensus", "mpc")]
-    if not all(records) or not all("episode_rewards" in e for r in records for e in r):
+    found = [e for r in records for e in r]
+    if not all(records) or not all("episode_rewards" in e for e in found):
         return None
-    starts = len(records[2][0]["episode_rewards"])
+    starts = min(len(e["episode_rewards"]) for e in records[2])
+    if any(len(e["episode_rewards"]) < starts or e.get("seed") != found[0].get("seed")
+           for e in found):  # fmt: skip
+        return None
     per_start = [[sum(e["episode_rewards"][i] for e in r) / len(r) for i in range(starts)]
                  for r in records]  # fmt: skip
     return paired_margin_share(*per_start)
@@ -716,9 +721,10 @@ def goals_section() -> list[str]:
             law_shares[graph] = margin_share(means["linear-law-contacts"], law, mpc)
         start = means.get(start_law(method) or "", math.nan)
         learned_past = "–" if math.isnan(start) else f"{100 * (1 - reward / start):+.2f}%"
-        if found := paired_share(graph, method):
+        found = paired_share(graph, method)
+        if found is not None and not math.isnan(found[0]):
             paired[graph] = found
-        paired_text = "–" if graph not in paired else "{:.2f} ({:.2f} to {:.2f})".format(*found)
+        paired_text = "{:.2f} ({:.2f} to {:.2f})".format(*found) if graph in paired else "–"
         lines.append(
             f"| {graph} | {LABELS[method]} | {len(results_of(graph, method))} | "
             f"{reward / law:.2f} | {shares[graph]:.2f} | {paired_text} | "

@@ -182,6 +182,12 @@ def test_tune_law_linear_writes_the_searched_gains_and_options_that_run_them(tmp
     residual = _printed_config(capsys, found["train_options"]["residual"])
     assert residual["learner"]["law_linear_gains"] == found["linear_gains"]
     assert residual["learner"]["residual_law"]
+    # gains led by a negative one stay one option, not a flag
+    from mad3pg.training.law_tuning import train_options
+
+    negative = [-0.5, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0]
+    options = train_options("paper-n3", {}, {"linear_gains": negative})
+    assert _printed_config(capsys, options["law"])["learner"]["linear_gains"] == negative
 
 
 def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_path, capsys):
@@ -196,6 +202,7 @@ def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_
         (["--contact-compensations", "nan"], "--contact-compensations"),
         (["--starts", "0"], "--starts must be a positive integer, got 0"),
         (["--contact-gain"], "--contact-gain not for --family consensus"),
+        (["--elites", "0"], "--elites not for --family consensus"),
         (["--family", "linear", "--gains-p", "1"], "--gains-p not for --family linear"),
         (
             ["--family", "linear", "--population", "2", "--elites", "3"],

@@ -145,7 +145,18 @@ def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start()
     assert history[0][1] >= score(start)
 
 
-def test_the_linear_search_scores_its_best_on_its_starts_and_its_draws_follow_the_seed():
+def test_the_searches_read_the_slots_of_their_env_options():
+    """Link flags widen every slot by a 0/1 entry; all links up, the laws act as without."""
+    topology = resolve_topology("grid-4x5")
+    plain, flagged = TrackingConfig(), TrackingConfig(link_flags=True)
+    grid = {"gains_p": (1.5, 4.0), "gains_d": (0.25,), "contact_compensations": (0.0, 1.0)}
+    assert tune_gains(topology, plain, 3, 0, **grid) == tune_gains(topology, flagged, 3, 0, **grid)
+    search = {"contacts": True, "iterations": 1, "population": 3, "elites": 2}
+    a = search_linear_gains(topology, plain, 3, 0, **search)
+    assert a == search_linear_gains(topology, flagged, 3, 0, **search)
+
+
+def test_the_linear_search_scores_its_best_and_its_starts_and_draws_follow_the_seed():
     topology = resolve_topology("paper-n3")
     found = search_linear_gains(topology, TrackingConfig(), 4, 0, iterations=2, population=4,
                                 elites=2)  # fmt: skip

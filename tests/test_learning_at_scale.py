@@ -365,6 +365,12 @@ def test_the_paired_share_is_scored_on_the_mpcs_starts_with_each_start_averaged_
     # unpaired, over all 4 starts: seeds −9.045/4 and −9.035/4 against the law's −5.07/4
     assert row.startswith("| grid-5x10 | PPO, shared | 2 | 1.78 |")
     assert f"| {share:.2f} ({low:.2f} to {high:.2f}) |" in row
+    for name, changed in (("shared-mad3pg__s0", {"episode_rewards": [-0.02] * 2}),  # too few
+                          ("shared-ppo-quiet__s0", {"seed": 7})):  # other starts  # fmt: skip
+        (study.RECORDS / f"grid-5x10__{name}").mkdir()
+        record = {"tracking_reward": -0.02, "episode_rewards": [-0.02] * 4, **changed}
+        (study.RECORDS / f"grid-5x10__{name}" / "eval.json").write_text(json.dumps(record))
+        assert study.paired_share("grid-5x10", name.split("__")[0]) is None
 
 
 def test_the_residual_on_the_linear_law_starts_at_its_searched_gains(study, tmp_path):
@@ -378,7 +384,7 @@ def test_the_residual_on_the_linear_law_starts_at_its_searched_gains(study, tmp_
         json.dumps({"searches": {"geometric-50": {"best_gains": gains}}})
     )
     command = study.train_command(run, tmp_path / "x")
-    assert command[command.index("--law-linear-gains") + 1] == "2.5,0.25,2.0,2.0,0.25,-2.0,0.0,0.75"
+    assert "--law-linear-gains=2.5,0.25,2.0,2.0,0.25,-2.0,0.0,0.75" in command
     assert command[command.index("--episodes") + 1] == "2000" and "--law-gain-p" not in command
     assert study.start_law(run.method) == "linear-law-contacts"
     assert study.episodes(study.Run("grid-4x5", run.method, 0)) == 25_000

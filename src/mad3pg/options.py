@@ -109,6 +109,8 @@ def require_linear_gains(config: object, name: str) -> None:
     """A linear local law's gains (``consensus.linear_local_action``): 7 finite values, or 8
     with the weight c of the contact answer."""
     gains = getattr(config, name)
+    if not all(isinstance(g, (int, float)) and not isinstance(g, bool) for g in gains):
+        raise ValueError(f"option {name} takes numbers, got {gains!r}")
     if len(gains) not in (7, 8):
         raise ValueError(f"option {name} takes 7 gains, or 8 with c, got {len(gains)}")
     if not all(math.isfinite(g) for g in gains):

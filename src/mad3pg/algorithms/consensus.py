@@ -32,6 +32,7 @@ import torch
 
 from mad3pg.algorithms.learner import FixedController, Learner, LearnerSpec
 from mad3pg.env.physics import ContactModel, push_from
+from mad3pg.env.task import Task
 from mad3pg.env.tracking import SlotLayout, TrackingConfig
 from mad3pg.evaluation import evaluate_policy
 from mad3pg.options import require_field_types, require_linear_gains, require_non_negative
@@ -207,6 +208,12 @@ TUNING_GAINS_D = (0.0, 0.125, 0.25, 0.5, 1.0, 2.0)
 TUNING_CONTACT_COMPENSATIONS = (0.0, 0.5, 1.0)
 
 
+def _law_layout(topology: Topology, env_config: TrackingConfig) -> SlotLayout:
+    """The slots a law reads in the env of ``env_config`` (link flags widen them)."""
+    env = Task(topology, env_config).layout
+    return SlotLayout.build(topology, env.slot_width, env.link_slots)
+
+
 def grid_search(
     topology: Topology,
     env_config: TrackingConfig,
@@ -220,13 +227,13 @@ def grid_search(
     """Evaluation tracking reward of every (K_p, K_d) on the same ``episodes`` starts drawn
     from ``seed``, best first; with ``contact_compensations``, of every (K_p, K_d, c).
     ``on_result`` is called with each result as it comes (progress)."""
-    layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
+    layout, contact = _law_layout(topology, env_config), ContactModel.of(env_config)
     results = []
     searched = contact_compensations or (None,)  # None: the law without, and no such key
     for gain_p, gain_d, c in itertools.product(gains_p, gains_d, searched):
         config = ConsensusConfig(gain_p, gain_d, c or 0.0)
-        result = evaluate_policy(Consensus(config, layout=layout, contact=contact).act,
-                                 topology, env_config, episodes, seed)  # fmt: skip
+        law = Consensus(config, layout.width, layout, contact)
+        result = evaluate_policy(law.act, topology, env_config, episodes, seed)
         compensation = {} if c is None else {"contact_compensation": c}
         results.append({"gain_p": gain_p, "gain_d": gain_d, **compensation, **result})
         if on_result is not None:
@@ -306,7 +313,7 @@ def search_linear_gains(
     each candidate's score (progress). Search on training starts, as for ``tune_gains``."""
     if not 2 <= elites <= population:  # two or more: a spread to refit
         raise ValueError(f"elites must be in 2..population ({population}), got {elites}")
-    layout, contact = SlotLayout.build(topology), ContactModel.of(env_config)
+    layout, contact = _law_layout(topology, env_config), ContactModel.of(env_config)
 
     def score(gains: torch.Tensor) -> float:
         law = gains.tolist()

@@ -133,7 +133,9 @@ def tune_law_command(args: argparse.Namespace) -> int:
 
 
 def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
-    return ["--" + n.replace("_", "-") for n in names if getattr(args, n) not in (None, False)]
+    """The flags among ``names`` given on the command line (None or False: left out)."""
+    return ["--" + n.replace("_", "-") for n in names
+            if getattr(args, n) is not None and getattr(args, n) is not False]  # fmt: skip
 
 
 def _grid(args: argparse.Namespace) -> dict[str, list[float]]:
@@ -185,8 +187,9 @@ def train_options(topology: str, env_options: dict, gains: dict) -> dict[str, li
     for name, value in env_options.items():
         task += ["--" + name.replace("_", "-"), str(value)]
     if "linear_gains" in gains:
-        joined = ",".join(repr(g) for g in gains["linear_gains"])  # repr: the exact floats
-        law, start = ["--linear-gains", joined], ["--law-linear-gains", joined]
+        # repr: the exact floats; one token: a list led by a negative gain would read as a flag
+        joined = ",".join(repr(g) for g in gains["linear_gains"])
+        law, start = [f"--linear-gains={joined}"], [f"--law-linear-gains={joined}"]
     else:
         law = ["--gain-p", str(gains["gain_p"]), "--gain-d", str(gains["gain_d"])]
         start = ["--law-gain-p", str(gains["gain_p"]), "--law-gain-d", str(gains["gain_d"])]
