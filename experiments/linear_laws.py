@@ -47,6 +47,7 @@ import torch
 
 from mad3pg.algorithms.consensus import (
     LINEAR_GAINS,
+    LINEAR_SEARCH,
     LINEAR_START,
     linear_local_action,
     search_linear_gains,
@@ -194,9 +195,8 @@ def report(saved: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--graphs", nargs="+", default=list(GRAPHS))
-    parser.add_argument("--iterations", type=int, default=15)
-    parser.add_argument("--population", type=int, default=24)
-    parser.add_argument("--elites", type=int, default=6)
+    for name, value in LINEAR_SEARCH.items():
+        parser.add_argument(f"--{name}", type=int, default=value)
     parser.add_argument("--starts", type=int, default=100, help="training starts per score")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(

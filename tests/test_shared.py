@@ -279,6 +279,15 @@ def test_a_law_runs_on_any_graph_as_the_same_law_there(tmp_path):
     assert json.loads(out.read_text())["episode_rewards"] == there["episode_rewards"]
 
 
+def test_the_mpc_moves_to_another_graph_and_per_agent_actors_do_not():
+    from mad3pg.training.policy import on_graph
+
+    mpc = on_graph(config_from_options({"algo": "mpc", "topology": "paper-n3"}), "paper-n5-a1")
+    assert mpc.graph.num_agents == 5 and mpc.algo == "mpc"
+    with pytest.raises(ValueError, match="3 per-agent actors"):
+        on_graph(config_from_options({"algo": "ppo", "topology": "paper-n3"}), "paper-n5-a1")
+
+
 @pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
 def test_a_residual_actor_starts_at_the_consensus_law_and_learns_away_from_it(tmp_path, tiny):
     """--residual-law: the untrained actor is the law (on a tree, and with link flags), and

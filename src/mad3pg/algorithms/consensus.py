@@ -268,6 +268,7 @@ def tune_gains(
 LINEAR_START = (4.0, 1.0, 4.0, 1.0, 0.0, 0.0, 0.0)
 LINEAR_FIRST_STD = (1.5, 0.5, 1.5, 0.5, 0.2, 1.5, 0.5)
 CONTACT_START, CONTACT_FIRST_STD = 1.0, 0.5
+LINEAR_SEARCH = {"iterations": 15, "population": 24, "elites": 6}  # its default sizes
 
 
 def cross_entropy_search(
@@ -300,9 +301,9 @@ def search_linear_gains(
     episodes: int = 100,
     seed: int = 0,
     contacts: bool = False,
-    iterations: int = 15,
-    population: int = 24,
-    elites: int = 6,
+    iterations: int = LINEAR_SEARCH["iterations"],
+    population: int = LINEAR_SEARCH["population"],
+    elites: int = LINEAR_SEARCH["elites"],
     on_result: Callable[[float], object] | None = None,
 ) -> dict:
     """The linear local law's gains on ``topology`` (``linear_local_action``; with

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from mad3pg.algorithms.consensus import (
     LINEAR_GAINS,
+    LINEAR_SEARCH,
     TUNING_CONTACT_COMPENSATIONS,
     TUNING_GAINS_D,
     TUNING_GAINS_P,
@@ -37,7 +38,6 @@ RESIDUAL_OPTIONS = ("--algo", "ppo", "--share-params", "--residual-law", "--log-
 
 
 FAMILIES = ("consensus", "linear")
-LINEAR_SEARCH = {"iterations": 15, "population": 24, "elites": 6}  # linear_laws.py's
 
 
 def tune_law_arguments(parser: argparse.ArgumentParser) -> None:
