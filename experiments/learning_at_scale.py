@@ -773,7 +773,24 @@ def transfer_goal_lines() -> list[str]:
         "| method | source seeds | from grid-5x10 | trained on grid-10x10 | ratio | within 10% |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
-    return header + lines if lines else []
+    return header + lines + linear_transfer_lines() if lines else linear_transfer_lines()
+
+
+def linear_transfer_lines() -> list[str]:
+    """The same goal for each CEM-trained linear law: the gains searched on grid-5x10 run on
+    grid-10x10, against those searched there (``linear_laws.py``'s transfer, 1000 starts)."""
+    lines = []
+    for law in LINEAR_LAWS:
+        path = LINEAR_LAWS[law]
+        saved = json.loads(path.read_text()) if path.exists() else {}
+        moved = saved.get("transfer", {}).get("grid-5x10->grid-10x10")
+        native = saved.get("searches", {}).get("grid-10x10", {}).get("best_eval")
+        if moved is not None and native is not None:
+            ratio = moved / native
+            lines.append(f"- {LABELS[law]}: from grid-5x10 {moved:.4f}, searched on grid-10x10 "
+                         f"{native:.4f} (1000 starts), ratio {ratio:.2f}: within 10% "
+                         f"{'yes' if ratio <= 1.1 else 'no'}.")  # fmt: skip
+    return ["", *lines] if lines else []
 
 
 def kappa_goal_lines() -> list[str]:

@@ -388,3 +388,16 @@ def test_the_residual_on_the_linear_law_starts_at_its_searched_gains(study, tmp_
     assert command[command.index("--episodes") + 1] == "2000" and "--law-gain-p" not in command
     assert study.start_law(run.method) == "linear-law-contacts"
     assert study.episodes(study.Run("grid-4x5", run.method, 0)) == 25_000
+
+
+def test_the_linear_laws_transfer_goal_reads_their_searches(study):
+    assert study.linear_transfer_lines() == []  # no search on record
+    study.LINEAR_LAWS["linear-law-contacts"].write_text(json.dumps({
+        "searches": {"grid-10x10": {"best_eval": -0.025}},
+        "transfer": {"grid-5x10->grid-10x10": -0.028},
+    }))  # fmt: skip
+    # −0.028 / −0.025 = 1.12: outside 10%
+    (line,) = study.linear_transfer_lines()[1:]
+    assert "from grid-5x10 -0.0280, searched on grid-10x10 -0.0250" in line
+    assert line.endswith("ratio 1.12: within 10% no.")
+    assert study.transfer_goal_lines()[-1] == line  # no RL transfer on record: the law alone
