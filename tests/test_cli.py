@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mad3pg.cli import main
 from mad3pg.topology import resolve_topology
@@ -203,6 +204,9 @@ def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_
         (["--starts", "0"], "--starts must be a positive integer, got 0"),
         (["--contact-gain"], "--contact-gain not for --family consensus"),
         (["--elites", "0"], "--elites not for --family consensus"),
+        (["--spread", "0.5"], "--spread not for --family consensus"),
+        (["--family", "linear", "--start-gains=1,2"], "--start-gains takes 7 gains, got 2"),
+        (["--family", "linear", "--spread", "-1"], "--spread must be positive, got -1.0"),
         (["--family", "linear", "--gains-p", "1"], "--gains-p not for --family linear"),
         (
             ["--family", "linear", "--population", "2", "--elites", "3"],
@@ -213,3 +217,7 @@ def test_tune_law_refuses_bad_input_and_an_existing_file_before_it_searches(tmp_
     for bad, named in refused:
         assert main([*base, *bad, "--out", str(fresh)]) == 2
         assert named in capsys.readouterr().err and not fresh.exists()
+
+    with pytest.raises(SystemExit):  # argparse's own refusal of the value
+        main([*base, "--family", "linear", "--start-gains=1,nan", "--out", str(fresh)])
+    assert "takes comma-separated finite numbers, got '1,nan'" in capsys.readouterr().err

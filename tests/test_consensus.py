@@ -198,3 +198,24 @@ def test_the_linear_gains_of_the_law_act_as_the_law_and_stand_alone():
         ConsensusConfig(linear_gains=(1.0,) * 6 + (float("inf"),))
     with pytest.raises(ValueError, match="needs the slot layout"):
         Consensus(linear)
+
+
+def test_a_linear_search_from_given_gains_starts_there_and_a_narrow_spread_stays_near():
+    """Zero iterations of search: the start itself is the best seen. A spread of 1e-4 keeps
+    every draw within a few 1e-4 of the start, so the last mean is that close to it."""
+    topology = resolve_topology("paper-n3")
+    start = [3.0, 0.5, 4.5, 1.5, 0.1, 0.2, -0.1]
+    alone = search_linear_gains(topology, TrackingConfig(), 3, 0, iterations=0,
+                                start_gains=start)  # fmt: skip
+    assert alone["linear_gains"] == pytest.approx(start) and alone["history"] == []
+    near = search_linear_gains(topology, TrackingConfig(), 3, 0, iterations=1, population=4,
+                               elites=2, start_gains=start, spread=1e-4)  # fmt: skip
+    assert near["mean_gains"] == pytest.approx(start, abs=1e-3)
+    wide = search_linear_gains(topology, TrackingConfig(), 3, 0, iterations=1, population=4,
+                               elites=2, start_gains=start)  # fmt: skip
+    assert wide["mean_gains"] != pytest.approx(start, abs=1e-3)
+    for bad, named in (({"start_gains": start[:6]}, "start_gains must be 7 finite gains"),
+                       ({"start_gains": start, "contacts": True}, "must be 8 finite gains"),
+                       ({"spread": 0.0}, "spread must be positive")):  # fmt: skip
+        with pytest.raises(ValueError, match=named):
+            search_linear_gains(topology, TrackingConfig(), 3, 0, **bad)

@@ -24,6 +24,7 @@ The default gains come from ``grid_search`` on training starts, not the evaluati
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -305,15 +306,28 @@ def search_linear_gains(
     population: int = LINEAR_SEARCH["population"],
     elites: int = LINEAR_SEARCH["elites"],
     on_result: Callable[[float], object] | None = None,
+    start_gains: Sequence[float] | None = None,
+    spread: float = 1.0,
 ) -> dict:
     """The linear local law's gains on ``topology`` (``linear_local_action``; with
     ``contacts`` the eighth, c) by ``cross_entropy_search`` from the consensus law, every
     candidate scored on the same ``episodes`` starts drawn from ``seed``, which also seeds
     the draws. -> ``linear_gains`` (the best seen), ``tracking_reward`` (its score there),
     ``mean_gains`` (the search's last mean) and ``history``. ``on_result`` is called with
-    each candidate's score (progress). Search on training starts, as for ``tune_gains``."""
+    each candidate's score (progress). Search on training starts, as for ``tune_gains``.
+
+    ``start_gains``: start from these gains instead (7, or 8 with ``contacts``), such as a
+    law searched on a smaller graph; ``spread`` scales the first draws' spread (below 1:
+    a search close to the start)."""
     if not 2 <= elites <= population:  # two or more: a spread to refit
         raise ValueError(f"elites must be in 2..population ({population}), got {elites}")
+    if not (spread > 0 and math.isfinite(spread)):
+        raise ValueError(f"spread must be positive, got {spread}")
+    count = len(LINEAR_GAINS) + contacts
+    if start_gains is not None and (len(start_gains) != count or
+                                    not all(math.isfinite(g) for g in start_gains)):  # fmt: skip
+        raise ValueError(f"start_gains must be {count} finite gains"
+                         f"{' (with c)' if contacts else ''}, got {list(start_gains)}")  # fmt: skip
     layout, contact = _law_layout(topology, env_config), ContactModel.of(env_config)
 
     def score(gains: torch.Tensor) -> float:
@@ -328,6 +342,9 @@ def search_linear_gains(
     if contacts:
         start = torch.cat([start, torch.tensor([CONTACT_START])])
         std = torch.cat([std, torch.tensor([CONTACT_FIRST_STD])])
+    if start_gains is not None:
+        start = torch.tensor(list(start_gains), dtype=torch.float32)
+    std = std * spread if spread != 1.0 else std  # 1: the committed searches' bits
     generator = torch.Generator().manual_seed(seed)
     best, best_score, mean, history = cross_entropy_search(
         score, start, std, iterations, population, elites, generator

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 from pathlib import Path
 
 from mad3pg.algorithms.consensus import (
@@ -75,6 +76,13 @@ def tune_law_arguments(parser: argparse.ArgumentParser) -> None:
                         "neighbours' contact force")  # fmt: skip
     for name, value in LINEAR_SEARCH.items():
         linear.add_argument(f"--{name}", type=int, default=None, help=f"default: {value}")
+    linear.add_argument("--start-gains", type=_gain_list, default=None, metavar="G1,...",
+                        help="start from these gains instead of the consensus law's (7, or 8 "
+                        "with --contact-gain; write --start-gains=-0.5,... when the first is "
+                        "negative), such as those a search on a smaller graph found")  # fmt: skip
+    linear.add_argument("--spread", type=float, default=None,
+                        help="scale the first draws' spread (default 1; below 1: search close "
+                        "to the start)")  # fmt: skip
     add(
         "--out",
         default=None,
@@ -114,11 +122,15 @@ def tune_law_command(args: argparse.Namespace) -> int:
                      unit="law", noun="law") as bar:  # fmt: skip
         tick = lambda _: bar.update(next(ticks))  # noqa: E731
         if linear:
-            found = search_linear_gains(topology, env_config, starts, args.seed,
-                                        args.contact_gain, **sizes, on_result=tick)  # fmt: skip
+            found = search_linear_gains(
+                topology, env_config, starts, args.seed, args.contact_gain,
+                sizes["iterations"], sizes["population"], sizes["elites"], tick,
+                args.start_gains, 1.0 if args.spread is None else args.spread,
+            )  # fmt: skip
             names = [*LINEAR_GAINS, *["c"] * args.contact_gain]
             found = {"linear_gains": found.pop("linear_gains"), "gain_names": names,
-                     "search": sizes, **found}  # fmt: skip
+                     "search": {**sizes, "start_gains": args.start_gains,
+                                "spread": args.spread or 1.0}, **found}  # fmt: skip
         else:
             found = tune_gains(topology, env_config, starts, args.seed, grid["gains_p"],
                                grid["gains_d"], grid["c"], tick)  # fmt: skip
@@ -141,7 +153,7 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
 def _grid(args: argparse.Namespace) -> dict[str, list[float]]:
     """The consensus law's grid (``tune_gains``' arguments), its values checked:
     a grid that would fail or mean nothing is refused before it starts."""
-    if given := _given(args, ("contact_gain", *LINEAR_SEARCH)):
+    if given := _given(args, ("contact_gain", *LINEAR_SEARCH, "start_gains", "spread")):
         raise ValueError(f"{', '.join(given)} not for --family consensus")
     grid = {"gains_p": args.gains_p or list(TUNING_GAINS_P),
             "gains_d": args.gains_d or list(TUNING_GAINS_D),
@@ -165,7 +177,25 @@ def _linear_search(args: argparse.Namespace) -> dict[str, int]:
     if not 2 <= search["elites"] <= search["population"]:  # two or more: a spread to refit
         raise ValueError(f"--elites must be in 2..--population ({search['population']}), got "
                          f"{search['elites']}")  # fmt: skip
+    count = len(LINEAR_GAINS) + args.contact_gain
+    if args.start_gains is not None and len(args.start_gains) != count:
+        raise ValueError(f"--start-gains takes {count} gains"
+                         f"{' with --contact-gain' if args.contact_gain else ''}, got "
+                         f"{len(args.start_gains)}")  # fmt: skip
+    if args.spread is not None and not args.spread > 0:  # NaN too
+        raise ValueError(f"--spread must be positive, got {args.spread}")
     return search
+
+
+def _gain_list(text: str) -> list[float]:
+    """``g1,g2,...`` -> floats, each finite."""
+    try:
+        gains = [float(part) for part in text.split(",")]
+    except ValueError:
+        gains = [math.nan]
+    if not all(math.isfinite(g) for g in gains):
+        raise argparse.ArgumentTypeError(f"takes comma-separated finite numbers, got {text!r}")
+    return gains
 
 
 def _compensations(args: argparse.Namespace) -> tuple[float, ...]:
