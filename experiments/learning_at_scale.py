@@ -625,9 +625,9 @@ def report() -> str:
     shown += ", …" if len(missing) > NEXT_SHOWN else ""
     done = "Runs still to do: 0."
     if missing:
-        done = (f"Runs still to do: {len(missing)}; next: {shown}. Of them, "
-                f"{sum(map(asked, missing))} are cells the issue asks for (its two learners on "
-                "its graphs and the K sweep, 3 seeds each).")  # fmt: skip
+        done = (f"Runs still to do: {len(missing)}, {sum(map(asked, missing))} of them cells "
+                "the issue asks for (its two learners on its graphs and the K sweep, 3 seeds "
+                f"each); next: {shown}.")  # fmt: skip
     lines += ["", done, ""]
     lines += [
         "Figures: [learning_at_scale.png](learning_at_scale.png), tracking reward per graph; "

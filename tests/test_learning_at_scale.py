@@ -109,10 +109,10 @@ def test_a_random_record_counts_as_done_and_the_report_reads_the_yardsticks(stud
     next_up = (  # yardsticks first
         "paper-n3__consensus-tuned__s0, paper-n3__consensus-contacts__s0, paper-n5-a1__random__s0, "
     )
-    assert f"Runs still to do: {to_do}; next: {next_up}" in report
     # 2 learners × 8 graphs × 3 seeds, and K ∈ {0, 2, 4, all} × 3 seeds on chain-20 and
     # grid-4x5, with K = 1 on grid-4x5 (on chain-20 it is among the first 48)
-    assert "Of them, 75 are cells the issue asks for" in report
+    asked = "75 of them cells the issue asks for"
+    assert f"Runs still to do: {to_do}, {asked}" in report and f"next: {next_up}" in report
     assert "| linear local law" not in report  # no search on record
     study.LINEAR_LAWS["linear-law"].write_text(
         json.dumps({"searches": {"paper-n3": {"best_eval": -0.0045, "wall_seconds": 60}}})
