@@ -344,7 +344,7 @@ def search_linear_gains(
         std = torch.cat([std, torch.tensor([CONTACT_FIRST_STD])])
     if start_gains is not None:
         start = torch.tensor(list(start_gains), dtype=torch.float32)
-    std = std * spread if spread != 1.0 else std  # 1: the committed searches' bits
+    std = std * spread  # × 1.0 is exact: the committed searches' bits
     generator = torch.Generator().manual_seed(seed)
     best, best_score, mean, history = cross_entropy_search(
         score, start, std, iterations, population, elites, generator
