@@ -381,10 +381,15 @@ def tuned_law_gains(graph: str, law: str = "consensus-tuned") -> dict:
     return json.loads(path.read_text())
 
 
+def linear_saved(law: str) -> dict:
+    """``linear_laws.py``'s saved file for ``law`` (empty before its first search)."""
+    path = LINEAR_LAWS[law]
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def linear_searches(law: str) -> dict[str, dict]:
     """``linear_laws.py``'s searches for ``law`` by graph (none before its first)."""
-    path = LINEAR_LAWS[law]
-    return json.loads(path.read_text())["searches"] if path.exists() else {}
+    return linear_saved(law).get("searches", {})
 
 
 def linear_law_gains(graph: str, law: str) -> list[float]:
@@ -781,8 +786,7 @@ def linear_transfer_lines() -> list[str]:
     grid-10x10, against those searched there (``linear_laws.py``'s transfer, 1000 starts)."""
     lines = []
     for law in LINEAR_LAWS:
-        path = LINEAR_LAWS[law]
-        saved = json.loads(path.read_text()) if path.exists() else {}
+        saved = linear_saved(law)
         moved = saved.get("transfer", {}).get("grid-5x10->grid-10x10")
         native = saved.get("searches", {}).get("grid-10x10", {}).get("best_eval")
         if moved is not None and native is not None:

@@ -122,15 +122,16 @@ def tune_law_command(args: argparse.Namespace) -> int:
                      unit="law", noun="law") as bar:  # fmt: skip
         tick = lambda _: bar.update(next(ticks))  # noqa: E731
         if linear:
+            spread = 1.0 if args.spread is None else args.spread
             found = search_linear_gains(
                 topology, env_config, starts, args.seed, args.contact_gain,
                 sizes["iterations"], sizes["population"], sizes["elites"], tick,
-                args.start_gains, 1.0 if args.spread is None else args.spread,
+                args.start_gains, spread,
             )  # fmt: skip
             names = [*LINEAR_GAINS, *["c"] * args.contact_gain]
             found = {"linear_gains": found.pop("linear_gains"), "gain_names": names,
-                     "search": {**sizes, "start_gains": args.start_gains,
-                                "spread": args.spread or 1.0}, **found}  # fmt: skip
+                     "search": {**sizes, "start_gains": args.start_gains, "spread": spread},
+                     **found}  # fmt: skip
         else:
             found = tune_gains(topology, env_config, starts, args.seed, grid["gains_p"],
                                grid["gains_d"], grid["c"], tick)  # fmt: skip
