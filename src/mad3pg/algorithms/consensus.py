@@ -53,7 +53,8 @@ class ConsensusConfig:
     the law of the paper's model)."""
     linear_gains: tuple[float, ...] | None = None
     """The linear local law's 7 gains, or 8 with c (``linear_local_action``; ``mad3pg
-    tune-law --family linear`` finds them), in place of the three above."""
+    tune-law --family linear`` finds them), in place of gain_p, gain_d and
+    contact_compensation."""
 
     def __post_init__(self) -> None:
         require_field_types(self)
