@@ -219,3 +219,21 @@ def test_a_linear_search_from_given_gains_starts_there_and_a_narrow_spread_stays
                        ({"spread": 0.0}, "spread must be positive")):  # fmt: skip
         with pytest.raises(ValueError, match=named):
             search_linear_gains(topology, TrackingConfig(), 3, 0, **bad)
+
+
+def test_a_linear_law_given_beside_a_gain_it_replaces_is_refused_even_at_its_default():
+    """The config alone cannot see ``--gain-p 4`` (the default) beside ``--linear-gains``; the
+    given options can, and the residual's ``--law-contact-compensation 0`` the same."""
+    from mad3pg.training.config import config_from_options
+
+    gains = (1.0,) * 7
+    law = {"algo": "consensus", "linear_gains": gains}
+    assert config_from_options(law).learner.linear_gains == gains
+    with pytest.raises(ValueError, match="option linear_gains replaces gain_p: give one law"):
+        config_from_options({**law, "gain_p": ConsensusConfig().gain_p})
+    residual = {"algo": "ppo", "share_params": True, "residual_law": True,
+                "law_linear_gains": gains}  # fmt: skip
+    assert config_from_options(residual).learner.law_linear_gains == gains
+    with pytest.raises(ValueError, match="law_linear_gains replaces law_contact_compensation"):
+        config_from_options({**residual, "law_contact_compensation": 0.0})
+    assert config_from_options({"algo": "consensus", "gain_p": 4.0}).learner.gain_p == 4.0

@@ -82,6 +82,12 @@ def require_shared(config: object, name: str) -> None:
         raise ValueError(f"option {name} needs share_params (--share-params)")
 
 
+# what a residual actor's linear law replaces (a learner config's ``REPLACES``)
+RESIDUAL_LAW_REPLACES = {
+    "law_linear_gains": ("law_gain_p", "law_gain_d", "law_contact_compensation")
+}
+
+
 def require_residual_gains(config: object) -> None:
     """The residual actor's law gains: non-negative, and only with ``residual_law``; a linear
     law's 7 or 8 finite gains instead of the consensus law's."""

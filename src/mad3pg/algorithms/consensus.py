@@ -27,7 +27,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 
@@ -55,6 +55,12 @@ class ConsensusConfig:
     """The linear local law's 7 gains, or 8 with c (``linear_local_action``; ``mad3pg
     tune-law --family linear`` finds them), in place of gain_p, gain_d and
     contact_compensation."""
+
+    # an option that replaces others: giving both is refused, even at their defaults
+    # (``training.config.config_from_options``, which knows what was given)
+    REPLACES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "linear_gains": ("gain_p", "gain_d", "contact_compensation")
+    }
 
     def __post_init__(self) -> None:
         require_field_types(self)

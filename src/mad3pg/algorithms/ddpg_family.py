@@ -35,6 +35,7 @@ from mad3pg.networks import (
     prefix_mask,
 )
 from mad3pg.options import (
+    RESIDUAL_LAW_REPLACES,
     require_batch_fits,
     require_choice,
     require_field_types,
@@ -133,8 +134,8 @@ class DDPGConfig:
     law_linear_gains: tuple[float, ...] | None = None
     """Start the residual actor at the linear local law with these gains instead of the
     consensus law (``consensus.linear_local_action``: S_p, S_v, T_p, T_v, v_i, S_p/d, S_v/d,
-    and an eighth, c, on the observed contacts), such as those ``experiments/linear_laws.py``
-    finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
+    and an eighth, c, on the observed contacts), such as those ``mad3pg tune-law --family
+    linear`` finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
     neighbourhood_actor: bool = False
     """The actor step ascends mean_j Q_j with every viewed agent's action from the current
     policy, so a_i follows its own critic and every critic that reads it (under MAD3PG's view,
@@ -144,6 +145,7 @@ class DDPGConfig:
 
     # what a config saved before an option existed did, so an old run resumes as it began
     LEGACY_DEFAULTS: ClassVar[dict] = {"grad_clip_scope": "network"}
+    REPLACES: ClassVar[dict[str, tuple[str, ...]]] = RESIDUAL_LAW_REPLACES
 
     def __post_init__(self) -> None:
         require_field_types(self)

@@ -23,6 +23,7 @@ from mad3pg.algorithms.learner import LearnerSpec, Metrics, OnPolicyLearner, Rol
 from mad3pg.buffers import Transitions
 from mad3pg.networks import StackedMLP, per_agent_clip_, prefix_mask
 from mad3pg.options import (
+    RESIDUAL_LAW_REPLACES,
     require_field_types,
     require_integers,
     require_non_negative,
@@ -84,8 +85,10 @@ class PPOConfig:
     law_linear_gains: tuple[float, ...] | None = None
     """Start the residual actor at the linear local law with these gains instead of the
     consensus law (``consensus.linear_local_action``: S_p, S_v, T_p, T_v, v_i, S_p/d, S_v/d,
-    and an eighth, c, on the observed contacts), such as those ``experiments/linear_laws.py``
-    finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
+    and an eighth, c, on the observed contacts), such as those ``mad3pg tune-law --family
+    linear`` finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
+
+    REPLACES: ClassVar[dict[str, tuple[str, ...]]] = RESIDUAL_LAW_REPLACES
 
     def __post_init__(self) -> None:
         require_field_types(self)

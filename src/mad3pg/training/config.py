@@ -228,6 +228,15 @@ def learner_option_owners() -> dict[str, list[str]]:
     return owners
 
 
+def _refuse_replaced(config_class: type, given: dict) -> None:
+    """Refuse an option given beside one it replaces (the config class's ``REPLACES``): a
+    config cannot tell a default given on purpose from one left out, but the options can."""
+    for name, replaced in getattr(config_class, "REPLACES", {}).items():
+        clash = [other for other in replaced if other in given]
+        if name in given and clash:
+            raise ValueError(f"option {name} replaces {', '.join(clash)}: give one law")
+
+
 def config_from_options(
     options: dict,
     base: TrainConfig | None = None,
@@ -265,6 +274,7 @@ def config_from_options(
         else:
             known = sorted(run_fields | env_fields | set(learner_owners))
             raise ValueError(f"unknown option {name!r}; the options are: {', '.join(known)}")
+    _refuse_replaced(algorithm.config_class, groups["learner"])
     same = algorithm.name == base.algo
     if "episodes" not in options and base.episodes == base.algorithm.episodes:
         groups["run"]["episodes"] = None  # base had the default budget: the new run's own
