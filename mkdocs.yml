@@ -40,6 +40,7 @@ nav:
       - Linear local laws: ../results/linear_laws.md
       - "Linear local laws answering the contacts": ../results/linear_laws_contacts.md
       - What the margin to the MPC is made of: ../results/information_ceiling.md
+      - A message channel one step late: ../results/late_messages.md
       - Exploration noise: ../results/exploration_noise.md
       - Learning at scale: ../results/scaling.md
       - Robustness: ../results/robustness/robustness.md
