@@ -62,17 +62,42 @@ class LateMessageLaw:
         return self.previous
 
 
+class PredictedMessageLaw(LateMessageLaw):
+    """The late law whose message is a neighbour's guess at its action of this step, the
+    linear extrapolation 2·u_j(t − 1) − u_j(t − 2) of its last two (u_j(t − 1) at the second
+    step): one message per link and step still, sent one step ahead."""
+
+    before: torch.Tensor | None = None  # u(t − 2)
+
+    def bind_env(self, env: TrackingEnv) -> None:
+        super().bind_env(env)
+        self.before = None
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        last = self.previous
+        if last is not None and self.before is not None:
+            self.previous = 2 * last - self.before  # the message, not the action kept
+        action = super().__call__(obs)
+        self.before = last
+        return action
+
+
+LATE_LAWS = {"late": LateMessageLaw, "predicted": PredictedMessageLaw}
+
+
 def measure(graph: str, same_step: dict) -> dict:
-    """The late law on the same-step record's starts, beside that record's laws and MPC."""
+    """The late laws on the same-step record's starts, beside that record's laws and MPC."""
     topology = resolve_topology(graph)
-    choice = ceiling.tuned(topology, LateMessageLaw, ceiling.COUPLINGS)
-    law = LateMessageLaw(topology, choice["gain_p"], choice["gain_d"], choice["third"])
-    result = evaluate_policy(law, topology, TrackingConfig(), same_step["starts"],
-                             ceiling.EVAL_SEED)  # fmt: skip
     laws = same_step["laws"]
-    return {"graph": graph, "starts": same_step["starts"], "law": laws["law"]["reward"],
-            "mpc": laws["mpc"]["reward"], "same_step": laws["communicating law"],
-            "late": {"reward": result["tracking_reward"], "choice": choice}}  # fmt: skip
+    found = {"graph": graph, "starts": same_step["starts"], "law": laws["law"]["reward"],
+             "mpc": laws["mpc"]["reward"], "same_step": laws["communicating law"]}  # fmt: skip
+    for name, kind in LATE_LAWS.items():
+        choice = ceiling.tuned(topology, kind, ceiling.COUPLINGS)
+        law = kind(topology, choice["gain_p"], choice["gain_d"], choice["third"])
+        result = evaluate_policy(law, topology, TrackingConfig(), same_step["starts"],
+                                 ceiling.EVAL_SEED)  # fmt: skip
+        found[name] = {"reward": result["tracking_reward"], "choice": choice}
+    return found
 
 
 def share(result: dict, reward: float) -> float:
@@ -88,18 +113,21 @@ def report(results: list[dict]) -> str:
         "of `results/information_ceiling.json` (its law, MPC and same-step communicating law, "
         f"{ceiling.MESSAGE_ROUNDS} rounds of messages a step); the late law adds c × the "
         "α-weighted mean of the neighbours' actions of the step before (one message per link "
-        f"and step). (K_p, K_d, c) chosen on {ceiling.TUNING_STARTS} training starts over "
+        "and step); the predicted law sends instead each neighbour's linear extrapolation of "
+        "its last two actions, 2·u_j(t − 1) − u_j(t − 2). (K_p, K_d, c) chosen on "
+        f"{ceiling.TUNING_STARTS} training starts over "
         f"K_p ∈ {ceiling.GAINS_P}, K_d ∈ {ceiling.GAINS_D}, c ∈ {ceiling.COUPLINGS}. "
         "÷ law: below 1 is better; share: (R − R_law) / (R_MPC − R_law). Machine: "
         f"{platform.machine()}, torch {torch.__version__}.",
         "",
         "| graph | starts | law | MPC | same step (÷ law, share) | (K_p, K_d, c) "
-        "| one step late (÷ law, share) | (K_p, K_d, c) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| one step late (÷ law, share) | (K_p, K_d, c) "
+        "| predicted, one step ahead (÷ law, share) | (K_p, K_d, c) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         cells = [r["graph"], str(r["starts"]), f"{r['law']:.5f}", f"{r['mpc']:.5f}"]
-        for found in (r["same_step"], r["late"]):
+        for found in (r["same_step"], *(r[name] for name in LATE_LAWS)):
             reward, c = found["reward"], found["choice"]
             cells.append(f"{reward:.5f} ({reward / r['law']:.3f}, {share(r, reward):.2f})")
             cells.append(f"({c['gain_p']}, {c['gain_d']}, {c['third']})")

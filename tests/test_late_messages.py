@@ -54,3 +54,22 @@ def test_binding_to_an_env_forgets_the_last_actions_and_at_c_zero_it_is_the_law(
     bind_policy(still, env)
     still(obs)
     assert torch.equal(still(obs), consensus_action(obs, 0.5, 1.0))
+
+
+def test_the_predicted_message_extrapolates_the_last_two_actions_from_the_third_step():
+    env = _env()
+    late, predicted = (
+        _law(0.5),
+        load_script("experiments/late_messages.py").PredictedMessageLaw(GRAPH, 0.5, 1.0, 0.5),
+    )
+    bind_policy(late, env)
+    bind_policy(predicted, env)
+    obs = env.observe()
+    for _ in range(2):  # the first two steps: no message, then the last action
+        assert torch.equal(predicted(obs), late(obs))
+    u1, u0 = predicted.previous, predicted.before  # the actions of steps 2 and 1
+    slots = obs[..., 4:].unflatten(-1, (-1, 4)).sum(dim=-2)
+    pd = 0.5 * slots[..., :2] + 1.0 * slots[..., 2:]
+    expected = (pd + 0.5 * late.mean @ (2 * u1 - u0)).clamp(-1, 1)
+    assert torch.allclose(predicted(obs), expected, atol=1e-6)
+    assert not torch.allclose(late(obs), expected)  # the late law sends u(t − 1) itself
