@@ -3,7 +3,7 @@ consensus law and the full-information MPC, from N = 3 to N = 100.
 
     python experiments/learning_at_scale.py [--jobs 2] [--runs runs/learning_at_scale]
                                             [--only NAME ...] [--report-only]
-                                            [--best-snapshots]
+                                            [--no-report] [--best-snapshots]
 
 The cells (POSG, each run an ordinary ``mad3pg train`` run in ``RUNS/NAME``, one CPU thread,
 ``jobs`` at a time, runs already begun first, then in the order of ``priority``):
@@ -37,7 +37,9 @@ is kept beside its final policy (``best_snapshot.json``, and the policy, ``best_
 As each run finishes, a compact record goes to ``results/learning_at_scale/runs/NAME/``
 (``eval.json``, ``config.json``, ``evaluations.csv``, the binned curve, the final actor):
 a run with a record counts as done, so the study resumes from the repository alone.
-``results/learning_at_scale.md`` is drawn from the records.
+``results/learning_at_scale.md`` is drawn from the records, as each run finishes and at the
+end; with ``--no-report`` never (drivers in several frozen worktrees, whose records are
+gathered into one checkout and tabulated there with ``--report-only``).
 """
 
 from __future__ import annotations
@@ -1093,11 +1095,18 @@ def main() -> None:
     )
     parser.add_argument("--report-only", action="store_true", help="tabulate, run nothing")
     parser.add_argument(
+        "--no-report", action="store_true",
+        help="run and record, but draw neither the report nor its figures (a study split "
+        "between worktrees, whose records are gathered and tabulated in one place)",
+    )  # fmt: skip
+    parser.add_argument(
         "--best-snapshots", action="store_true",
         help="first choose the best snapshot of every finished learner run whose folder is in "
         "RUNS and whose record has no choice yet, and keep the chosen policy",
     )  # fmt: skip
     args = parser.parse_args()
+    if args.report_only and args.no_report:
+        parser.error("--report-only and --no-report: nothing to do")
     if args.best_snapshots:
         for run in (r for r in study() if r.method in LEARNERS):
             best_snapshot(run, args.runs)
@@ -1118,11 +1127,13 @@ def main() -> None:
     def redraw() -> None:  # as each run finishes
         REPORT.write_text(report())
 
-    failed = run_all(todo, lambda run: execute(run, args.runs), args.jobs, after_each=redraw)
-    REPORT.write_text(report())
-    figure(REPORT.with_suffix(".png"))
-    curves_figure(REPORT.with_name("learning_at_scale_curves.png"))
-    print(REPORT.read_text())
+    after_each = (lambda: None) if args.no_report else redraw
+    failed = run_all(todo, lambda run: execute(run, args.runs), args.jobs, after_each)
+    if not args.no_report:
+        REPORT.write_text(report())
+        figure(REPORT.with_suffix(".png"))
+        curves_figure(REPORT.with_name("learning_at_scale_curves.png"))
+        print(REPORT.read_text())
     if failed:
         raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")
 

@@ -401,3 +401,21 @@ def test_the_linear_laws_transfer_goal_reads_their_searches(study):
     assert "from grid-5x10 -0.0280, searched on grid-10x10 -0.0250" in line
     assert line.endswith("ratio 1.12: within 10% no.")
     assert study.transfer_goal_lines()[-1] == line  # no RL transfer on record: the law alone
+
+
+def test_no_report_runs_and_records_but_draws_nothing(study, tmp_path, monkeypatch):
+    """A driver in a worktree (``--no-report``) runs its list and leaves the report alone;
+    ``--report-only`` with it is refused before anything runs."""
+    report = tmp_path / "learning_at_scale.md"
+    monkeypatch.setattr(study, "REPORT", report)
+    ran = []
+    monkeypatch.setattr(study, "execute", lambda run, runs: ran.append(run.name))
+    name = "paper-n3__random__s0"
+    argv = ["learning_at_scale.py", "--jobs", "1", "--runs", str(tmp_path / "runs"), "--only", name]
+    monkeypatch.setattr("sys.argv", [*argv, "--no-report"])
+    study.main()
+    assert ran == [name] and not report.exists()
+    monkeypatch.setattr("sys.argv", [*argv, "--no-report", "--report-only"])
+    with pytest.raises(SystemExit):
+        study.main()
+    assert ran == [name]
