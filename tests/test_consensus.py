@@ -42,6 +42,30 @@ def test_action_on_a_hand_built_world_equals_the_formula():
     assert consensus_action(env.observe(), gain_p, gain_d)[0, 2].tolist() == [1.0, -1.0]
 
 
+def test_the_linear_law_on_a_hand_built_world_equals_its_formula():
+    """u_i = clip(g_1 S_p + g_2 S_v + g_3 T_p + g_4 T_v + g_5 v_i + (g_6 S_p + g_7 S_v) / d_i),
+    each gain distinct, written out from positions and velocities; agent 2 has no neighbour
+    (d_i = 0 divides by 1), agent 0 two of different weights."""
+    alpha = [[0.0, 0.5, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    beta = [0.0, 0.0, 3.0]
+    top = Topology(alpha, beta, name="weighted")
+    env = TrackingEnv(top, contacts=False, target="static")
+    env.reset(seed=0)
+    p = torch.tensor([[0.1, 0.2], [0.3, -0.1], [-0.2, 0.05], [0.15, 0.1]])  # trackers, target
+    v = torch.tensor([[0.05, 0.0], [-0.02, 0.03], [0.01, -0.04], [0.0, 0.0]])
+    env.pos[0], env.vel[0] = p, v
+    g = (0.7, 0.4, 0.3, -0.2, -0.5, 0.6, -0.9)
+    u = linear_local_action(env.observe(), g, SlotLayout.build(top))[0]  # [N, 2]
+    for i in range(3):
+        s_p = sum(alpha[i][j] * (p[j] - p[i]) for j in range(3))
+        s_v = sum(alpha[i][j] * (v[j] - v[i]) for j in range(3))
+        t_p, t_v = beta[i] * (p[3] - p[i]), beta[i] * (v[3] - v[i])
+        degree = max(1, sum(a > 0 for a in alpha[i]))
+        expected = (g[0] * s_p + g[1] * s_v + g[2] * t_p + g[3] * t_v + g[4] * v[i]
+                    + (g[5] * s_p + g[6] * s_v) / degree).clamp(-1, 1)  # fmt: skip
+        torch.testing.assert_close(u[i], expected)
+
+
 def test_it_tracks_far_better_than_random():
     env_config = TrackingConfig()
     controller = Consensus(ConsensusConfig())
