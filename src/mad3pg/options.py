@@ -83,7 +83,7 @@ def require_shared(config: object, name: str) -> None:
 
 
 # what a residual actor's linear law replaces (a learner config's ``REPLACES``)
-RESIDUAL_LAW_REPLACES = {
+RESIDUAL_LAW_REPLACES: dict[str, tuple[str, ...]] = {
     "law_linear_gains": ("law_gain_p", "law_gain_d", "law_contact_compensation")
 }
 
