@@ -205,7 +205,9 @@ TINY = {"algo": "mad3pg", "share_params": True, "episodes": 20, "num_envs": 5, "
 PPO_TINY = {"algo": "ppo", "share_params": True, "episodes": 20, "num_envs": 5,
             "checkpoint_every": 10, "eval_every": 0, "final_eval_episodes": 10}  # fmt: skip
 DQN_TINY = {**TINY, "algo": "dqn"}
-SHARED = pytest.mark.parametrize("tiny", [TINY, PPO_TINY, DQN_TINY], ids=["mad3pg", "ppo", "dqn"])
+MESSAGES_TINY = {**PPO_TINY, "message_rounds": 2}
+SHARED = pytest.mark.parametrize("tiny", [TINY, PPO_TINY, DQN_TINY, MESSAGES_TINY],
+                                 ids=["mad3pg", "ppo", "dqn", "ppo-messages"])  # fmt: skip
 
 
 @SHARED
@@ -244,7 +246,8 @@ def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
         assert result["topology"] == graph and len(result["per_agent"]) == int(
             graph.split("-")[1].replace("4x5", "20")
         )
-    per_agent = train(config_from_options({**tiny, "topology": "tree-10", "share_params": False}),
+    alone = {k: v for k, v in tiny.items() if k != "message_rounds"}  # a shared actor's option
+    per_agent = train(config_from_options({**alone, "topology": "tree-10", "share_params": False}),
                       tmp_path / "p", progress=False)  # fmt: skip
     assert main(["evaluate", str(per_agent), "--topology", "chain-20", "--out",
                  str(tmp_path / "x.json")]) == 2  # fmt: skip

@@ -87,6 +87,11 @@ class PPOConfig:
     consensus law (``consensus.linear_local_action``: S_p, S_v, T_p, T_v, v_i, S_p/d, S_v/d,
     and an eighth, c, on the observed contacts), such as those ``mad3pg tune-law --family
     linear`` finds; not with ``law_gain_p``, ``law_gain_d`` or ``law_contact_compensation``."""
+    message_rounds: int = 0
+    """R > 0: the shared actor's agents exchange R rounds of learned messages along the
+    graph's links before each action, so a_i reads its R-hop in-neighbourhood
+    (``set_encoders.SharedActor``); beyond eq. (8), a channel of R messages per link and
+    step. Needs ``share_params`` and fixed links."""
 
     REPLACES: ClassVar[dict[str, tuple[str, ...]]] = RESIDUAL_LAW_REPLACES
 
@@ -94,7 +99,9 @@ class PPOConfig:
         require_field_types(self)
         require_shared(self, "residual_law")
         require_residual_gains(self)
+        require_shared(self, "message_rounds")
         require_integers(self, ("epochs", "minibatches", "hidden"))
+        require_integers(self, ("message_rounds",), minimum=0)
         require_positive(self, ("lr", "clip_range", "grad_clip"))
         require_non_negative(self, ("value_coef", "entropy_coef"))
         require_unit_interval(self, ("gamma", "gae_lambda"))

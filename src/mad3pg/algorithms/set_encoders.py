@@ -69,7 +69,18 @@ class SharedActor(nn.Module):
     so learning starts from the best distributed controller we know instead of from noise.
     ``law_contacts`` (c, the env's contact model): the law with ``contact_compensation`` c.
     ``law_linear`` (gains, the env's contact model): a residual on the linear local law
-    (``consensus.linear_local_action``) instead."""
+    (``consensus.linear_local_action``) instead.
+
+    ``message_rounds`` R > 0: before acting, the agents exchange R rounds of messages along
+    the graph's links within the step, each round
+
+        m_j = ReLU(W_m h_j),   h_i ← ReLU(W_u [h_i, Σ_j α_ij m_j / Σ_j α_ij]),
+
+    over i's neighbour slots (the same weights every round), so a_i reads its R-hop
+    in-neighbourhood's observations: the channel whose hand-made law (a neighbour's action
+    of the same step) takes 8-29% of the law-to-MPC margin on the directed graphs
+    (``results/information_ceiling.md``). It needs the whole joint observation [..., N, D]
+    and the layout's ``source``."""
 
     def __init__(
         self,
@@ -78,6 +89,7 @@ class SharedActor(nn.Module):
         law_gains: tuple[float, float] | None = None,
         law_contacts: tuple[float, ContactModel] | None = None,
         law_linear: tuple[tuple[float, ...], ContactModel | None] | None = None,
+        message_rounds: int = 0,
     ):
         super().__init__()
         self.encoder = SetEncoder(width, hidden)
@@ -86,6 +98,10 @@ class SharedActor(nn.Module):
         self.law_gains = law_gains
         self.law_contacts = law_contacts if law_gains is not None else None
         self.law_linear = law_linear
+        self.message_rounds = message_rounds
+        if message_rounds:  # registered last: without them, the same draws as before
+            self.message = nn.Linear(hidden, hidden)
+            self.update = nn.Linear(2 * hidden, hidden)
 
     @property
     def residual(self) -> bool:
@@ -99,7 +115,10 @@ class SharedActor(nn.Module):
 
     def forward_with_preactivation(self, obs: torch.Tensor, layout: SlotLayout):
         """obs [..., N, D] -> (actions, the tanh's input), each [..., N, 2]"""
-        pre = self.out(F.relu(self.hidden(self.encoder(obs, layout))))
+        features = self.encoder(obs, layout)
+        for _ in range(self.message_rounds):
+            features = self.listen(features, layout)
+        pre = self.out(F.relu(self.hidden(features)))
         if self.law_linear is not None:
             gains, contact = self.law_linear
             law = linear_local_action(obs, gains, layout, contact)
@@ -111,6 +130,15 @@ class SharedActor(nn.Module):
 
     def forward(self, obs: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
         return self.forward_with_preactivation(obs, layout)[0]
+
+    def listen(self, features: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
+        """One round of messages (class doc): features [..., N, H] -> [..., N, H]"""
+        if layout.source is None:
+            raise ValueError("message rounds need the layout's source (SlotLayout.build)")
+        heard = F.relu(self.message(features))[..., layout.source, :]  # [..., N, K, H]
+        weight = (layout.weight * layout.neighbour)[..., None]  # [N, K, 1]
+        mean = (heard * weight).sum(dim=-2) / weight.sum(dim=-2).clamp_min(1e-12)
+        return F.relu(self.update(torch.cat([features, mean], dim=-1)))
 
 
 Net = TypeVar("Net", bound=nn.Module)
@@ -165,10 +193,11 @@ def shared_actor(
     init="torch",
     law_contacts: tuple[float, ContactModel] | None = None,
     law_linear: tuple[tuple[float, ...], ContactModel | None] | None = None,
+    message_rounds: int = 0,
 ) -> SharedActor:
     """The shared actor drawn from ``generator``; with ``law_gains``, a residual on the
     consensus law at those gains (and ``law_contacts``), or with ``law_linear`` on that linear
-    local law, started at the law."""
-    actor = SharedActor(width, hidden, law_gains, law_contacts, law_linear)
+    local law, started at the law; with ``message_rounds``, its agents talking first."""
+    actor = SharedActor(width, hidden, law_gains, law_contacts, law_linear, message_rounds)
     actor = initialised(actor, generator, init)
     return actor.start_at_law() if actor.residual else actor

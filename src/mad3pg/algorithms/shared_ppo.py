@@ -57,12 +57,16 @@ class SharedPPO:
     def __init__(self, topology: Topology, config: PPOConfig, *, slot_width: int = 4,
                  link_slots=None, device="cpu", generator: torch.Generator | None = None,
                  contact: ContactModel | None = None) -> None:  # fmt: skip
+        if config.message_rounds and link_slots is not None:
+            raise ValueError("option message_rounds needs fixed links: a message would cross "
+                             "a link that is down")  # fmt: skip
         self.config, self.device = config, torch.device(device)
         self.num_agents = topology.num_agents
         self.layout = SlotLayout.build(topology, slot_width, link_slots).to(self.device)
         self.actor = shared_actor(slot_width, config.hidden, residual_gains(config), generator,
                                   law_contacts=residual_contacts(config, contact),
-                                  law_linear=residual_linear(config, contact))  # fmt: skip
+                                  law_linear=residual_linear(config, contact),
+                                  message_rounds=config.message_rounds)  # fmt: skip
         self.critic = initialised(SharedValue(slot_width, config.hidden), generator, "torch")
         self.actor.to(self.device)
         self.critic.to(self.device)

@@ -642,12 +642,15 @@ class TrackingEnv:
 @dataclass(frozen=True)
 class SlotLayout:
     """Which of each agent's K observation slots holds a neighbour, the target or padding,
-    and its weight α_ij or β_i (graph 0's when links vary).  Tensors [N, K]."""
+    and its weight α_ij or β_i (graph 0's when links vary), and which agent a neighbour
+    slot holds (``source``; the agent itself elsewhere: a message actor's address book).
+    Tensors [N, K]."""
 
     neighbour: torch.Tensor  # bool
     target: torch.Tensor  # bool
     weight: torch.Tensor  # float
     width: int  # w: 4, or 5 with link flags
+    source: torch.Tensor | None = None  # long; None in a layout built by hand
 
     @classmethod
     def build(cls, topology: Topology, slot_width: int = 4, link_slots=None) -> SlotLayout:
@@ -667,8 +670,10 @@ class SlotLayout:
         agent = torch.arange(n)[:, None].expand_as(index)
         weight = torch.where(neighbour, alpha[agent, index.clamp(0, n - 1)], 0.0)
         weight = torch.where(target, beta[:, None].expand_as(index), weight)
-        return cls(neighbour, target, weight.float(), slot_width)
+        source = torch.where(neighbour, index, agent)
+        return cls(neighbour, target, weight.float(), slot_width, source)
 
     def to(self, device: torch.device) -> SlotLayout:
+        source = None if self.source is None else self.source.to(device)
         return SlotLayout(self.neighbour.to(device), self.target.to(device),
-                          self.weight.to(device), self.width)  # fmt: skip
+                          self.weight.to(device), self.width, source)  # fmt: skip
