@@ -234,6 +234,14 @@ METHODS["residual-ppo-tuned-law-quiet"] = Method(
     tuple("--algo ppo --share-params --residual-law --log-std-init -2.3 --entropy-coef 0".split()),
     graphs=UNDIRECTED, seeds=(0, 1, 2), cost=1.5,  # the first RL policy past the tuned law
 )  # fmt: skip
+# residual PPO whose agents first exchange 3 rounds of learned messages along the links
+# (``--message-rounds``), on the directed graphs where the hand-made law with its neighbours'
+# actions of the same step is 4-10% past the law and nothing local gets more than 4%
+# (information_ceiling.md): does a learned channel find that?
+METHODS["residual-ppo-messages"] = Method(
+    "residual-ppo-messages", (*METHODS["residual-ppo"].options, "--message-rounds", "3"),
+    graphs=("paper-n5-a1", "tree-10", "chain-20"), cost=2.0,
+)  # fmt: skip
 # plain shared PPO without the entropy bonus: with it, σ fell only from 1 to 0.56 in 5,000
 # episodes on grid-5x10, and the residual runs show what that noise costs a policy scored
 # without noise
@@ -270,7 +278,7 @@ LEARNERS = ("shared-mad3pg", "shared-ppo", "residual-mad3pg", "residual-ppo", *H
             "shared-mad3pg-u100", "shared-mad3pg-td3", "shared-mad3pg-slow-actor",
             "shared-mad3pg-neighbourhood", "shared-mad3pg-neighbourhood-td3",
             "shared-ppo-neighbourhood", "shared-ppo-quiet", *LAW_STARTS,
-            *LINEAR_STARTS)  # fmt: skip
+            *LINEAR_STARTS, "residual-ppo-messages")  # fmt: skip
 # the committed per-agent runs this study reads (graph, method) -> record folders
 TUNED = "results/reproduction/runs/{}__private__mad3pg-tuned__seed{}"
 PER_AGENT = {
@@ -529,7 +537,7 @@ ROWS = ("random", "consensus", "consensus-tuned", "consensus-contacts", "linear-
         "shared-ppo-neighbourhood", "shared-ppo-quiet", "residual-mad3pg", "residual-ppo",
         "residual-ppo-tuned-law", "residual-ppo-tuned-law-quiet",
         "residual-ppo-contact-law-quiet", "residual-ppo-linear-contact-law-quiet",
-        "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
+        "residual-ppo-messages", "mad3pg-tuned", "mad3pg", "ppo")  # fmt: skip
 LABELS = {"random": "random policy", "consensus": "consensus law",
           "consensus-tuned": "consensus law, gains tuned for the graph",
           "consensus-contacts": "consensus law answering the observed contacts, tuned for the "
@@ -556,6 +564,8 @@ LABELS = {"random": "random policy", "consensus": "consensus law",
           "the contacts, σ 0.1, no entropy bonus",
           "residual-ppo-linear-contact-law-quiet": "PPO, shared, residual on the CEM-trained "
           "linear law answering the contacts, σ 0.1, no entropy bonus",
+          "residual-ppo-messages": "PPO, shared, residual on the law, 3 rounds of learned "
+          "messages a step",
           "mad3pg-tuned": "MAD3PG, per agent (tuned)", "mad3pg": "MAD3PG, per agent (faithful)",
           "ppo": "PPO, per agent"}  # fmt: skip
 LABELS.update({name: f"MAD3PG, shared (tuned), K = {hops}" for name, hops in HOPS.items()})
