@@ -31,23 +31,20 @@ import information_ceiling as ceiling  # noqa: E402
 from mad3pg.algorithms.consensus import slot_sums  # noqa: E402
 from mad3pg.env.tracking import TrackingConfig, TrackingEnv  # noqa: E402
 from mad3pg.evaluation import evaluate_policy  # noqa: E402
-from mad3pg.topology import Topology, resolve_topology  # noqa: E402
+from mad3pg.topology import resolve_topology  # noqa: E402
 
 ROOT = Path(__file__).parents[1]
 GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5")  # ceiling.SMALL
 SAME_STEP = ROOT / "results" / "information_ceiling.json"
 
 
-class LateMessageLaw:
+class LateMessageLaw(ceiling.CommunicatingLaw):
     """The consensus law plus ``coupling`` × the α-weighted mean of the neighbours' actions
-    of the step before (none at the first step). It keeps the last actions, so it is bound to
-    each env it acts in (``bind_env``, which forgets them)."""
+    of the step before (none at the first step), the same-step law's gains and mean read one
+    step late. It keeps the last actions, so it is bound to each env it acts in
+    (``bind_env``, which forgets them)."""
 
-    def __init__(self, topology: Topology, gain_p: float, gain_d: float, coupling: float) -> None:
-        self.gain_p, self.gain_d, self.coupling = gain_p, gain_d, coupling
-        weights = torch.tensor(topology.A)
-        self.mean = weights / weights.sum(dim=1, keepdim=True).clamp(min=1e-12)  # [N, N]
-        self.previous: torch.Tensor | None = None
+    previous: torch.Tensor | None = None  # u(t − 1)
 
     def bind_env(self, env: TrackingEnv) -> None:
         self.previous = None

@@ -17,19 +17,28 @@ from mad3pg.env.tracking import SlotLayout, TrackingConfig, TrackingEnv
 from mad3pg.evaluation import evaluate_policy, random_policy
 from mad3pg.topology import Topology, resolve_topology
 
+# agent 0 listens to 1 (α = 0.5) and 2 (α = 2), 1 to 0; 2 has no neighbour but sees the target
+ALPHA = [[0.0, 0.5, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+BETA = [0.0, 0.0, 3.0]
 
-def test_action_on_a_hand_built_world_equals_the_formula():
-    """u_i = clip(K_p·[Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i)] + K_d·[same with v]), written
-    out from positions and velocities, not from the observation's layout."""
-    alpha = [[0.0, 0.5, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-    beta = [0.0, 0.0, 3.0]
-    top = Topology(alpha, beta, name="weighted")
+
+def _hand_built_world():
+    """-> (graph, env, p, v): the env's copy 0 holds positions p and velocities v, the target
+    last, with no contacts and a static target."""
+    top = Topology(ALPHA, BETA, name="weighted")
     env = TrackingEnv(top, contacts=False, target="static")
     env.reset(seed=0)
     p = torch.tensor([[0.1, 0.2], [0.3, -0.1], [-0.2, 0.05], [0.15, 0.1]])  # trackers, target
     v = torch.tensor([[0.05, 0.0], [-0.02, 0.03], [0.01, -0.04], [0.0, 0.0]])
-    env.pos[0] = p
-    env.vel[0] = v
+    env.pos[0], env.vel[0] = p, v
+    return top, env, p, v
+
+
+def test_action_on_a_hand_built_world_equals_the_formula():
+    """u_i = clip(K_p·[Σ_j α_ij (p_j − p_i) + β_i (p_T − p_i)] + K_d·[same with v]), written
+    out from positions and velocities, not from the observation's layout."""
+    alpha, beta = ALPHA, BETA
+    top, env, p, v = _hand_built_world()
     gain_p, gain_d = 0.7, 0.4
     u = consensus_action(env.observe(), gain_p, gain_d)[0]  # [N, 2]
     for i in range(3):
@@ -46,14 +55,8 @@ def test_the_linear_law_on_a_hand_built_world_equals_its_formula():
     """u_i = clip(g_1 S_p + g_2 S_v + g_3 T_p + g_4 T_v + g_5 v_i + (g_6 S_p + g_7 S_v) / d_i),
     each gain distinct, written out from positions and velocities; agent 2 has no neighbour
     (d_i = 0 divides by 1), agent 0 two of different weights."""
-    alpha = [[0.0, 0.5, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-    beta = [0.0, 0.0, 3.0]
-    top = Topology(alpha, beta, name="weighted")
-    env = TrackingEnv(top, contacts=False, target="static")
-    env.reset(seed=0)
-    p = torch.tensor([[0.1, 0.2], [0.3, -0.1], [-0.2, 0.05], [0.15, 0.1]])  # trackers, target
-    v = torch.tensor([[0.05, 0.0], [-0.02, 0.03], [0.01, -0.04], [0.0, 0.0]])
-    env.pos[0], env.vel[0] = p, v
+    alpha, beta = ALPHA, BETA
+    top, env, p, v = _hand_built_world()
     g = (0.7, 0.4, 0.3, -0.2, -0.5, 0.6, -0.9)
     u = linear_local_action(env.observe(), g, SlotLayout.build(top))[0]  # [N, 2]
     for i in range(3):
