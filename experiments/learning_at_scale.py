@@ -58,11 +58,20 @@ from mad3pg.algorithms.consensus import (
 from mad3pg.files import read_table
 from mad3pg.reproduce.aggregate import mean_ci
 from mad3pg.training.records import write_policy_file
-from mad3pg.training.studies import cli, run_all, run_cli, train_to_end, write_record
+from mad3pg.training.studies import (
+    cli,
+    park,
+    run_all,
+    run_cli,
+    train_to_end,
+    unpark,
+    write_record,
+)
 
 ROOT = Path(__file__).parents[1]
 RESULTS = ROOT / "results" / "learning_at_scale"
 RECORDS = RESULTS / "runs"
+PARKED = RESULTS / "parked"  # NAME.tar.gz: an unfinished run's state, until it finishes
 REPORT = ROOT / "results" / "learning_at_scale.md"
 GRAPHS = ("paper-n3", "paper-n5-a1", "tree-10", "chain-20", "grid-4x5", "grid-5x10",
           "geometric-50", "grid-10x10", "geometric-100")  # fmt: skip
@@ -451,13 +460,20 @@ def execute(run: Run, runs: Path) -> None:
                 gains.update(tuned_gains(run.graph, contacts=run.method == "consensus-contacts"))
             return train_command(run, folder, gains or None)
 
+        if unpark(parked(run), folder):
+            print(f"{run.name}: resumed from {parked(run).relative_to(ROOT)}", flush=True)
         train_to_end(folder, fresh_command)
         if gains:  # the search behind the tuned law's gains, for the record
             (folder / "gains.json").write_text(json.dumps(gains) + "\n")
         write_record(folder, RECORDS / run.name, extra=("gains.json",))
         if run.method in LEARNERS:
             best_snapshot(run, runs)
+        parked(run).unlink(missing_ok=True)  # the record replaces it
     print(f"{run.name}: done", flush=True)
+
+
+def parked(run: Run) -> Path:
+    return PARKED / f"{run.name}.tar.gz"
 
 
 def best_snapshot(run: Run, runs: Path) -> None:
@@ -1114,9 +1130,17 @@ def main() -> None:
         help="first choose the best snapshot of every finished learner run whose folder is in "
         "RUNS and whose record has no choice yet, and keep the chosen policy",
     )  # fmt: skip
+    parser.add_argument(
+        "--park", nargs="+", metavar="NAME",
+        help="pack these unfinished runs' state from RUNS into results/learning_at_scale/parked/"
+        " (commit it: the next machine resumes them there) and run nothing",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.report_only and args.no_report:
         parser.error("--report-only and --no-report: nothing to do")
+    if args.park:
+        park_runs(parser, args.park, args.runs)
+        return
     if args.best_snapshots:
         for run in (r for r in study() if r.method in LEARNERS):
             best_snapshot(run, args.runs)
@@ -1131,7 +1155,8 @@ def main() -> None:
     else:
         todo.sort(key=priority)
     # runs already begun first (the sort is stable: the order above within each part)
-    todo.sort(key=lambda run: not (args.runs / run.name / "checkpoint.pt").exists())
+    todo.sort(key=lambda run: not (args.runs / run.name / "checkpoint.pt").exists()
+              and not parked(run).exists())  # fmt: skip
     args.runs.mkdir(parents=True, exist_ok=True)
 
     def redraw() -> None:  # as each run finishes
@@ -1146,6 +1171,22 @@ def main() -> None:
         print(REPORT.read_text())
     if failed:
         raise SystemExit(f"{len(failed)} run(s) failed; rerun to retry them")
+
+
+def park_runs(parser: argparse.ArgumentParser, names: list[str], runs: Path) -> None:
+    """``--park``: every name checked before the first archive is written."""
+    known = {run.name for run in study()}
+    if unknown := sorted(set(names) - known):
+        parser.error(f"--park: not runs of the study: {', '.join(unknown)}")
+    if done := [name for name in names if finished(name)]:
+        parser.error(f"--park: finished (their record is in the repository): {', '.join(done)}")
+    if missing := [name for name in names if not (runs / name / "checkpoint.pt").exists()]:
+        parser.error(f"--park: no checkpoint in {runs} for: {', '.join(missing)}")
+    for name in names:
+        archive = PARKED / f"{name}.tar.gz"
+        episode = park(runs / name, archive)
+        size = archive.stat().st_size / 1e6
+        print(f"{name}: parked at episode {episode} in {archive.relative_to(ROOT)} ({size:.1f} MB)")
 
 
 if __name__ == "__main__":

@@ -150,3 +150,56 @@ def test_run_all_goes_on_past_a_failure_and_redraws_after_each_run(capsys):
     assert failed == ["run 2 failed"] and done == [1, 3]
     assert len(redraws) == 3 and redraws[-1] == 2  # once per run, the last after them all
     assert "run 2 failed" in capsys.readouterr().out  # said as it happens, not only at the end
+
+
+PARK_OPTIONS = dict(
+    episodes=8, num_envs=4, eval_every=4, eval_episodes=4, final_eval_episodes=4,
+    batch_size=32, learning_starts=300, update_every=50, checkpoint_every=4, snapshot_every=4,
+)  # fmt: skip
+
+
+def test_a_parked_run_unpacked_elsewhere_resumes_to_the_uninterrupted_result(tmp_path):
+    """A run longer than a session: packed on one machine, unpacked into a fresh folder on
+    the next, it ends where one run without a stop does."""
+    from mad3pg.training import run, train
+    from mad3pg.training.config import config_from_options
+
+    config = config_from_options(PARK_OPTIONS)
+    whole = run(config, tmp_path / "whole")
+    train(config, tmp_path / "part", progress=False, stop_after_episodes=4)
+    archive = tmp_path / "parked" / "part.tar.gz"
+    assert studies.park(tmp_path / "part", archive) == 4
+    assert studies.unpark(archive, tmp_path / "elsewhere")
+    assert (tmp_path / "elsewhere" / "policies" / "episode_000004.pt").exists()
+    resumed = run(config, tmp_path / "elsewhere")
+    assert resumed["episode_rewards"] == whole["episode_rewards"]
+    # a folder with a newer state (a checkpoint, or the finished run) is left as it is
+    assert not studies.unpark(archive, tmp_path / "elsewhere")
+    assert not studies.unpark(archive, tmp_path / "part")
+
+
+def test_park_refuses_a_finished_run_one_without_a_checkpoint_and_one_in_use(tmp_path):
+    from mad3pg.files import FolderLock, RunFileError
+
+    folder = finished_run(tmp_path / "run")
+    with pytest.raises(RunFileError, match="finished run"):
+        studies.park(folder, tmp_path / "a.tar.gz")
+    (folder / "eval.json").unlink()
+    with pytest.raises(RunFileError, match="no checkpoint to park"):
+        studies.park(folder, tmp_path / "a.tar.gz")
+    (folder / "checkpoint.pt").write_bytes(b"")
+    with FolderLock(folder), pytest.raises(RunFileError, match="in use by another process"):
+        studies.park(folder, tmp_path / "a.tar.gz")
+    assert not (tmp_path / "a.tar.gz").exists()
+
+
+def test_unpark_refuses_an_archive_that_reaches_outside_its_folder(tmp_path):
+    import tarfile
+
+    archive = tmp_path / "evil.tar.gz"
+    (tmp_path / "payload").write_text("x")
+    with tarfile.open(archive, "w:gz") as tar:
+        tar.add(tmp_path / "payload", arcname="../escaped")
+    with pytest.raises(studies.RunFileError, match="not a run file"):
+        studies.unpark(archive, tmp_path / "run")
+    assert not (tmp_path / "escaped").exists()

@@ -3,20 +3,26 @@ its folder, its compact record, and a study's runs a few at a time.
 
 A study is a list of ordinary ``mad3pg train`` runs. Each finished run leaves a record of a
 few kilobytes (``write_record``) that the repository keeps, so a study resumes from a fresh
-clone: a run with a record is done, a run with a checkpoint resumes, any other starts.
+clone: a run with a record is done, a run with a checkpoint resumes, any other starts. A run
+longer than a session can be parked (``park``): its resumable state, packed into one archive
+the repository keeps until the run finishes, unpacked on the next machine (``unpark``).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
+import tarfile
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import TypeVar
 
+from mad3pg.files import FolderLock, RunFileError
 from mad3pg.training.records import CURVE_ROWS, binned_curve
+from mad3pg.training.run_folder import RUN_FILES, read_checkpoint
 
 Run = TypeVar("Run")
 RECORD_FILES = ("config.json", "evaluations.csv")
@@ -64,6 +70,51 @@ def write_record(
         shutil.copyfile(policies[-1], record / "actor.pt")
     (record / "curve.csv").write_text(binned_curve(folder / "metrics.csv", curve_rows))
     shutil.copyfile(folder / "eval.json", record / "eval.json")
+
+
+# what a resumed run reads: its files but the final evaluation, the checksum, the snapshots
+PARKED_FILES = (*(name for name in RUN_FILES if name != "eval.json"), "checkpoint.pt.sha256")
+
+
+def park(folder: Path, archive: Path) -> int:
+    """Pack the unfinished run in ``folder`` (files and ``policies/``, under the folder's lock,
+    so never while it trains) into the gzipped tar ``archive``, replacing an older one of the
+    same run. -> the checkpoint's episode. RunFileError if there is nothing to park."""
+    if (folder / "eval.json").exists():
+        raise RunFileError(f"{folder} holds a finished run: its record is what to keep")
+    if not (folder / "checkpoint.pt").exists():
+        raise RunFileError(f"{folder} has no checkpoint to park")
+    with FolderLock(folder):
+        names = [n for n in PARKED_FILES if (folder / n).exists()]
+        names += [f"policies/{p.name}" for p in sorted(folder.glob("policies/episode_*.pt"))]
+        archive.parent.mkdir(parents=True, exist_ok=True)
+        partial = archive.with_name(archive.name + ".tmp")
+        with tarfile.open(partial, "w:gz") as tar:
+            for name in names:
+                tar.add(folder / name, arcname=name)
+        os.replace(partial, archive)
+    return checkpoint_episode(folder)
+
+
+def checkpoint_episode(folder: Path) -> int:
+    """The episode a run folder's checkpoint was written at (its metrics' rows past it are
+    dropped on resume)."""
+    return int(read_checkpoint(folder, "cpu")["episode"])
+
+
+def unpark(archive: Path, folder: Path) -> bool:
+    """Unpack ``archive`` into ``folder`` if it exists and the folder holds neither a
+    checkpoint nor a finished run (a newer state on this machine wins). -> unpacked."""
+    if not archive.exists() or any((folder / n).exists() for n in ("checkpoint.pt", "eval.json")):
+        return False
+    folder.mkdir(parents=True, exist_ok=True)
+    with FolderLock(folder), tarfile.open(archive) as tar:
+        for member in tar.getmembers():  # our own archive, but checked: plain files inside
+            inside = not (Path(member.name).is_absolute() or ".." in Path(member.name).parts)
+            if not (member.isfile() and inside):
+                raise RunFileError(f"{archive} holds {member.name!r}, not a run file")
+        tar.extractall(folder)
+    return True
 
 
 def run_all(
