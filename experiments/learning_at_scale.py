@@ -654,7 +654,9 @@ def report() -> str:
                 kappa_section, budget_section)  # fmt: skip
     lines += [line for section in sections for line in section()]
     missing = [r for r in sorted(study(), key=priority) if not finished(r.name)]
-    shown = ", ".join(r.name for r in missing[:NEXT_SHOWN])
+    missing.sort(key=lambda r: not parked(r).exists())  # they resume first
+    shown = ", ".join(r.name + (" (parked)" if parked(r).exists() else "")
+                      for r in missing[:NEXT_SHOWN])  # fmt: skip
     shown += ", …" if len(missing) > NEXT_SHOWN else ""
     done = "Runs still to do: 0."
     if missing:

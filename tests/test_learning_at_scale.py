@@ -419,3 +419,31 @@ def test_no_report_runs_and_records_but_draws_nothing(study, tmp_path, monkeypat
     with pytest.raises(SystemExit):
         study.main()
     assert ran == [name]
+
+
+def test_park_refuses_before_writing_and_parked_runs_go_first(study, tmp_path, monkeypatch, capsys):
+    """``--park`` checks every name (in the study, unfinished, with a checkpoint in RUNS)
+    before packing any; a parked run is run first, as a run begun on this machine is."""
+    monkeypatch.setattr(study, "PARKED", tmp_path / "parked")
+    runs, first, second = tmp_path / "runs", "tree-10__shared-ppo__s1", "tree-10__shared-ppo__s2"
+    (study.RECORDS / "tree-10__shared-ppo__s0").mkdir(parents=True)
+    (study.RECORDS / "tree-10__shared-ppo__s0" / "eval.json").write_text('{"tracking_reward": -1}')
+    (runs / first).mkdir(parents=True)
+    (runs / first / "checkpoint.pt").write_bytes(b"")
+    base = ["learning_at_scale.py", "--runs", str(runs), "--park"]
+    for names, reason in (([first, "paper-n3__nope__s0"], "not runs of the study"),
+                          ([first, "tree-10__shared-ppo__s0"], "finished"),
+                          ([first, second], f"no checkpoint in {runs} for: {second}")):  # fmt: skip
+        monkeypatch.setattr("sys.argv", [*base, *names])
+        with pytest.raises(SystemExit):
+            study.main()
+        assert reason in capsys.readouterr().err and not (tmp_path / "parked").exists()
+    ran = []
+    monkeypatch.setattr(study, "execute", lambda run, runs: ran.append(run.name))
+    (tmp_path / "parked").mkdir()
+    (tmp_path / "parked" / f"{second}.tar.gz").write_bytes(b"")
+    only = ["--only", "paper-n3__random__s0", second]
+    monkeypatch.setattr("sys.argv", ["x", "--jobs", "1", "--runs", str(tmp_path / "r"), *only,
+                                     "--no-report"])  # fmt: skip
+    study.main()
+    assert ran == [second, "paper-n3__random__s0"]
