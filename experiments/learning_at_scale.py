@@ -460,20 +460,20 @@ def execute(run: Run, runs: Path) -> None:
                 gains.update(tuned_gains(run.graph, contacts=run.method == "consensus-contacts"))
             return train_command(run, folder, gains or None)
 
-        if unpark(parked(run), folder):
-            print(f"{run.name}: resumed from {parked(run).relative_to(ROOT)}", flush=True)
+        if unpark(parked(run.name), folder):
+            print(f"{run.name}: resumed from {parked(run.name).relative_to(ROOT)}", flush=True)
         train_to_end(folder, fresh_command)
         if gains:  # the search behind the tuned law's gains, for the record
             (folder / "gains.json").write_text(json.dumps(gains) + "\n")
         write_record(folder, RECORDS / run.name, extra=("gains.json",))
         if run.method in LEARNERS:
             best_snapshot(run, runs)
-        parked(run).unlink(missing_ok=True)  # the record replaces it
+        parked(run.name).unlink(missing_ok=True)  # the record replaces it
     print(f"{run.name}: done", flush=True)
 
 
-def parked(run: Run) -> Path:
-    return PARKED / f"{run.name}.tar.gz"
+def parked(name: str) -> Path:
+    return PARKED / f"{name}.tar.gz"
 
 
 def best_snapshot(run: Run, runs: Path) -> None:
@@ -654,8 +654,8 @@ def report() -> str:
                 kappa_section, budget_section)  # fmt: skip
     lines += [line for section in sections for line in section()]
     missing = [r for r in sorted(study(), key=priority) if not finished(r.name)]
-    missing.sort(key=lambda r: not parked(r).exists())  # they resume first
-    shown = ", ".join(r.name + (" (parked)" if parked(r).exists() else "")
+    missing.sort(key=lambda r: not parked(r.name).exists())  # they resume first
+    shown = ", ".join(r.name + (" (parked)" if parked(r.name).exists() else "")
                       for r in missing[:NEXT_SHOWN])  # fmt: skip
     shown += ", …" if len(missing) > NEXT_SHOWN else ""
     done = "Runs still to do: 0."
@@ -1158,7 +1158,7 @@ def main() -> None:
         todo.sort(key=priority)
     # runs already begun first (the sort is stable: the order above within each part)
     todo.sort(key=lambda run: not (args.runs / run.name / "checkpoint.pt").exists()
-              and not parked(run).exists())  # fmt: skip
+              and not parked(run.name).exists())  # fmt: skip
     args.runs.mkdir(parents=True, exist_ok=True)
 
     def redraw() -> None:  # as each run finishes
@@ -1185,7 +1185,7 @@ def park_runs(parser: argparse.ArgumentParser, names: list[str], runs: Path) -> 
     if missing := [name for name in names if not (runs / name / "checkpoint.pt").exists()]:
         parser.error(f"--park: no checkpoint in {runs} for: {', '.join(missing)}")
     for name in names:
-        archive = PARKED / f"{name}.tar.gz"
+        archive = parked(name)
         episode = park(runs / name, archive)
         size = archive.stat().st_size / 1e6
         print(f"{name}: parked at episode {episode} in {archive.relative_to(ROOT)} ({size:.1f} MB)")
