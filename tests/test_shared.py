@@ -17,8 +17,10 @@ import torch
 from mad3pg.algorithms.critic_views import hop_view
 from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily
 from mad3pg.algorithms.learner import LearnerSpec
+from mad3pg.algorithms.ppo import PPOConfig
 from mad3pg.algorithms.set_encoders import SetEncoder, SharedActor, SlotLayout
 from mad3pg.algorithms.shared_ddpg import SharedDDPG
+from mad3pg.algorithms.shared_ppo import SharedPPO
 from mad3pg.buffers import Transitions
 from mad3pg.cli import main
 from mad3pg.env.tracking import TrackingEnv
@@ -150,6 +152,60 @@ def test_one_update_is_algorithm_1_written_out():
     # the critic target moved half-way (τ = 0.5) towards the updated critic
     for name, value in learner.targets["critic"].items():
         torch.testing.assert_close(value, (critic[name] + learner.critic.state_dict()[name]) / 2)
+
+
+@pytest.mark.parametrize("grad_clip", [100.0, 0.01], ids=["unclipped", "clipped"])
+def test_one_shared_ppo_step_is_the_pooled_ppo_loss_written_out(grad_clip):
+    """epochs = minibatches = 1 on a one-step rollout (ratio 1): the gradient the optimiser
+    receives is that of the PPO loss over every agent's steps pooled, written out with
+    torch.distributions: A = r + γ·(1 − terminated)·V(o') − V(o) normalised over all agents and
+    steps, one log σ, and each network's whole gradient clipped to its norm limit (actor with
+    log σ), here a limit that no gradient reaches and one that every gradient passes."""
+    env = TrackingEnv("tree-10", num_envs=16)  # degrees 1 to 4: the slots differ by agent
+    config = PPOConfig(epochs=1, minibatches=1, gamma=0.9, entropy_coef=0.05, value_coef=0.5,
+                       hidden=16, grad_clip=grad_clip)  # fmt: skip
+    learner = SharedPPO(env.topology, config, generator=torch.Generator().manual_seed(0))
+    step = _batch(env, 1, torch.Generator().manual_seed(3))
+    terminated = torch.arange(16) % 2 == 0  # half the envs end at a terminal step
+    rollout = step._replace(terminated=terminated, truncated=~terminated)
+    rollout = Transitions(*(field[None] for field in rollout[:6]))  # [T = 1, E, ...]
+    before = copy.deepcopy(learner)
+    captured = {}
+
+    def record():
+        captured.update(actor=[p.grad.clone() for p in learner.actor.parameters()],
+                        log_std=learner.log_std.grad.clone(),
+                        critic=[p.grad.clone() for p in learner.critic.parameters()])  # fmt: skip
+
+    learner.optimizer.step = record
+    learner.learn(rollout, torch.Generator().manual_seed(1))
+
+    layout = before.layout
+    value = before.critic(step.obs, layout)  # [E, N]
+    with torch.no_grad():
+        bootstrap = 0.9 * (~terminated).float()[:, None] * before.critic(step.next_obs, layout)
+    advantage = (step.rewards + bootstrap - value).detach()
+    returns = advantage + value.detach()
+    normalised = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+    dist = torch.distributions.Normal(before.actor(step.obs, layout), before.log_std.exp())
+    log_prob = dist.log_prob(step.actions).sum(-1)
+    ratio = torch.exp(log_prob - log_prob.detach())
+    policy_loss = -torch.minimum(ratio * normalised, ratio.clamp(0.8, 1.2) * normalised).mean()
+    entropy = dist.entropy().sum(-1).mean()
+    loss = policy_loss + 0.5 * 0.5 * (value - returns).square().mean() - 0.05 * entropy
+    loss.backward()
+
+    def clipped(grads):
+        norm = torch.cat([g.flatten() for g in grads]).norm().item()
+        assert (norm > grad_clip) == (grad_clip < 1)
+        return [g * min(1.0, grad_clip / (norm + 1e-6)) for g in grads]
+
+    actor = clipped([*(p.grad for p in before.actor.parameters()), before.log_std.grad])
+    for got, want in zip([*captured["actor"], captured["log_std"]], actor, strict=True):
+        torch.testing.assert_close(got, want)
+    critic = clipped([p.grad for p in before.critic.parameters()])
+    for got, want in zip(captured["critic"], critic, strict=True):
+        torch.testing.assert_close(got, want)
 
 
 @pytest.mark.parametrize("neighbourhood", [False, True])
