@@ -126,7 +126,7 @@ def test_one_update_is_algorithm_1_written_out():
     clipped Adam step; the actor step ascends Q(o, μ(o)) less 1e-3·mean(pre²)."""
     graph = Topology([[0.0]], [1.0], name="one")
     env = TrackingEnv(graph, num_envs=8)
-    config = DDPGConfig(batch_size=8, tau=0.5)
+    config = DDPGConfig(batch_size=8, tau=0.25)
     spec = LearnerSpec(graph, tuple(env.obs_sizes), env.obs_dim, critic_view="self")
     learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
     batch = _batch(env, 2, torch.Generator().manual_seed(2))
@@ -149,9 +149,91 @@ def test_one_update_is_algorithm_1_written_out():
     learner.update(batch)
     for (name, value), want in zip(learner.critic.state_dict().items(), expected):
         torch.testing.assert_close(value, want, msg=name)
-    # the critic target moved half-way (τ = 0.5) towards the updated critic
+    # the critic target moved a quarter of the way (τ = 0.25) towards the updated critic
     for name, value in learner.targets["critic"].items():
-        torch.testing.assert_close(value, (critic[name] + learner.critic.state_dict()[name]) / 2)
+        now = learner.critic.state_dict()[name]
+        torch.testing.assert_close(value, 0.75 * critic[name] + 0.25 * now)
+
+
+def test_the_shared_td_target_is_td3s_written_out():
+    """y_i = r_i + γ^m·(1 − terminal)·min_k Q'_k,i(o', ã'), ã' = clip(μ'(o') + clip(σ·ε, ±c),
+    ±1): twin target critics, target noise from the learner's own generator (σ and c such
+    that both clips act), an m-step discount and terminal steps, critics viewing neighbours."""
+    env = TrackingEnv("tree-10", num_envs=8)
+    config = DDPGConfig(twin_critics=True, target_noise=2.0, target_noise_clip=0.9, tau=0.5)
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
+    learner.update(_batch(env, 1, torch.Generator().manual_seed(2)))  # targets ≠ critics
+    terminated = torch.arange(8) % 2 == 1
+    discount = torch.linspace(0.5, 0.99, 8)
+    batch = _batch(env, 1, torch.Generator().manual_seed(3))
+    batch = batch._replace(terminated=terminated, discount=discount)
+    noise = torch.Generator().set_state(learner.noise_generator.get_state())
+
+    with torch.no_grad():
+        mu = torch.func.functional_call(learner.actor, learner.targets["actor"],
+                                        (batch.next_obs, learner.layout))  # fmt: skip
+        epsilon = torch.randn(mu.shape, generator=noise)
+        smoothed = mu + (2.0 * epsilon).clamp(-0.9, 0.9)
+        actions = smoothed.clamp(-1.0, 1.0)
+        # somewhere each clip decides: the noise's within the action bound, and the bound
+        assert ((2.0 * epsilon).abs() > 0.9)[smoothed.abs() < 1].any()
+        assert (smoothed.abs() > 1).any()
+
+        def q(name):
+            args = (batch.next_obs, actions, actions, learner.critic_index, learner.others[None],
+                    learner.layout)  # fmt: skip
+            net = learner.critic if name == "critic" else learner.critic2
+            return torch.func.functional_call(net, learner.targets[name], args)
+
+        twins = q("critic"), q("critic2")
+        assert not torch.equal(*twins)
+        bootstrap = (discount * (~terminated).float())[:, None] * torch.minimum(*twins)
+    torch.testing.assert_close(learner.td_target(batch), batch.rewards + bootstrap)
+
+
+def _flat(tensors: dict) -> torch.Tensor:
+    return torch.cat([v.flatten() for v in tensors.values()])
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_the_shared_critic_warms_up_alone_then_the_policy_delay_counts_from_there(delay):
+    env = TrackingEnv("paper-n3", num_envs=8)
+    config = DDPGConfig(critic_warmup=2, policy_delay=delay, batch_size=8)
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
+    batch = _batch(env, 1, torch.Generator().manual_seed(2))
+    moved = []
+    for _ in range(5):
+        actor, actor_target = _flat(learner.actor.state_dict()), _flat(learner.targets["actor"])
+        critic_target = _flat(learner.targets["critic"])
+        learner.update(batch)
+        after = (_flat(learner.actor.state_dict()), _flat(learner.targets["actor"]),
+                 _flat(learner.targets["critic"]))  # fmt: skip
+        moved.append(tuple(not torch.equal(*pair) for pair in
+                           zip((actor, actor_target, critic_target), after)))  # fmt: skip
+    # warm-up: the critic target follows, the actor waits; then an actor step every
+    # ``delay`` updates from the third
+    warm, step, wait = (False, False, True), (True, True, True), (False, False, False)
+    assert moved == [warm, warm, step, step if delay == 1 else wait, step]
+
+
+def test_layer_norm_makes_the_shared_critic_blind_to_its_hidden_layers_scale():
+    """LN(c·x) = LN(x) for c > 0 (up to LN's ε): with ``critic_layer_norm`` doubling the
+    hidden layer's weights and bias leaves Q as it was; without it, Q changes."""
+    env = TrackingEnv("tree-10", num_envs=8)
+    batch = _batch(env, 1, torch.Generator().manual_seed(2))
+    spec = LearnerSpec(env.topology, tuple(env.obs_sizes), env.obs_dim, critic_view="neighbours")
+    for layer_norm in (True, False):
+        config = DDPGConfig(critic_layer_norm=layer_norm)
+        learner = SharedDDPG.from_spec(spec, config, generator=torch.Generator().manual_seed(1))
+        q = learner._q(learner.critic, batch.obs, batch.actions, batch.actions, None)
+        with torch.no_grad():
+            for param in learner.critic.hidden.parameters():
+                param.mul_(2.0)
+        doubled = learner._q(learner.critic, batch.obs, batch.actions, batch.actions, None)
+        # LN's ε (1e-5) under the hidden layer's variance leaves ~5e-4; without LN, ~0.07
+        assert ((doubled - q).abs().max() < 0.005) == layer_norm
 
 
 @pytest.mark.parametrize("grad_clip", [100.0, 0.01], ids=["unclipped", "clipped"])
