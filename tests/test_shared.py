@@ -73,6 +73,33 @@ def test_the_encoder_ignores_the_order_of_the_neighbour_slots_and_a_masked_slot(
     torch.testing.assert_close(encoder(padded, wider), encoder(obs, layout))
 
 
+def test_the_encoder_is_its_formula_written_out_agent_by_agent():
+    """h_i = ReLU(W [X_i, Σ_j α_ij X̃_j, β_i X̃_T, β_i, d_i, mean_j φ(α_ij X̃_j, α_ij)]) on a
+    weighted graph where the slots are drawn by hand: 0 sees the target alone, 1 one
+    neighbour, 2 two, 3 a neighbour and the target."""
+    graph = Topology([[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.3, 0, 0.7], [1, 0, 0, 0]],
+                     [0.8, 0, 0, 0.4])  # fmt: skip
+    encoder, layout = _encoder_and_layout(graph)
+    obs = TrackingEnv(graph, num_envs=3).reset(seed=1)  # [3, 4, 4 + 4·2]
+    slot = [obs[..., 4:8], obs[..., 8:12]]  # each [3, 4, 4]: the first and second slot
+    zero = torch.zeros(3, 4)
+
+    def phi(agent, k, alpha):
+        weight = torch.full((3, 1), alpha)
+        return torch.relu(encoder.slot(torch.cat([slot[k][:, agent], weight], dim=-1)))
+
+    #          Σ α X̃_j,                  β X̃_T,         β,   d, mean φ
+    by_hand = [(zero, slot[0][:, 0], 0.8, 0, torch.zeros(3, 16)),
+               (slot[0][:, 1], zero, 0.0, 1, phi(1, 0, 0.5)),
+               (slot[0][:, 2] + slot[1][:, 2], zero, 0.0, 2, (phi(2, 0, 0.3) + phi(2, 1, 0.7)) / 2),
+               (slot[0][:, 3], slot[1][:, 3], 0.4, 1, phi(3, 0, 1.0))]  # fmt: skip
+    got = encoder(obs, layout)
+    for i, (summed, target, beta, degree, pooled) in enumerate(by_hand):
+        scalars = torch.tensor([[beta, float(degree)]]).expand(3, 2)
+        features = torch.cat([obs[:, i, :4], summed, target, scalars, pooled], dim=-1)
+        torch.testing.assert_close(got[:, i], torch.relu(encoder.merge(features)), msg=f"{i}")
+
+
 def test_one_actor_reads_every_graph():
     actor = SharedActor(4, 16)
     for name in ("paper-n3", "tree-10", "grid-4x5", "chain-20"):
