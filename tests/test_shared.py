@@ -499,6 +499,21 @@ def test_a_residual_actor_starts_at_the_law_with_the_gains_it_is_given(tiny):
         config_from_options({**tiny, **gains, "law_gain_d": -1.0})
 
 
+def test_a_saturated_residual_is_clipped_to_the_action_bound():
+    """a_i = clip(u_i + tanh(pre), −1, 1): with the correction pinned at +1 (a large output
+    bias) the action is the law's plus one, clipped where that passes the bound."""
+    from mad3pg.algorithms.consensus import consensus_action
+
+    obs = TrackingEnv("grid-4x5", num_envs=6).reset(seed=3)
+    actor = SharedActor(4, 16, law_gains=(4.0, 1.0))
+    with torch.no_grad():
+        actor.out.bias.fill_(20.0)  # tanh(pre) = 1 to float precision
+    law = consensus_action(obs, 4.0, 1.0)
+    assert (law > 0).any()  # where the law plus one passes the bound
+    action = actor(obs, SlotLayout.build(TrackingEnv("grid-4x5").topology))
+    torch.testing.assert_close(action, (law + 1.0).clamp(-1.0, 1.0))
+
+
 @pytest.mark.parametrize("tiny", [TINY, PPO_TINY], ids=["mad3pg", "ppo"])
 def test_a_residual_actor_starts_at_the_law_that_answers_the_contacts(tiny):
     """--law-contact-compensation: the untrained residual actor is the consensus law with
