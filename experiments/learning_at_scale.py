@@ -828,19 +828,32 @@ def linear_transfer_lines() -> list[str]:
 
 
 def kappa_goal_lines() -> list[str]:
-    """The smallest K whose mean reward is within 5% of the best K's, per graph of the sweep."""
+    """The smallest K whose mean reward is within 5% of the best K's, per graph of the sweep:
+    of the final policies, and of the best snapshots where every K measured has them."""
+
+    def best_and_first(means: dict[str, float]) -> str:
+        best = max(means.values())
+        first = next(KAPPA_NAMES[m] for m in KAPPA_NAMES if m in means and means[m] >= 1.05 * best)
+        top = KAPPA_NAMES[max(means, key=means.get)]
+        return f"best at K = {top}; within 5% of it from K = {first}"
+
     lines = []
     for graph in KAPPA_GRAPHS:
         means = seed_means(graph, tuple(KAPPA_NAMES))
         if len(means) < len(KAPPA_NAMES) - 1:
             continue
-        best = max(means.values())
-        first = next(KAPPA_NAMES[m] for m in KAPPA_NAMES if m in means and means[m] >= 1.05 * best)
-        top = KAPPA_NAMES[max(means, key=means.get)]
-        lines.append(f"- {graph}: best at K = {top}; within 5% of it from K = {first} "
-                     f"(K measured: {', '.join(KAPPA_NAMES[m] for m in means)}).")  # fmt: skip
-    header = ["", "**Where the reward stops improving with K** (shared MAD3PG, final policies, "
-              "the mean over seeds; cost against K in the K-hop section below):", ""]  # fmt: skip
+        line = (f"- {graph}: {best_and_first(means)} "
+                f"(K measured: {', '.join(KAPPA_NAMES[m] for m in means)})")  # fmt: skip
+        snapshots = {m: [b["tracking_reward"] for _, b in chosen_snapshots(graph, m)]
+                     for m in means}  # fmt: skip
+        if all(snapshots.values()):
+            line += "; best snapshots: " + best_and_first(
+                {m: mean_ci(rewards).mean for m, rewards in snapshots.items()}
+            )
+        lines.append(line + ".")
+    header = ["", "**Where the reward stops improving with K** (shared MAD3PG, the mean over "
+              "seeds of the final policies and of their best snapshots; cost against K in the "
+              "K-hop section below):", ""]  # fmt: skip
     return header + lines if lines else []
 
 

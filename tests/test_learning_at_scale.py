@@ -340,8 +340,15 @@ def test_the_goals_are_read_off_the_records(study, monkeypatch):
     lines = study.goals_section()
     assert "| PPO, shared | 1 | -0.0327 | -0.0300 | 1.09 | yes |" in lines
     # best K = 4; K = 2 is within 5% of it (−0.0078 ≥ 1.05 × −0.0076), K = 1 is not
-    kappa = "- chain-20: best at K = 4; within 5% of it from K = 2 (K measured: 0, 1, 2, 4)."
-    assert kappa in lines
+    kappa = "- chain-20: best at K = 4; within 5% of it from K = 2 (K measured: 0, 1, 2, 4)"
+    assert f"{kappa}." in lines
+    # with every K's best snapshot: K = 1's is best, and K = 0's (−0.0062) within 5% of it
+    for method, reward in (("k0", -0.0062), ("", -0.006), ("k2", -0.0064), ("k4", -0.0061)):
+        folder = study.RECORDS / f"chain-20__shared-mad3pg{'-' * bool(method)}{method}__s0"
+        best = {"tracking_reward": reward, "policy_episode": 3000}
+        (folder / "best_snapshot.json").write_text(json.dumps(best))
+    snapshots = "best snapshots: best at K = 1; within 5% of it from K = 0."
+    assert f"{kappa}; {snapshots}" in study.goals_section()
 
 
 def test_the_paired_share_is_scored_on_the_mpcs_starts_with_each_start_averaged_over_seeds(
