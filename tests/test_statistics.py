@@ -94,6 +94,7 @@ def test_ratio_and_margin_share_on_a_worked_example():
     assert margin_share(mpc, consensus, mpc) == pytest.approx(1.0)
     assert np.isnan(margin_share(-0.006, consensus, float("nan")))  # no MPC run: unknown
     assert np.isnan(margin_share(-0.006, consensus, consensus))  # no margin to share
+    assert np.isnan(ratio_to_consensus(-0.006, 0.0))  # no law's reward: unknown
 
 
 def test_every_table_cell_is_read_against_both_yardsticks(tmp_path):
@@ -189,3 +190,16 @@ def test_a_paired_margin_share_and_its_interval_by_hand():
     assert (share, low, high) == (pytest.approx(0.5), 0.0, 1.0)
     with pytest.raises(ValueError, match="at least one start"):
         paired_margin_share([], [], [])
+
+
+def test_the_paired_interval_is_the_normal_one_on_many_starts():
+    """Law and MPC the same on every start and the reward at share s_i of the margin on start
+    i: the share is mean(s), and on 400 starts its 95% bootstrap interval is the normal one,
+    mean(s) ± 1.96·sd(s)/√400, to within 5% of its half-width."""
+    shares = np.random.default_rng(1).normal(0.4, 0.3, 400)
+    law, mpc = np.full(400, -0.02), np.full(400, -0.01)
+    share, low, high = paired_margin_share(law + 0.01 * shares, law, mpc)
+    half = 1.96 * shares.std(ddof=1) / 20
+    assert share == pytest.approx(shares.mean())
+    assert low == pytest.approx(shares.mean() - half, abs=0.05 * half)
+    assert high == pytest.approx(shares.mean() + half, abs=0.05 * half)
