@@ -172,6 +172,22 @@ def test_the_search_climbs_a_known_hill_and_never_reports_worse_than_its_start()
     assert history[0][1] >= score(start)
 
 
+def test_the_search_keeps_searching_from_a_collapsed_spread():
+    """Started with no spread, the first population is the start repeated, and so are its
+    elites; the floor on the refitted σ (0.02) keeps the later draws apart."""
+    drawn = []
+
+    def score(x):
+        drawn.append(x.clone())
+        return -float(x.square().sum())
+
+    cross_entropy_search(score, torch.ones(2), torch.zeros(2), 2, 200, 2,
+                         torch.Generator().manual_seed(0))  # fmt: skip
+    first, second = torch.stack(drawn[1:201]), torch.stack(drawn[201:])
+    assert torch.equal(first, torch.ones(200, 2))
+    assert torch.allclose(second.std(dim=0), torch.full((2,), 0.02), rtol=0.15)
+
+
 def test_the_searches_read_the_slots_of_their_env_options():
     """Link flags widen every slot by a 0/1 entry; all links up, the laws act as without."""
     topology = resolve_topology("grid-4x5")
