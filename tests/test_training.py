@@ -8,12 +8,14 @@ import math
 import pytest
 import torch
 
+from mad3pg.buffers import Transitions
 from mad3pg.cli import main
 from mad3pg.env.tracking import TrackingEnv
 from mad3pg.evaluation import evaluate_policy, random_policy
 from mad3pg.training import RunFolderError, TrainConfig, evaluate_run, load_policy, train
 from mad3pg.training.config import config_from_options
 from mad3pg.training.records import compact_run
+from mad3pg.training.schedule import OffPolicy, updates_due
 
 TINY = dict(
     episodes=40,
@@ -38,6 +40,41 @@ def rows(path, drop=("wall_seconds",)):
     with open(path, newline="") as file:
         table = list(csv.DictReader(file))
     return [{k: v for k, v in row.items() if k not in drop} for row in table]
+
+
+def test_the_off_policy_schedule_worked_by_hand():
+    """One update at each multiple of update_every from learning_starts on, all those owed
+    after a step taken (25 transitions a step, one update per 5), and the n-step returns of
+    an episode's last steps flushed into the replay at its end."""
+    assert [updates_due(t, 500, 20) for t in (499, 500, 519, 520, 1000)] == [0, 1, 1, 2, 26]
+    assert [updates_due(t, 510, 20) for t in (510, 519, 520)] == [0, 0, 1]
+    config = tiny(episodes=50, num_envs=25, update_every=5, learning_starts=75, episode_length=10,
+                  n_step=3, buffer_size=1000, batch_size=8)  # fmt: skip
+    env = config.task.make_env(25, "cpu")
+
+    class Counting:  # the learner's place: counts its updates
+        updates = 0
+
+        def update(self, batch):
+            self.updates += 1
+            return {}
+
+    learner = Counting()
+    schedule = OffPolicy(config, env, learner, torch.Generator().manual_seed(0))
+    obs = env.reset(seed=0)
+    schedule.start(obs)
+    done = []
+    for step in range(1, 11):
+        actions = torch.zeros(25, env.num_agents, 2)
+        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        schedule.collect(Transitions(obs, actions, rewards, next_obs, terminated, truncated), info)
+        list(schedule.due(25 * step, learner.updates))
+        done.append(learner.updates)
+        obs = next_obs
+    assert done == [0, 0, 1, 6, 11, 16, 21, 26, 31, 36]  # the first at transition 75
+    assert len(schedule.buffer) == 25 * 8  # the last 2 steps wait for the episode's end
+    list(schedule.finish())
+    assert len(schedule.buffer) == 25 * 10
 
 
 def test_run_folder_layout_and_metrics(tmp_path):
