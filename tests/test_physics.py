@@ -15,8 +15,9 @@ def place(env: TrackingEnv, pos, vel) -> None:
     env.vel[0] = torch.tensor(vel, dtype=torch.float32)
 
 
-def test_one_step_by_hand():
-    env = TrackingEnv("paper-n3", contacts=False, target="static")
+@pytest.mark.parametrize("mass", [1.0, 2.0])
+def test_one_step_by_hand(mass):
+    env = TrackingEnv("paper-n3", contacts=False, target="static", mass=mass)
     env.reset(seed=0)
     place(
         env,
@@ -25,8 +26,10 @@ def test_one_step_by_hand():
     )
     u = torch.tensor([[[1.0, 0.5], [0.0, -1.0], [0.2, 0.2]]])
     env.step(u)
-    # v' = v·(1 − 0.25) + (5·u / 1)·0.1 ;  p' = p + v'·0.1
-    v_expected = [[0.4 * 0.75 + 0.5, -0.2 * 0.75 + 0.25], [0.0, -0.5], [-0.75 + 0.1, 0.75 + 0.1]]
+    # v' = v·(1 − 0.25) + (5·u / m)·0.1 ;  p' = p + v'·0.1
+    k = 0.5 / mass
+    v_expected = [[0.4 * 0.75 + k, -0.2 * 0.75 + 0.5 * k], [0.0, -k],
+                  [-0.75 + 0.2 * k, 0.75 + 0.2 * k]]  # fmt: skip
     p_expected = [
         [0.0 + 0.1 * v_expected[0][0], 0.0 + 0.1 * v_expected[0][1]],
         [1.0 + 0.1 * v_expected[1][0], 0.0 + 0.1 * v_expected[1][1]],
