@@ -25,7 +25,7 @@ from mad3pg.buffers import Transitions
 from mad3pg.cli import main
 from mad3pg.env.tracking import TrackingEnv
 from mad3pg.topology import Topology
-from mad3pg.training import train
+from mad3pg.training import RunFolderError, load_policy, train
 from mad3pg.training.config import config_from_options
 
 # 0 → 1 → 2 → 3 → 4 and 5 → 2 (α_ij > 0: i listens to j); 0 sees the target
@@ -418,7 +418,14 @@ def test_a_shared_policy_runs_on_other_graphs_and_a_per_agent_one_is_refused(
                  str(tmp_path / "x.json")]) == 2  # fmt: skip
     error = capsys.readouterr().err
     assert "10 per-agent actors" in error and "chain-20 has 20 agents" in error
+    # as many agents, other observation sizes: refused too
+    assert main(["evaluate", str(per_agent), "--topology", "grid-2x5", "--out",
+                 str(tmp_path / "x.json")]) == 2  # fmt: skip
+    assert "grid-2x5 has 10 agents with sizes [16, 16, 16, 16, 12" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+    snapshot = sorted((shared / "policies").glob("episode_*.pt"))[-1]  # after episode 20
+    with pytest.raises(RunFolderError, match="holds the policy after episode 20"):
+        load_policy(snapshot, episode=10)
     assert main(["evaluate", str(shared), "--topology", "chain-20"]) == 2  # eval.json is its own
     assert "needs --out" in capsys.readouterr().err
 

@@ -96,28 +96,23 @@ def load_policy(
 def on_graph(config: TrainConfig, topology: str | Topology | None) -> TrainConfig:
     """The run's config with another graph, its other options kept, if its policy can read
     that graph's observations: a shared-parameter policy (``share_params``) reads any graph
-    whose slots have its width; per-agent actors only the layout they were trained on; a
-    controller that never learns (the consensus law, the MPC) has nothing fitted to a graph
-    and runs on any."""
+    (its slots' width comes from the link options, which stay the run's); per-agent actors
+    only the layout they were trained on; a controller that never learns (the consensus law,
+    the MPC) has nothing fitted to a graph and runs on any."""
     if topology is None:
         return config
     other = dataclasses.replace(config, topology=topology)
     if not registry.get_algorithm(config.algo).learns:
         return other
-    trained, now = config.task.layout, other.task.layout
-    name = other.graph.name
     if getattr(config.learner, "share_params", False):
-        if trained.slot_width != now.slot_width:
-            raise ValueError(
-                f"the policy reads observation slots of {trained.slot_width} entries; "
-                f"{name}'s would have {now.slot_width} (link flags change the width)"
-            )
-    elif (trained.num_agents, trained.obs_sizes) != (now.num_agents, now.obs_sizes):
+        return other
+    trained, now = config.task.layout, other.task.layout
+    if (trained.num_agents, trained.obs_sizes) != (now.num_agents, now.obs_sizes):
         raise ValueError(
             f"the policy has {trained.num_agents} per-agent actors reading observations of "
-            f"sizes {list(trained.obs_sizes)}; {name} has {now.num_agents} agents with sizes "
-            f"{list(now.obs_sizes)}. Only a shared-parameter policy (--share-params) runs on "
-            "another graph"
+            f"sizes {list(trained.obs_sizes)}; {other.graph.name} has {now.num_agents} agents "
+            f"with sizes {list(now.obs_sizes)}. Only a shared-parameter policy "
+            "(--share-params) runs on another graph"
         )
     return other
 
