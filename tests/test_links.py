@@ -279,17 +279,33 @@ def test_a_policy_trained_on_the_static_graph_is_evaluated_under_failures(tmp_pa
     assert not (tmp_path / "x.json").exists()
 
 
-def _critic_q(learner, obs, actions, links):
-    return learner.critic(learner.critic_input(obs, actions, links)).squeeze(-1)  # [N, B]
+def _mad3pg_critic_q(env: TrackingEnv, shared: bool):
+    """Q [N, B] of a fresh MAD3PG critic, per-agent or shared, at (obs, actions, links)."""
+    from mad3pg.algorithms.ddpg_family import DDPGConfig, DDPGFamily
+    from mad3pg.algorithms.shared_ddpg import SharedDDPG
+
+    seeded = torch.Generator().manual_seed(0)
+    if shared:
+        learner = SharedDDPG(env.topology, "neighbours", DDPGConfig(), slot_width=env.slot_width,
+                             link_slots=env.links.slots, generator=seeded)  # fmt: skip
+
+        def shared_q(obs, actions, links):
+            return learner._q(learner.critic, obs, actions, actions, links).T
+
+        return shared_q
+    per_agent = DDPGFamily(env.topology, env.obs_sizes, env.obs_dim, "neighbours",
+                           generator=seeded, link_slots=env.links.slots)  # fmt: skip
+
+    def per_agent_q(obs, actions, links):
+        return per_agent.critic(per_agent.critic_input(obs, actions, links)).squeeze(-1)
+
+    return per_agent_q
 
 
-def test_the_mad3pg_critic_ignores_a_neighbour_whose_link_was_down():
-    from mad3pg.algorithms.ddpg_family import DDPGFamily
-
+@pytest.mark.parametrize("shared", [False, True], ids=["per-agent", "shared"])
+def test_the_mad3pg_critic_ignores_a_neighbour_whose_link_was_down(shared):
     env = TrackingEnv("paper-n3", num_envs=1, link_failure=0.5)  # 1 ← 0, 2 ← 1, 0 ← target
-    learner = DDPGFamily(env.topology, env.obs_sizes, env.obs_dim, "neighbours",
-                         generator=torch.Generator().manual_seed(0),
-                         link_slots=env.links.slots)  # fmt: skip
+    q = _mad3pg_critic_q(env, shared)
     generator = torch.Generator().manual_seed(1)
     obs = torch.rand(6, 3, env.obs_dim, generator=generator)
     actions = torch.rand(6, 3, 2, generator=generator)
@@ -298,37 +314,10 @@ def test_the_mad3pg_critic_ignores_a_neighbour_whose_link_was_down():
     other_obs, other_actions = obs.clone(), actions.clone()
     other_obs[:, 0] += 1.0  # agent 0's data changes everywhere
     other_actions[:, 0] -= 0.5
-    before = _critic_q(learner, obs, actions, links)
-    after = _critic_q(learner, other_obs, other_actions, links)
+    before, after = q(obs, actions, links), q(other_obs, other_actions, links)
     assert torch.equal(before[1, :3], after[1, :3])  # critic 1 did not hear agent 0 there
     assert not torch.allclose(before[1, 3:], after[1, 3:])  # and did where the link was up
     assert torch.equal(before[2], after[2])  # critic 2 never hears agent 0
-
-
-def test_the_shared_mad3pg_critic_ignores_a_neighbour_whose_link_was_down():
-    from mad3pg.algorithms.ddpg_family import DDPGConfig
-    from mad3pg.algorithms.shared_ddpg import SharedDDPG
-
-    env = TrackingEnv("paper-n3", num_envs=1, link_failure=0.5)  # 1 ← 0, 2 ← 1, 0 ← target
-    seeded = torch.Generator().manual_seed(0)
-    learner = SharedDDPG(env.topology, "neighbours", DDPGConfig(), slot_width=env.slot_width,
-                         link_slots=env.links.slots, generator=seeded)  # fmt: skip
-    generator = torch.Generator().manual_seed(1)
-    obs = torch.rand(6, 3, env.obs_dim, generator=generator)
-    actions = torch.rand(6, 3, 2, generator=generator)
-    links = torch.ones(6, 3, 1, dtype=torch.bool)
-    links[:3, 1, 0] = False  # in transitions 0-2 the link 1 ← 0 was down
-    other_obs, other_actions = obs.clone(), actions.clone()
-    other_obs[:, 0] += 1.0  # agent 0's data changes everywhere
-    other_actions[:, 0] -= 0.5
-
-    def q(obs, actions):  # [B, N]
-        return learner._q(learner.critic, obs, actions, actions, links)
-
-    before, after = q(obs, actions), q(other_obs, other_actions)
-    assert torch.equal(before[:3, 1], after[:3, 1])  # critic 1 did not hear agent 0 there
-    assert not torch.allclose(before[3:, 1], after[3:, 1])  # and did where the link was up
-    assert torch.equal(before[:, 2], after[:, 2])  # critic 2 never hears agent 0
 
 
 def test_maddpg_and_ddpg_critics_read_as_before_under_varying_links():
