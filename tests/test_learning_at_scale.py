@@ -20,6 +20,7 @@ def study(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclass looks itself up there
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "RECORDS", tmp_path / "records")
+    monkeypatch.setattr(module, "PARKED", tmp_path / "parked")  # not the repository's archives
     monkeypatch.setattr(module, "LINEAR_LAWS", {
         "linear-law": tmp_path / "linear_laws.json",
         "linear-law-contacts": tmp_path / "linear_laws_contacts.json",
@@ -431,7 +432,6 @@ def test_no_report_runs_and_records_but_draws_nothing(study, tmp_path, monkeypat
 def test_park_refuses_before_writing_and_parked_runs_go_first(study, tmp_path, monkeypatch, capsys):
     """``--park`` checks every name (in the study, unfinished, with a checkpoint in RUNS)
     before packing any; a parked run is run first, as a run begun on this machine is."""
-    monkeypatch.setattr(study, "PARKED", tmp_path / "parked")
     runs, first, second = tmp_path / "runs", "tree-10__shared-ppo__s1", "tree-10__shared-ppo__s2"
     (study.RECORDS / "tree-10__shared-ppo__s0").mkdir(parents=True)
     (study.RECORDS / "tree-10__shared-ppo__s0" / "eval.json").write_text('{"tracking_reward": -1}')
