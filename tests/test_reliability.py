@@ -482,9 +482,10 @@ def test_config_json_records_the_machine_and_a_resume_elsewhere_warns(tmp_path):
     assert TrainConfig.load(run / "config.json").to_dict() == {
         k: v for k, v in saved.items() if k != "machine"
     }  # the machine is no part of the config: resume and --config leave it out
-    saved["machine"]["cpu_capability"] = "AVX512"
-    (run / "config.json").write_text(json.dumps(saved))
     now = torch.backends.cpu.get_cpu_capability()
-    assert f"another machine (cpu_capability: AVX512 -> {now})" in machine_change(run)
+    other = "AVX2" if now == "AVX512" else "AVX512"  # whichever this machine is not
+    saved["machine"]["cpu_capability"] = other
+    (run / "config.json").write_text(json.dumps(saved))
+    assert f"another machine (cpu_capability: {other} -> {now})" in machine_change(run)
     with pytest.warns(RuntimeWarning, match="was started on another machine"):
         train(None, run, resume=True, progress=False, stop_after_episodes=8)
